@@ -1,0 +1,219 @@
+"""rig.toml: one file that describes a rig, validated when it is read.
+
+Every key has a type, a unit where it has one, and bounds; unknown sections and keys are rejected
+by name, and every error names the file and the key (the Klipper habit). With no file at all the
+embedded defaults below describe the simulated thesis rig, so every command works out of the box.
+Paths in the file are relative to the file's own folder.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rig.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Key:
+    """One configuration key: its type, default, bounds and the unit it is given in."""
+    kind: type
+    default: Any
+    unit: str = ""
+    min: float | None = None
+    max: float | None = None
+    choices: tuple | None = None
+    help: str = ""
+
+
+SERVO_BACKENDS = ("sim", "herkulex-bridge", "herkulex", "dynamixel")
+CAMERA_BACKENDS = ("sim", "picamera2")
+DISPLAY_BACKENDS = ("sim", "nextion", "none")
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "room": {
+        "file": Key(str, "", help="room TOML; empty: the embedded thesis room"),
+    },
+    "camera": {
+        "file": Key(str, "", help="camera YAML; empty: the embedded thesis calibration"),
+        "backend": Key(str, "sim", choices=CAMERA_BACKENDS),
+        "exposure_us": Key(float, 0.0, "µs", 0, 1e6, help="0: the sensor's minimum"),
+        "analogue_gain": Key(float, 1.0, "", 1.0, 16.0),
+        "camera_index": Key(int, 0, "", 0, 8),
+    },
+    "sensor": {
+        "row_time_us": Key(float, 0.0, "µs", 0, 1e4, help="0: from the camera file"),
+        "exposure_us": Key(float, 0.0, "µs", 0, 1e6, help="0: from the camera file"),
+    },
+    "servo": {
+        "backend": Key(str, "sim", choices=SERVO_BACKENDS),
+        "port": Key(str, "", help="pyserial URL or device; empty: the backend's default"),
+        "baudrate": Key(int, 115200, "baud", 1200, 4_000_000),
+        "id": Key(int, 0xFD, "", 0, 253),
+        "tolerance_deg": Key(float, 0.65, "°", 0.01, 10),
+        "timeout_s": Key(float, 5.0, "s", 0.1, 120),
+        "settle_s": Key(float, 0.2, "s", 0, 10),
+        "home_deg": Key(float, 0.0, "°", -160, 160),
+        "speed_dps": Key(float, 200.0, "°/s", 1, 2000, help="speed the servo is driven (and simulated) at"),
+    },
+    "display": {
+        "backend": Key(str, "sim", choices=DISPLAY_BACKENDS),
+        "port": Key(str, "", help="pyserial URL or device; empty: the backend's default"),
+        "baudrate": Key(int, 9600, "baud", 2400, 921600),
+    },
+    "capture": {
+        "data_dir": Key(str, "captures", help="where sessions are written"),
+        "step_deg": Key(float, 2.0, "°", 0.1, 320),
+        "min_free_mb": Key(float, 200.0, "MB", 0, 1e7),
+        "write_dng": Key(bool, True),
+    },
+    "positioning": {
+        "enabled": Key(bool, False),
+    },
+    "sim": {
+        "position_m": Key(list, [1.623, 1.010, 0.256], "m", help="where the simulated rig stands"),
+        "seed": Key(int, 0, "", 0, 2**32 - 1),
+    },
+    "daemon": {
+        "socket": Key(str, "/run/vlp-rig/ctl.sock"),
+    },
+}
+
+
+class Config:
+    """Validated configuration: `cfg.section.key`, plus `path_of` for path keys."""
+
+    def __init__(self, values: dict[str, dict[str, Any]], source: str, base_dir: Path):
+        self._values = values
+        self.source = source
+        self.base_dir = base_dir
+        for name, section in values.items():
+            setattr(self, name, _Section(name, section))
+
+    def path_of(self, section: str, key: str) -> Path | None:
+        """A path key resolved against the config file's folder; None where empty."""
+        value = self._values[section][key]
+        if not value:
+            return None
+        path = Path(value).expanduser()
+        return path if path.is_absolute() else self.base_dir / path
+
+    def get(self, section: str, key: str) -> Any:
+        return self._values[section][key]
+
+    def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> "Config":
+        """A copy with some keys replaced (command-line flags), validated like the file."""
+        merged = {s: dict(v) for s, v in self._values.items()}
+        for section, keys in overrides.items():
+            for key, value in keys.items():
+                merged[section][key] = _check(section, key, value, f"{self.source} (override)")
+        return Config(merged, self.source, self.base_dir)
+
+    def as_dict(self) -> dict[str, dict[str, Any]]:
+        return {s: dict(v) for s, v in self._values.items()}
+
+
+class _Section:
+    def __init__(self, name: str, values: dict[str, Any]):
+        self.__dict__.update(values)
+        self._name = name
+
+    def __repr__(self) -> str:
+        return f"<[{self._name}] {dict((k, v) for k, v in self.__dict__.items() if k != '_name')}>"
+
+
+def defaults() -> Config:
+    """The embedded default rig: everything simulated, the thesis room and camera."""
+    return Config({s: {k: key.default for k, key in keys.items()} for s, keys in SCHEMA.items()},
+                  "<embedded defaults>", Path.cwd())
+
+
+def load(path: str | Path | None = None) -> Config:
+    """Read and validate a rig.toml; None gives the embedded defaults."""
+    if path is None:
+        return defaults()
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config: {exc.strerror}") from exc
+    return parse(text, str(path), path.parent)
+
+
+def parse(text: str, source: str = "<rig.toml>", base_dir: Path | None = None) -> Config:
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+    values = {s: {k: key.default for k, key in keys.items()} for s, keys in SCHEMA.items()}
+    for section, table in doc.items():
+        if section not in SCHEMA:
+            raise ConfigError(f"{source}: unknown section [{section}]; known: {', '.join(SCHEMA)}")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: {section}: expected a [{section}] table")
+        for key, value in table.items():
+            values[section][key] = _check(section, key, value, source)
+    return Config(values, source, base_dir or Path.cwd())
+
+
+def _check(section: str, key: str, value: Any, source: str) -> Any:
+    where = f"{source}: [{section}] {key}"
+    spec = SCHEMA[section].get(key)
+    if spec is None:
+        raise ConfigError(f"{where}: unknown key; [{section}] takes {', '.join(SCHEMA[section])}")
+    if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if spec.kind is not bool and isinstance(value, bool) or not isinstance(value, spec.kind):
+        raise ConfigError(f"{where}: expected {spec.kind.__name__}, got {type(value).__name__} {value!r}")
+    if spec.kind is float and not math.isfinite(value):
+        raise ConfigError(f"{where}: must be finite, got {value!r}")
+    unit = f" {spec.unit}" if spec.unit else ""
+    if spec.min is not None and value < spec.min or spec.max is not None and value > spec.max:
+        raise ConfigError(f"{where}: {value}{unit} is outside [{spec.min}, {spec.max}]{unit}")
+    if spec.choices is not None and value not in spec.choices:
+        raise ConfigError(f"{where}: {value!r} is not one of {', '.join(spec.choices)}")
+    if spec.kind is list:
+        default = spec.default
+        if len(value) != len(default) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f"{where}: expected {len(default)} numbers{unit}, got {value!r}")
+        value = [float(v) for v in value]
+    return value
+
+
+def load_room_and_camera(cfg: Config):
+    """The room and camera a config names, the camera's timing overridden by [sensor]."""
+    from rig.model.camera import CameraModel
+    from rig.model.room import Room
+
+    room = Room.load(cfg.path_of("room", "file"))
+    camera = CameraModel.load(cfg.path_of("camera", "file"))
+    camera = camera.with_timing(cfg.sensor.row_time_us or None, cfg.sensor.exposure_us or None)
+    return room, camera
+
+
+def example_toml() -> str:
+    """Every section and key with its default, unit, bounds and meaning, as a commented rig.toml."""
+    lines = ["# rig.toml: every key with its default. Generated by `vlp-rig config example`.", ""]
+    for section, keys in SCHEMA.items():
+        lines.append(f"[{section}]")
+        for name, key in keys.items():
+            value = _toml_value(key.default)
+            notes = [key.unit] if key.unit else []
+            if key.min is not None or key.max is not None:
+                notes.append(f"[{key.min}, {key.max}]")
+            if key.choices:
+                notes.append(" | ".join(key.choices))
+            if key.help:
+                notes.append(key.help)
+            comment = f"  # {'; '.join(notes)}" if notes else ""
+            lines.append(f"{name} = {value}{comment}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value) -> str:
+    import tomli_w
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()

@@ -1,0 +1,97 @@
+"""The interfaces every camera and servo backend implements, and the frame a camera returns."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.errors import DeviceError
+
+
+class ServoFault(DeviceError):
+    """The servo reported a fault (overload, overheating, voltage, pot limit, ...)."""
+
+    def __init__(self, message: str, faults: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.faults = faults
+
+
+class ServoTimeout(DeviceError, TimeoutError):
+    """The servo did not reach its target, or did not answer, in time."""
+
+
+class CameraError(DeviceError):
+    """The camera failed to configure or capture."""
+
+
+@dataclass(frozen=True)
+class ServoStatus:
+    angle_deg: float
+    moving: bool
+    in_position: bool
+    torque_on: bool
+    faults: tuple[str, ...] = ()   # plain-word names, e.g. ("overload",)
+
+
+@dataclass
+class RawFrame:
+    """One raw capture: the Bayer mosaic as the sensor gave it, and what is known about it."""
+    bayer: np.ndarray              # (H, W) uint16, unpacked, black level not subtracted
+    pattern: str                   # e.g. "BGGR", read from the configured format
+    black_level: int
+    white_level: int
+    metadata: dict = field(default_factory=dict)   # picamera2-style keys (ExposureTime, ...)
+    dng: bytes | None = None       # the frame as DNG, where the backend makes one
+
+
+class Servo(ABC):
+    """A positional servo that turns the camera about its optical axis."""
+
+    @abstractmethod
+    def status(self) -> ServoStatus: ...
+
+    @abstractmethod
+    def move_to(self, angle_deg: float, timeout_s: float | None = None) -> float:
+        """Command an angle, wait until in position (or raise), return the measured angle."""
+
+    @abstractmethod
+    def set_torque(self, on: bool) -> None: ...
+
+    @abstractmethod
+    def clear_faults(self) -> None: ...
+
+    @property
+    @abstractmethod
+    def limits_deg(self) -> tuple[float, float]: ...
+
+    def close(self) -> None:
+        """Release the port; safe to call twice."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class Camera(ABC):
+    """A raw-capable camera at fixed, manual exposure."""
+
+    @abstractmethod
+    def info(self) -> dict:
+        """Sensor modes, control limits and the configured raw format."""
+
+    @abstractmethod
+    def capture(self) -> RawFrame:
+        """One frame whose exposure began after this call (flush), as raw Bayer."""
+
+    def close(self) -> None:
+        """Release the camera; safe to call twice."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

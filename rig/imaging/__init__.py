@@ -1,0 +1,1 @@
+"""Raw image formats: DNG in and out, demosaicing with rawpy, 16-bit TIFF."""

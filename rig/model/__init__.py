@@ -1,0 +1,1 @@
+"""Pure data models shared by every part of the rig: the room, the camera, a pose."""

@@ -1,0 +1,179 @@
+"""The camera file: intrinsics, distortion and the rolling-shutter timing of one camera.
+
+Format (fixed by the design): OpenCV FileStorage YAML as `cv2.FileStorage` writes it, with
+`camera_matrix` (3x3), `distortion_coefficients` (1x5 or more), `image_width`, `image_height`
+and optionally `row_time_us` (time between consecutive rows *of an image of that size*) and
+`exposure_us`.
+
+An image of another size with the same aspect ratio (2x2 binning, a resized copy) is handled by
+`CameraModel.scaled_to`, which scales the intrinsics and the row time; any other size is an error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rig.errors import ConfigError, ImageError
+
+_REQUIRED = ("camera_matrix", "distortion_coefficients", "image_width", "image_height")
+_OPTIONAL = ("row_time_us", "exposure_us")
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    matrix: np.ndarray            # 3x3 intrinsic matrix, pixels
+    distortion: np.ndarray        # OpenCV distortion coefficients (k1 k2 p1 p2 k3 ...)
+    width: int
+    height: int
+    row_time_us: float | None = None
+    exposure_us: float | None = None
+    source: str = "<embedded thesis camera>"
+
+    @property
+    def fx(self) -> float:
+        return float(self.matrix[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.matrix[1, 1])
+
+    @property
+    def cx(self) -> float:
+        return float(self.matrix[0, 2])
+
+    @property
+    def cy(self) -> float:
+        return float(self.matrix[1, 2])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return (self.width, self.height)
+
+    def with_timing(self, row_time_us: float | None = None, exposure_us: float | None = None) -> "CameraModel":
+        """A copy whose timing is overridden where a value is given."""
+        return replace(self,
+                       row_time_us=self.row_time_us if row_time_us is None else float(row_time_us),
+                       exposure_us=self.exposure_us if exposure_us is None else float(exposure_us))
+
+    def scaled_to(self, width: int, height: int) -> "CameraModel":
+        """The same camera for an image of `width` x `height` pixels.
+
+        Allowed when the aspect ratio agrees to within one pixel (binning, resizing); the
+        principal point scales about pixel centres and the row time by the row ratio.
+        """
+        if (width, height) == (self.width, self.height):
+            return self
+        sx, sy = width / self.width, height / self.height
+        if abs(self.height * sx - height) > 1.0 or abs(self.width * sy - width) > 1.0:
+            raise ImageError(
+                f"image is {width}x{height} but the camera file {self.source} is calibrated for "
+                f"{self.width}x{self.height}; only a uniform scale of that size can be used")
+        k = self.matrix.copy()
+        k[0, 0] *= sx
+        k[1, 1] *= sy
+        k[0, 2] = (k[0, 2] + 0.5) * sx - 0.5
+        k[1, 2] = (k[1, 2] + 0.5) * sy - 0.5
+        row_time = None if self.row_time_us is None else self.row_time_us * self.height / height
+        return replace(self, matrix=k, width=width, height=height, row_time_us=row_time)
+
+    # --- files -------------------------------------------------------------------------------
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "CameraModel":
+        """Load a camera file; None gives the embedded thesis calibration."""
+        if path is None:
+            text = resources.files("rig.data").joinpath("thesis_camera.yaml").read_text()
+            return cls.parse(text, "<embedded thesis camera>")
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read camera file: {exc.strerror}") from exc
+        return cls.parse(text, str(path))
+
+    @classmethod
+    def parse(cls, text: str, source: str = "<camera>") -> "CameraModel":
+        if not text.lstrip().startswith("%YAML"):
+            text = "%YAML:1.0\n---\n" + text
+        try:
+            fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+        except cv2.error as exc:
+            raise ConfigError(f"{source}: not an OpenCV FileStorage YAML file: {exc.msg.strip()}") from exc
+        try:
+            root = fs.root()
+            names = set(root.keys())
+            missing = [k for k in _REQUIRED if k not in names]
+            if missing:
+                raise ConfigError(f"{source}: missing key(s) {missing}")
+            unknown = names - set(_REQUIRED) - set(_OPTIONAL)
+            if unknown:
+                raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; "
+                                  f"expected {list(_REQUIRED)} and optionally {list(_OPTIONAL)}")
+            matrix = _matrix(fs, "camera_matrix", source)
+            dist = _matrix(fs, "distortion_coefficients", source).reshape(-1)
+            width = _integer(fs, "image_width", source)
+            height = _integer(fs, "image_height", source)
+            row_time = _optional_positive(fs, "row_time_us", source, names)
+            exposure = _optional_positive(fs, "exposure_us", source, names)
+        finally:
+            fs.release()
+        if matrix.shape != (3, 3):
+            raise ConfigError(f"{source}: camera_matrix: expected 3x3, got {matrix.shape[0]}x{matrix.shape[1]}")
+        if not (matrix[0, 0] > 0 and matrix[1, 1] > 0 and matrix[2, 2] == 1 and matrix[2, 0] == 0 == matrix[2, 1]):
+            raise ConfigError(f"{source}: camera_matrix: expected [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0")
+        if dist.size not in (4, 5, 8, 12, 14):
+            raise ConfigError(f"{source}: distortion_coefficients: {dist.size} values; OpenCV takes 4, 5, 8, 12 or 14")
+        if not np.all(np.isfinite(matrix)) or not np.all(np.isfinite(dist)):
+            raise ConfigError(f"{source}: camera_matrix or distortion_coefficients hold non-finite values")
+        return cls(matrix, dist, width, height, row_time, exposure, source)
+
+    def dumps(self) -> str:
+        fs = cv2.FileStorage("camera.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+        fs.write("camera_matrix", np.asarray(self.matrix, dtype=np.float64))
+        fs.write("distortion_coefficients", np.asarray(self.distortion, dtype=np.float64).reshape(1, -1))
+        fs.write("image_width", int(self.width))
+        fs.write("image_height", int(self.height))
+        if self.row_time_us is not None:
+            fs.write("row_time_us", float(self.row_time_us))
+        if self.exposure_us is not None:
+            fs.write("exposure_us", float(self.exposure_us))
+        return fs.releaseAndGetString()
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.dumps())
+
+
+def _matrix(fs, key: str, source: str) -> np.ndarray:
+    node = fs.getNode(key)
+    mat = node.mat()
+    if mat is None:
+        raise ConfigError(f"{source}: {key}: expected an opencv-matrix")
+    return np.asarray(mat, dtype=np.float64)
+
+
+def _integer(fs, key: str, source: str) -> int:
+    node = fs.getNode(key)
+    if not node.isInt():
+        raise ConfigError(f"{source}: {key}: expected a whole number of pixels")
+    value = int(node.real())
+    if not (16 <= value <= 100_000):
+        raise ConfigError(f"{source}: {key}: {value} px is outside [16, 100000]")
+    return value
+
+
+def _optional_positive(fs, key: str, source: str, names: set) -> float | None:
+    if key not in names:
+        return None
+    node = fs.getNode(key)
+    if not (node.isReal() or node.isInt()):
+        raise ConfigError(f"{source}: {key}: expected a number of microseconds")
+    value = node.real()
+    if not (math.isfinite(value) and 0 < value < 1e6):
+        raise ConfigError(f"{source}: {key}: {value} µs is outside (0, 1e6)")
+    return float(value)

@@ -1,0 +1,148 @@
+"""The room file: where each luminaire hangs and at which frequency it blinks.
+
+Format (fixed by the design, TOML):
+
+    [[led]]
+    id = "LED13"
+    frequency_hz = 1000
+    position_m = [0.330, 0.485, 2.710]   # centre of the luminaire, room coordinates
+    diameter_m = 0.150
+
+Room coordinates are metres, origin at a floor corner, Z up. Luminaires face straight down.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+from rig.errors import ConfigError
+
+_LED_KEYS = {"id": str, "frequency_hz": (int, float), "position_m": list, "diameter_m": (int, float)}
+
+
+@dataclass(frozen=True)
+class Led:
+    id: str
+    frequency_hz: float
+    position_m: tuple[float, float, float]
+    diameter_m: float
+
+    @property
+    def position(self) -> np.ndarray:
+        return np.asarray(self.position_m, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class Room:
+    leds: tuple[Led, ...]
+    source: str = "<embedded thesis room>"
+
+    def by_id(self, led_id: str) -> Led:
+        for led in self.leds:
+            if led.id == led_id:
+                return led
+        raise KeyError(led_id)
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        return np.array([led.frequency_hz for led in self.leds], dtype=np.float64)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([led.position_m for led in self.leds], dtype=np.float64)
+
+    def with_leds(self, leds) -> "Room":
+        return Room(tuple(leds), self.source)
+
+    # --- files -------------------------------------------------------------------------------
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "Room":
+        """Load a room file; None gives the embedded thesis room (Table 4.4)."""
+        if path is None:
+            text = resources.files("rig.data").joinpath("thesis_room.toml").read_text()
+            return cls.parse(text, "<embedded thesis room>")
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read room file: {exc.strerror}") from exc
+        return cls.parse(text, str(path))
+
+    @classmethod
+    def parse(cls, text: str, source: str = "<room>") -> "Room":
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+        unknown = set(doc) - {"led"}
+        if unknown:
+            raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; a room file holds only [[led]] tables")
+        entries = doc.get("led")
+        if not isinstance(entries, list) or not entries:
+            raise ConfigError(f"{source}: no [[led]] entries")
+        leds = [_parse_led(entry, f"{source}: led[{i}]") for i, entry in enumerate(entries)]
+        _check_unique(leds, source)
+        return cls(tuple(leds), source)
+
+    def dumps(self) -> str:
+        return tomli_w.dumps({"led": [
+            {"id": led.id, "frequency_hz": led.frequency_hz,
+             "position_m": [round(float(v), 6) for v in led.position_m], "diameter_m": led.diameter_m}
+            for led in self.leds]})
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.dumps())
+
+
+def _parse_led(entry, where: str) -> Led:
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: must be a table")
+    unknown = set(entry) - set(_LED_KEYS)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; expected {sorted(_LED_KEYS)}")
+    for key, kind in _LED_KEYS.items():
+        if key not in entry:
+            raise ConfigError(f"{where}.{key}: missing")
+        if not isinstance(entry[key], kind) or isinstance(entry[key], bool):
+            raise ConfigError(f"{where}.{key}: expected {_kind_name(kind)}, got {entry[key]!r}")
+    pos = entry["position_m"]
+    if len(pos) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos):
+        raise ConfigError(f"{where}.position_m: expected three numbers [x, y, z] in metres, got {pos!r}")
+    if not all(math.isfinite(v) for v in pos):
+        raise ConfigError(f"{where}.position_m: not finite: {pos!r}")
+    freq = float(entry["frequency_hz"])
+    if not (0 < freq < 1e6):
+        raise ConfigError(f"{where}.frequency_hz: {freq} Hz is outside (0, 1 MHz)")
+    diameter = float(entry["diameter_m"])
+    if not (0 < diameter <= 5):
+        raise ConfigError(f"{where}.diameter_m: {diameter} m is outside (0, 5] m")
+    if not entry["id"]:
+        raise ConfigError(f"{where}.id: empty")
+    return Led(entry["id"], freq, tuple(float(v) for v in pos), diameter)
+
+
+def _check_unique(leds: list[Led], source: str) -> None:
+    ids = [led.id for led in leds]
+    dup = {i for i in ids if ids.count(i) > 1}
+    if dup:
+        raise ConfigError(f"{source}: led id(s) {sorted(dup)} appear more than once")
+    freqs = [led.frequency_hz for led in leds]
+    dupf = {f for f in freqs if freqs.count(f) > 1}
+    if dupf:
+        raise ConfigError(f"{source}: frequency(ies) {sorted(dupf)} Hz used by more than one led; IDs must differ")
+
+
+def _kind_name(kind) -> str:
+    if kind is str:
+        return "a string"
+    if kind is list:
+        return "a list"
+    return "a number"

@@ -1,0 +1,74 @@
+"""`vlp-rig simulate`: render a dataset of rig captures with ground truth."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+
+from tqdm import tqdm
+
+from rig import config as rigconfig
+
+log = logging.getLogger("rig.sim")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="render simulated captures with ground truth",
+                       description="Render frames as the rig's camera would record them, named "
+                                   "VLP_<Point>_<Iteration>.tiff, with room.toml, camera.yaml and truth.jsonl.")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--config", help="rig.toml (room, camera, sensor timing); default: embedded")
+    p.add_argument("--room", help="room TOML (overrides the config)")
+    p.add_argument("--camera", help="camera YAML (overrides the config)")
+    p.add_argument("--points", help="comma-separated floor points of the thesis grid (default: all 12)")
+    p.add_argument("--step", type=float, default=80.0, help="servo step between frames, degrees (default 80)")
+    p.add_argument("--height", type=float, default=0.256, help="camera height above the floor, m")
+    p.add_argument("--tilt", type=float, nargs=2, default=(0.0, 0.0), metavar=("X_DEG", "Y_DEG"),
+                   help="tilt of the rig about room X and Y")
+    p.add_argument("--poses", help="JSON-lines file of poses instead of the grid")
+    p.add_argument("--row-time-us", type=float, help="override the camera's row time")
+    p.add_argument("--exposure-us", type=float, help="override the camera's exposure")
+    p.add_argument("--level", type=float, default=0.8, help="LED peak level, fraction of full scale")
+    p.add_argument("--format", choices=("tiff", "png", "jpg"), default="tiff")
+    p.add_argument("--no-dng", action="store_true", help="do not keep the raw DNG")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--limit", type=int, help="render at most this many frames")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from rig.model.camera import CameraModel
+    from rig.model.room import Room
+    from rig.sim.dataset import DatasetWriter, grid_shots, shots_from_file
+    from rig.sim.render import SceneOptions, Simulator
+
+    cfg = rigconfig.load(args.config)
+    room, camera = rigconfig.load_room_and_camera(cfg)
+    if args.room:
+        room = Room.load(args.room)
+    if args.camera:
+        camera = CameraModel.load(args.camera)
+    camera = camera.with_timing(args.row_time_us, args.exposure_us)
+    if args.poses:
+        shots = shots_from_file(args.poses)
+    else:
+        points = args.points.split(",") if args.points else None
+        shots = grid_shots(args.step, points, args.height, *args.tilt)
+    if args.limit:
+        shots = shots[: args.limit]
+    sim = Simulator(room, camera, scene=SceneOptions(peak_level=args.level))
+    writer = DatasetWriter(args.out, sim, write_dng=not args.no_dng, image_format=args.format)
+    started = time.perf_counter()
+    render_s = 0.0
+    bar = tqdm(shots, unit="frame", disable=len(shots) < 3 or not sys.stderr.isatty(), file=sys.stderr)
+    for n, shot in enumerate(bar):
+        t = time.perf_counter()
+        frame = sim.render(shot.pose, seed=args.seed * 1_000_003 + n)
+        render_s += time.perf_counter() - t
+        path = writer.write(shot, frame)
+        log.info("%s: %d LEDs visible", path.name, len(frame.leds))
+    total = time.perf_counter() - started
+    print(f"wrote {len(shots)} frames ({camera.width}x{camera.height}) to {args.out} in {total:.1f} s "
+          f"(render {render_s / max(len(shots), 1):.2f} s per frame)")
+    return 0

@@ -1,0 +1,119 @@
+"""Simulated datasets on disk: frames named like the rig's captures, plus their ground truth.
+
+A dataset folder holds VLP_<Point>_<Iteration>.tiff (demosaiced with rawpy from the DNG, as the
+rig does), optionally the .dng, and room.toml, camera.yaml and truth.jsonl (one JSON object per
+frame, in frame order).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rig.imaging.raw import demosaic_dng, dng_bytes, tiff_bytes
+from rig.model.pose import Pose
+from rig.sim.points import CAMERA_HEIGHT_M, THESIS_POINTS, servo_angles
+from rig.sim.render import SimFrame, Simulator
+from rig.storage import append_line, atomic_write
+
+
+@dataclass(frozen=True)
+class ShotSpec:
+    """One frame to render: which point it is named after and where the camera is."""
+    point: str
+    iteration: int
+    pose: Pose
+    servo_deg: float = 0.0
+
+    @property
+    def stem(self) -> str:
+        return f"VLP_{self.point}_{self.iteration}"
+
+
+def grid_shots(step_deg: float, points: list[str] | None = None, height_m: float = CAMERA_HEIGHT_M,
+               tilt_x_deg: float = 0.0, tilt_y_deg: float = 0.0) -> list[ShotSpec]:
+    """A full servo turn at each thesis floor point, camera `height_m` above the floor."""
+    shots = []
+    for point in points or list(THESIS_POINTS):
+        if point not in THESIS_POINTS:
+            raise ValueError(f"unknown floor point {point!r}; the thesis grid has {', '.join(THESIS_POINTS)}")
+        x, y, z = THESIS_POINTS[point]
+        for i, angle in enumerate(servo_angles(step_deg), start=1):
+            pose = Pose.upward([x, y, z + height_m], angle, tilt_x_deg, tilt_y_deg)
+            shots.append(ShotSpec(point, i, pose, angle))
+    return shots
+
+
+def shots_from_file(path: str | Path) -> list[ShotSpec]:
+    """Poses from a JSON-lines file: {"point", "position_m", "servo_deg", "tilt_x_deg", "tilt_y_deg"}
+    or {"point", "position_m", "rotation"} (3x3 room->camera); iterations count per point."""
+    shots, counts = [], {}
+    for n, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            doc = json.loads(line)
+            point = str(doc.get("point", "0"))
+            if "rotation" in doc:
+                pose = Pose(np.asarray(doc["rotation"], float), np.asarray(doc["position_m"], float))
+            else:
+                pose = Pose.upward(doc["position_m"], doc.get("servo_deg", 0.0),
+                                   doc.get("tilt_x_deg", 0.0), doc.get("tilt_y_deg", 0.0))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"{path}:{n}: bad pose line: {exc}") from exc
+        counts[point] = counts.get(point, 0) + 1
+        shots.append(ShotSpec(point, counts[point], pose, float(doc.get("servo_deg", 0.0))))
+    return shots
+
+
+class DatasetWriter:
+    """Writes rendered frames and their truth into one folder."""
+
+    def __init__(self, out: str | Path, simulator: Simulator, write_dng: bool = True,
+                 image_format: str = "tiff", jpeg_quality: int = 90):
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.sim = simulator
+        self.write_dng = write_dng
+        self.image_format = image_format
+        self.jpeg_quality = jpeg_quality
+        self.truth_path = self.out / "truth.jsonl"
+        self.truth_path.write_text("")
+        simulator.room.save(self.out / "room.toml")
+        simulator.camera.save(self.out / "camera.yaml")
+
+    def write(self, shot: ShotSpec, frame: SimFrame) -> Path:
+        meta = frame.metadata
+        colour_gains = tuple(meta.get("ColourGains", (1.0, 1.0)))
+        dng = dng_bytes(frame.bayer, frame.sensor.pattern, frame.sensor.black_level,
+                        frame.sensor.white_level, colour_gains)
+        if self.write_dng:
+            atomic_write(self.out / f"{shot.stem}.dng", dng)
+        rgb = demosaic_dng(dng)
+        if self.image_format == "tiff":
+            path = self.out / f"{shot.stem}.tiff"
+            atomic_write(path, tiff_bytes(rgb))
+        elif self.image_format in ("png", "jpg"):
+            path = self.out / f"{shot.stem}.{self.image_format}"
+            img = rgb if self.image_format == "png" else (rgb >> 8).astype(np.uint8)
+            params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.image_format == "jpg" else []
+            ok, buf = cv2.imencode(f".{self.image_format}", img[:, :, ::-1], params)
+            atomic_write(path, buf.tobytes())
+        else:
+            raise ValueError(f"unknown image format {self.image_format!r}")
+        truth = frame.truth_json(path.name)
+        truth.update(point=shot.point, iteration=shot.iteration, servo_deg=shot.servo_deg)
+        append_line(self.truth_path, json.dumps(truth))
+        return path
+
+
+def read_truth(path: str | Path) -> list[dict]:
+    """The truth.jsonl of a dataset (a folder or the file itself), one dict per frame."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "truth.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

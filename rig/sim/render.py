@@ -1,0 +1,237 @@
+"""Projection of luminaires through a distorted pinhole lens onto a rolling-shutter sensor.
+
+Each luminaire is a horizontal disc facing down. For every pixel near its image the simulator
+traces the pixel's ray back through the lens (inverse distortion), intersects it with the
+luminaire's plane and reads the diffuser's radiance there; pixels on the rim get their covered
+fraction from the local ray footprint, so edges are anti-aliased. Natural vignetting (cos^4),
+optics blur (Gaussian PSF) and the rolling-shutter modulation of each row follow, then the
+sensor's noise and mosaic (sensor.py). Work is confined to each light's window, so a full
+3280x2464 frame costs little more than its noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from rig.model.camera import CameraModel
+from rig.model.pose import Pose
+from rig.model.room import Led, Room
+from rig.sim.sensor import SensorModel, on_fraction
+
+WHITE_LED_RGB = (0.62, 1.0, 0.78)     # relative R, G, B response of the sensor to a white LED
+_UNDISTORT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
+
+
+@dataclass(frozen=True)
+class Distractor:
+    """A light that is not a positioning beacon.
+
+    kind "lamp": an unmodulated disc at `position_m` (room), `diameter_m` across.
+    kind "glare": a soft unmodulated blob centred at `center_px` (image), `sigma_px` wide,
+    like a reflection of daylight on a glossy ceiling.
+    """
+    kind: str
+    level: float
+    position_m: tuple[float, float, float] | None = None
+    diameter_m: float = 0.2
+    center_px: tuple[float, float] | None = None
+    sigma_px: float = 60.0
+    rgb: tuple[float, float, float] = (0.9, 1.0, 0.55)
+
+
+@dataclass(frozen=True)
+class SceneOptions:
+    """Everything about the scene and optics that is not the room or the camera file."""
+    peak_level: float = 0.8          # an LED on for the whole exposure, disc centre, green, / full scale
+    ambient_level: float = 0.003     # uniform background, / full scale
+    duty: float = 0.5
+    blur_sigma_px: float = 0.8       # optics PSF (at the camera file's resolution)
+    diffuser_falloff: float = 0.25   # radiance at the rim is 1 - falloff of the centre's
+    led_rgb: tuple[float, float, float] = WHITE_LED_RGB
+    modulated: bool = True           # False: every LED steadily on (for geometry checks)
+    distractors: tuple[Distractor, ...] = ()
+    frequency_error: float = 0.0     # relative drift of every LED's real frequency from the room file
+
+
+@dataclass
+class LedTruth:
+    id: str
+    frequency_hz: float
+    center_px: tuple[float, float]           # cv2.projectPoints of the luminaire centre
+    bbox: tuple[float, float, float, float]  # x0, y0, x1, y1 of the visible part, pixels
+    visible_fraction: float
+    phase: float
+
+    def to_json(self) -> dict:
+        return {"id": self.id, "frequency_hz": self.frequency_hz,
+                "center_px": [round(self.center_px[0], 4), round(self.center_px[1], 4)],
+                "bbox": [round(v, 2) for v in self.bbox],
+                "visible_fraction": round(self.visible_fraction, 5), "phase": round(self.phase, 6)}
+
+
+@dataclass
+class SimFrame:
+    bayer: np.ndarray               # (H, W) uint16 raw mosaic
+    pose: Pose
+    leds: list[LedTruth]
+    camera: CameraModel
+    sensor: SensorModel
+    metadata: dict = field(default_factory=dict)
+
+    def truth_json(self, image: str) -> dict:
+        return {"image": image, **self.pose.to_json(),
+                "leds": [led.to_json() for led in self.leds],
+                "row_time_us": self.camera.row_time_us, "exposure_us": self.camera.exposure_us}
+
+    def demosaic(self) -> np.ndarray:
+        """Fast bilinear demosaic (OpenCV) to 16-bit RGB, white balanced for white LEDs."""
+        code = {"BGGR": cv2.COLOR_BayerBGGR2RGB, "RGGB": cv2.COLOR_BayerRGGB2RGB,
+                "GRBG": cv2.COLOR_BayerGRBG2RGB, "GBRG": cv2.COLOR_BayerGBRG2RGB}[self.sensor.pattern]
+        rgb = cv2.cvtColor(self.bayer, code).astype(np.float32) - self.sensor.black_level
+        rgb *= np.float32(1.0 / self.sensor.full_scale_dn * 65535.0)
+        rgb /= np.asarray(self.metadata.get("rgb_response", WHITE_LED_RGB), dtype=np.float32)
+        return np.clip(rgb, 0, 65535).astype(np.uint16)
+
+
+class Simulator:
+    """Renders raw frames of `room` seen by `camera` from any pose."""
+
+    def __init__(self, room: Room, camera: CameraModel, sensor: SensorModel | None = None,
+                 scene: SceneOptions | None = None):
+        if camera.row_time_us is None or camera.exposure_us is None:
+            raise ValueError(f"camera {camera.source} has no row_time_us/exposure_us; the simulator needs both")
+        self.room = room
+        self.camera = camera
+        self.sensor = sensor or SensorModel()
+        self.scene = scene or SceneOptions()
+
+    def render(self, pose: Pose, seed: int = 0) -> SimFrame:
+        rng = np.random.default_rng(seed)
+        cam, scene = self.camera, self.scene
+        h, w = cam.height, cam.width
+        signal = self.sensor.response_mosaic(scene.led_rgb, 0, 0, h, w)
+        signal *= np.float32(scene.ambient_level)
+        truths = []
+        for led in self.room.leds:
+            phase = float(rng.random())
+            truth = self._led_truth(led, pose, phase)
+            if truth is None:
+                continue
+            freq = led.frequency_hz * (1 + scene.frequency_error)
+            drawn = self._draw_disc(signal, pose, led.position, led.diameter_m, scene.peak_level,
+                                    scene.led_rgb, freq if scene.modulated else None, phase)
+            if drawn:
+                truths.append(truth)
+        for extra in scene.distractors:
+            self._draw_distractor(signal, pose, extra)
+        bayer = self.sensor.expose(signal, rng)
+        meta = {"ExposureTime": cam.exposure_us, "RowTime": cam.row_time_us, "AnalogueGain": 1.0,
+                "SensorBlackLevels": [self.sensor.black_level * 64] * 4, "seed": seed,
+                "rgb_response": list(scene.led_rgb),
+                "ColourGains": [1 / scene.led_rgb[0], 1 / scene.led_rgb[2]]}
+        return SimFrame(bayer, pose, truths, cam, self.sensor, meta)
+
+    # --- geometry ----------------------------------------------------------------------------
+
+    def outline_px(self, pose: Pose, centre: np.ndarray, diameter_m: float, n: int = 180):
+        """Image points (n, 2) of a horizontal disc's rim, or None if any lies behind the camera."""
+        ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        rim = centre + 0.5 * diameter_m * np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], 1)
+        if np.any(pose.to_camera(rim)[:, 2] <= 1e-6):
+            return None
+        return self.project(pose, rim)
+
+    def project(self, pose: Pose, points: np.ndarray) -> np.ndarray:
+        pts, _ = cv2.projectPoints(np.asarray(points, dtype=np.float64).reshape(-1, 1, 3), pose.rvec,
+                                   pose.tvec, self.camera.matrix, self.camera.distortion)
+        return pts.reshape(-1, 2)
+
+    def _led_truth(self, led: Led, pose: Pose, phase: float) -> LedTruth | None:
+        rim = self.outline_px(pose, led.position, led.diameter_m)
+        if rim is None:
+            return None
+        w, h = self.camera.width, self.camera.height
+        full = abs(cv2.contourArea(rim.astype(np.float32)))
+        frame = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], np.float32)
+        area, inside = cv2.intersectConvexConvex(rim.astype(np.float32), frame)
+        if area <= 0 or inside is None or full <= 0:
+            return None
+        inside = inside.reshape(-1, 2)
+        centre = self.project(pose, led.position[None])[0]
+        bbox = (float(inside[:, 0].min()), float(inside[:, 1].min()),
+                float(inside[:, 0].max()), float(inside[:, 1].max()))
+        return LedTruth(led.id, led.frequency_hz, (float(centre[0]), float(centre[1])), bbox,
+                        float(min(area / full, 1.0)), phase)
+
+    def _window(self, rim: np.ndarray, margin: float):
+        """Integer pixel window (y0, y1, x0, x1) around a rim, clipped to the frame; None if off-frame."""
+        x0 = int(np.floor(rim[:, 0].min() - margin)); x1 = int(np.ceil(rim[:, 0].max() + margin)) + 1
+        y0 = int(np.floor(rim[:, 1].min() - margin)); y1 = int(np.ceil(rim[:, 1].max() + margin)) + 1
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, self.camera.width), min(y1, self.camera.height)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        return y0, y1, x0, x1
+
+    def _rays(self, pose: Pose, y0: int, y1: int, x0: int, x1: int):
+        """Room-frame ray directions (h, w, 3) of each pixel centre and cos of its field angle."""
+        xs, ys = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
+        pix = np.stack([xs.ravel(), ys.ravel()], 1).reshape(-1, 1, 2)
+        norm = cv2.undistortPoints(pix, self.camera.matrix, self.camera.distortion, R=np.eye(3),
+                                   P=np.eye(3), criteria=_UNDISTORT)
+        norm = norm.reshape(y1 - y0, x1 - x0, 2)
+        ray_cam = np.concatenate([norm, np.ones(norm.shape[:2] + (1,))], axis=2)
+        cos_field = 1.0 / np.linalg.norm(ray_cam, axis=2)
+        return ray_cam @ pose.rotation, cos_field       # rotation.T applied to each row vector
+
+    def _draw_disc(self, signal, pose, centre, diameter_m, level, rgb, freq_hz, phase) -> bool:
+        rim = self.outline_px(pose, centre, diameter_m)
+        if rim is None:
+            return False
+        sigma = self.scene.blur_sigma_px
+        win = self._window(rim, 3 + 4 * sigma)
+        if win is None:
+            return False
+        y0, y1, x0, x1 = win
+        rays, cos_field = self._rays(pose, *win)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = (centre[2] - pose.position[2]) / rays[..., 2]
+            hit = pose.position[:2] + lam[..., None] * rays[..., :2]
+            rho = np.linalg.norm(hit - centre[:2], axis=2)
+        rho[~(lam > 0)] = np.inf
+        radius = 0.5 * diameter_m
+        gy, gx = np.gradient(np.where(np.isfinite(rho), rho, 0.0))
+        footprint = np.maximum(np.hypot(gx, gy), 1e-12)
+        coverage = np.clip((radius - rho) / footprint + 0.5, 0.0, 1.0)
+        profile = 1.0 - self.scene.diffuser_falloff * np.minimum(rho / radius, 1.0) ** 2
+        irradiance = (coverage * profile * cos_field ** 4).astype(np.float32) * np.float32(level)
+        if sigma > 0:
+            irradiance = cv2.GaussianBlur(irradiance, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+        if freq_hz is not None:
+            rows = np.arange(y0, y1, dtype=np.float64)
+            mod = on_fraction(rows, self.camera.row_time_us * 1e-6, self.camera.exposure_us * 1e-6,
+                              freq_hz, self.scene.duty, phase)
+            irradiance *= mod.astype(np.float32)[:, None]
+        irradiance *= self.sensor.response_mosaic(rgb, y0, x0, y1 - y0, x1 - x0)
+        signal[y0:y1, x0:x1] += irradiance
+        return True
+
+    def _draw_distractor(self, signal, pose, extra: Distractor) -> None:
+        if extra.kind == "lamp":
+            self._draw_disc(signal, pose, np.asarray(extra.position_m, float), extra.diameter_m,
+                            extra.level, extra.rgb, None, 0.0)
+        elif extra.kind == "glare":
+            cx, cy = extra.center_px
+            r = 3 * extra.sigma_px
+            win = self._window(np.array([[cx - r, cy - r], [cx + r, cy + r]]), 0)
+            if win is None:
+                return
+            y0, y1, x0, x1 = win
+            ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+            blob = np.exp(-((xs - cx) ** 2 + (ys - cy) ** 2) / (2 * extra.sigma_px ** 2)) * np.float32(extra.level)
+            signal[y0:y1, x0:x1] += blob * self.sensor.response_mosaic(extra.rgb, y0, x0, y1 - y0, x1 - x0)
+        else:
+            raise ValueError(f"unknown distractor kind {extra.kind!r}; expected lamp or glare")

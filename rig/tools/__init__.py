@@ -1,0 +1,1 @@
+"""Small commands about the rig's own files."""
