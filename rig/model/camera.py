@@ -103,8 +103,9 @@ class CameraModel:
             text = "%YAML:1.0\n---\n" + text
         try:
             fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-        except cv2.error as exc:
-            raise ConfigError(f"{source}: not an OpenCV FileStorage YAML file: {exc.msg.strip()}") from exc
+        except (cv2.error, SystemError) as exc:  # OpenCV's parser can surface as SystemError
+            detail = getattr(exc, "msg", None) or str(exc.__cause__ or exc)
+            raise ConfigError(f"{source}: not an OpenCV FileStorage YAML file: {detail.strip()}") from exc
         try:
             root = fs.root()
             names = set(root.keys())

@@ -92,7 +92,7 @@ class SimFrame:
                 "GRBG": cv2.COLOR_BayerGRBG2RGB, "GBRG": cv2.COLOR_BayerGBRG2RGB}[self.sensor.pattern]
         rgb = cv2.cvtColor(self.bayer, code).astype(np.float32) - self.sensor.black_level
         rgb *= np.float32(1.0 / self.sensor.full_scale_dn * 65535.0)
-        rgb /= np.asarray(self.metadata.get("rgb_response", WHITE_LED_RGB), dtype=np.float32)
+        rgb /= np.maximum(np.asarray(self.metadata.get("rgb_response", WHITE_LED_RGB), dtype=np.float32), 1e-3)
         return np.clip(rgb, 0, 65535).astype(np.uint16)
 
 
@@ -131,7 +131,7 @@ class Simulator:
         meta = {"ExposureTime": cam.exposure_us, "RowTime": cam.row_time_us, "AnalogueGain": 1.0,
                 "SensorBlackLevels": [self.sensor.black_level * 64] * 4, "seed": seed,
                 "rgb_response": list(scene.led_rgb),
-                "ColourGains": [1 / scene.led_rgb[0], 1 / scene.led_rgb[2]]}
+                "ColourGains": [1 / max(scene.led_rgb[0], 1e-3), 1 / max(scene.led_rgb[2], 1e-3)]}
         return SimFrame(bayer, pose, truths, cam, self.sensor, meta)
 
     # --- geometry ----------------------------------------------------------------------------
@@ -163,8 +163,8 @@ class Simulator:
         centre = self.project(pose, led.position[None])[0]
         bbox = (float(inside[:, 0].min()), float(inside[:, 1].min()),
                 float(inside[:, 0].max()), float(inside[:, 1].max()))
-        return LedTruth(led.id, led.frequency_hz, (float(centre[0]), float(centre[1])), bbox,
-                        float(min(area / full, 1.0)), phase)
+        fraction = 1.0 if area >= full * (1 - 1e-6) else float(area / full)  # float32 polygon clipping
+        return LedTruth(led.id, led.frequency_hz, (float(centre[0]), float(centre[1])), bbox, fraction, phase)
 
     def _window(self, rim: np.ndarray, margin: float):
         """Integer pixel window (y0, y1, x0, x1) around a rim, clipped to the frame; None if off-frame."""

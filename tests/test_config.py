@@ -1,0 +1,91 @@
+"""rig.toml loading: defaults, validation, and errors that name the file and the key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rig import config
+from rig.errors import ConfigError
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+def test_no_config_gives_the_simulated_thesis_rig():
+    cfg = config.load(None)
+    assert cfg.servo.backend == "sim" and cfg.camera.backend == "sim"
+    room, camera = config.load_room_and_camera(cfg)
+    assert len(room.leds) == 8
+    assert (camera.width, camera.height) == (3280, 2464)
+
+
+def test_values_are_read_and_ints_become_floats(tmp_path):
+    cfg = config.load(write(tmp_path, "[capture]\nstep_deg = 4\n[servo]\nbackend = 'herkulex-bridge'\n"))
+    assert cfg.capture.step_deg == 4.0 and isinstance(cfg.capture.step_deg, float)
+    assert cfg.servo.backend == "herkulex-bridge"
+    assert cfg.servo.baudrate == 115200  # untouched keys keep their defaults
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[servos]\nport = 'x'\n", ["rig.toml", "unknown section [servos]"]),
+    ("[servo]\nspeed = 3\n", ["rig.toml", "[servo] speed", "unknown key"]),
+    ("[servo]\nbaudrate = 'fast'\n", ["[servo] baudrate", "expected int"]),
+    ("[capture]\nstep_deg = 400\n", ["[capture] step_deg", "outside", "°"]),
+    ("[capture]\nstep_deg = -1\n", ["[capture] step_deg", "outside"]),
+    ("[servo]\nbackend = 'stepper'\n", ["[servo] backend", "not one of", "herkulex-bridge"]),
+    ("[positioning]\nenabled = 1\n", ["[positioning] enabled", "expected bool"]),
+    ("[servo]\nid = true\n", ["[servo] id", "expected int"]),
+    ("[sim]\nposition_m = [1, 2]\n", ["[sim] position_m", "3 numbers"]),
+    ("[servo\n", ["rig.toml", "not valid TOML"]),
+])
+def test_bad_config_names_file_and_key(tmp_path, text, words):
+    with pytest.raises(ConfigError) as err:
+        config.load(write(tmp_path, text))
+    for word in words:
+        assert word in str(err.value)
+
+
+def test_missing_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read config"):
+        config.load(tmp_path / "absent.toml")
+
+
+def test_paths_are_relative_to_the_config_file(tmp_path, room):
+    (tmp_path / "rooms").mkdir()
+    room.save(tmp_path / "rooms" / "lab.toml")
+    cfg = config.load(write(tmp_path, "[room]\nfile = 'rooms/lab.toml'\n"))
+    loaded, _ = config.load_room_and_camera(cfg)
+    assert loaded.source == str(tmp_path / "rooms" / "lab.toml")
+
+
+def test_a_bad_room_file_named_by_the_config_is_reported_with_its_own_path(tmp_path):
+    (tmp_path / "room.toml").write_text("[[led]]\nid = 'A'\n")
+    cfg = config.load(write(tmp_path, "[room]\nfile = 'room.toml'\n"))
+    with pytest.raises(ConfigError, match=r"room.toml: led\[0\].frequency_hz: missing"):
+        config.load_room_and_camera(cfg)
+
+
+def test_sensor_section_overrides_camera_timing(tmp_path):
+    cfg = config.load(write(tmp_path, "[sensor]\nrow_time_us = 18.0\nexposure_us = 9\n"))
+    _, camera = config.load_room_and_camera(cfg)
+    assert camera.row_time_us == 18.0 and camera.exposure_us == 9.0
+
+
+def test_overrides_are_validated_like_the_file():
+    cfg = config.defaults().with_overrides({"servo": {"backend": "dynamixel"}})
+    assert cfg.servo.backend == "dynamixel"
+    with pytest.raises(ConfigError, match=r"\[servo\] backend"):
+        config.defaults().with_overrides({"servo": {"backend": "nope"}})
+
+
+def test_shipped_example_is_current_and_valid():
+    example = Path(config.__file__).parent / "data" / "rig.example.toml"
+    assert example.read_text().strip() == config.example_toml().strip(), \
+        "regenerate with: vlp-rig config example > rig/data/rig.example.toml"
+    parsed = config.parse(example.read_text(), str(example))
+    assert parsed.as_dict() == config.defaults().as_dict()
