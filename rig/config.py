@@ -76,6 +76,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "sim": {
         "position_m": Key(list, [1.623, 1.010, 0.256], "m", help="where the simulated rig stands"),
         "seed": Key(int, 0, "", 0, 2**32 - 1),
+        "binning": Key(int, 1, "", 1, 8, help="the sim camera renders the camera file's size / binning (quick runs)"),
     },
     "daemon": {
         "socket": Key(str, "/run/vlp-rig/ctl.sock"),

@@ -1,0 +1,164 @@
+"""A capture session on disk: its folder, `session.json` and the `manifest.jsonl` of finished frames.
+
+    <data_dir>/point_<P>_<YYYYmmdd-HHMMSS>/
+        session.json        point, step, the planned servo angles, state (running, stopped,
+                            error, done, abandoned) and the reason; replaced atomically
+        manifest.jsonl      one JSON line per finished frame, appended after its files
+        VLP_<P>_<i>.dng / .tiff / .json
+
+A frame counts as captured only when its manifest line is whole and every file it names is on
+disk at the recorded size. Files without such a line are leftovers of an interrupted write and
+are redone; a torn last line (power cut mid-append) is cut off before anything is appended.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from rig.storage import append_line, atomic_write, fsync_dir
+
+SESSION_FILE = "session.json"
+MANIFEST_FILE = "manifest.jsonl"
+UNFINISHED_STATES = ("running", "stopped", "error")
+
+
+def frame_stem(point: str, iteration: int) -> str:
+    return f"VLP_{point}_{iteration}"
+
+
+@dataclass
+class SessionFolder:
+    path: Path
+    info: dict
+
+    @property
+    def point(self) -> str:
+        return str(self.info["point"])
+
+    @property
+    def step_deg(self) -> float:
+        return float(self.info["step_deg"])
+
+    @property
+    def angles_deg(self) -> list[float]:
+        return [float(a) for a in self.info["angles_deg"]]
+
+    @property
+    def total(self) -> int:
+        return len(self.info["angles_deg"])
+
+    @property
+    def state(self) -> str:
+        return str(self.info.get("state", "running"))
+
+    @classmethod
+    def create(cls, data_dir: Path, point: str, step_deg: float, angles_deg: list[float],
+               extra: dict | None = None) -> "SessionFolder":
+        data_dir.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        path = data_dir / f"point_{point}_{stamp}"
+        n = 1
+        while path.exists():          # two sessions in one second: keep both
+            n += 1
+            path = data_dir / f"point_{point}_{stamp}-{n}"
+        path.mkdir()
+        fsync_dir(data_dir)
+        info = {"format": 1, "point": point, "step_deg": step_deg, "angles_deg": angles_deg,
+                "created": _utc_now(), "state": "running", "reason": "", **(extra or {})}
+        folder = cls(path, info)
+        folder.save()
+        (path / MANIFEST_FILE).touch()
+        fsync_dir(path)
+        return folder
+
+    @classmethod
+    def open(cls, path: Path) -> "SessionFolder":
+        return cls(path, json.loads((path / SESSION_FILE).read_text()))
+
+    def save(self) -> None:
+        self.info["updated"] = _utc_now()
+        atomic_write(self.path / SESSION_FILE, (json.dumps(self.info, indent=1) + "\n").encode())
+
+    def set_state(self, state: str, reason: str = "") -> None:
+        self.info["state"] = state
+        self.info["reason"] = reason
+        self.save()
+
+    # --- manifest ------------------------------------------------------------------------------
+
+    def finished_frames(self) -> dict[int, dict]:
+        """Iteration -> manifest entry, for frames whose files are all whole on disk."""
+        done = {}
+        for entry in self._manifest_entries():
+            files = entry.get("files", {})
+            if files and all(_has_size(self.path / name, size) for name, size in files.items()):
+                done[int(entry["iteration"])] = entry
+        return done
+
+    def _manifest_entries(self) -> list[dict]:
+        path = self.path / MANIFEST_FILE
+        try:
+            text = path.read_bytes().decode("utf-8", errors="replace")
+        except FileNotFoundError:
+            return []
+        entries = []
+        for line in text.split("\n")[:-1]:      # the part after the last newline is torn or empty
+            try:
+                entry = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(entry, dict) and isinstance(entry.get("iteration"), int):
+                entries.append(entry)
+        return entries
+
+    def repair(self) -> None:
+        """Make the folder safe to continue: cut a torn manifest tail, drop temporary files."""
+        path = self.path / MANIFEST_FILE
+        if path.exists():
+            data = path.read_bytes()
+            keep = data.rfind(b"\n") + 1
+            if keep != len(data):
+                with open(path, "r+b") as fh:
+                    fh.truncate(keep)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+        else:
+            path.touch()
+        for tmp in self.path.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+        fsync_dir(self.path)
+
+    def append(self, entry: dict) -> None:
+        append_line(self.path / MANIFEST_FILE, json.dumps(entry, separators=(",", ":")))
+
+
+def find_unfinished(data_dir: Path, exclude: Path | None = None) -> SessionFolder | None:
+    """The most recent session under data_dir that did not finish (nor was abandoned)."""
+    if not data_dir.is_dir():
+        return None
+    best = None
+    for child in data_dir.iterdir():
+        if not (child / SESSION_FILE).is_file() or (exclude is not None and child == exclude):
+            continue
+        try:
+            folder = SessionFolder.open(child)
+        except (OSError, ValueError):
+            continue
+        if folder.state in UNFINISHED_STATES and (best is None or folder.info.get("created", "") >= best.info.get("created", "")):
+            best = folder
+    return best
+
+
+def _has_size(path: Path, size: int) -> bool:
+    try:
+        return path.stat().st_size == size
+    except OSError:
+        return False
+
+
+def _utc_now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())

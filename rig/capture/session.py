@@ -1,0 +1,434 @@
+"""The capture session: one full servo turn at a floor point, image by image, losing nothing.
+
+States: standby -> running -> done; `stop()` at any time finishes the current frame and returns
+to standby; a full disk, a camera error or a servo fault ends in `error` with a reason a person
+can read. Everything already written stays, and an unfinished session resumes where it stopped.
+
+Two threads do the work. The *rig* thread moves the servo, waits for it to settle, checks the
+free disk and captures; the *writer* thread demosaics, optionally locates, and writes each frame
+(DNG, TIFF, sidecar, then its manifest line). The queue between them holds one frame, so saving
+frame i overlaps moving to and capturing frame i+1 while memory stays bounded.
+
+Servo mapping: image i (1..N) is taken at `lower_limit + (i - 1) * step`, with
+N = floor(span / step) + 1 and span = min(320°, the servo's travel): 161 images for 2°.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import math
+import queue
+import shutil
+import threading
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Callable
+
+from rig import __version__
+from rig.capture.files import encode_frame, json_safe, write_frame
+from rig.capture.layout import SessionFolder, find_unfinished, frame_stem
+from rig.devices.base import Camera, CameraError, RawFrame, Servo, ServoFault, ServoTimeout
+from rig.errors import DeviceError, RigError
+from rig.sim.points import SERVO_SPAN_DEG, servo_angles
+
+log = logging.getLogger("rig.capture")
+
+MAX_POINT = 99_999
+
+
+class SessionState(str, Enum):
+    STANDBY = "standby"
+    RUNNING = "running"
+    DONE = "done"
+    ERROR = "error"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class SessionError(RigError):
+    """A session cannot be started or resumed (one is running, nothing to resume, bad plan)."""
+
+
+@dataclass(frozen=True)
+class SessionUpdate:
+    """What a screen or a log shows after each step of a session."""
+    state: SessionState
+    point: str
+    iteration: int            # the last image written (0 before the first)
+    done: int                 # images on disk for this session
+    total: int
+    last_file: str = ""
+    reason: str = ""
+    pose: dict | None = None  # {"ok", "position_m", "rpy_deg", ...} when positioning is on
+    folder: str = ""
+
+
+@dataclass(frozen=True)
+class PendingSession:
+    folder: Path
+    point: str
+    step_deg: float
+    done: int
+    total: int
+    state: str                # as recorded: running (interrupted), stopped or error
+    reason: str = ""
+
+
+def validate_request(point_text, step_text) -> tuple[str, float]:
+    """A point number and a step in degrees from what a person typed; ValueError says what is wrong."""
+    point_str = "" if point_text is None else str(point_text).strip()
+    if not point_str:
+        raise ValueError("enter the point number")
+    try:
+        point_num = int(point_str)
+    except ValueError:
+        raise ValueError(f"the point must be a whole number, not {point_str!r}") from None
+    if not 0 <= point_num <= MAX_POINT:
+        raise ValueError(f"the point must be between 0 and {MAX_POINT}, not {point_num}")
+    step_str = "" if step_text is None else str(step_text).strip()
+    if not step_str:
+        raise ValueError("enter the step in degrees")
+    try:
+        step = float(step_str)
+    except ValueError:
+        raise ValueError(f"the step must be a number of degrees, not {step_str!r}") from None
+    if not math.isfinite(step) or not 0 < step <= SERVO_SPAN_DEG:
+        raise ValueError(f"the step must be more than 0° and at most {SERVO_SPAN_DEG:g}°, not {step_str}°")
+    return str(point_num), step
+
+
+def plan_angles(step_deg: float, limits_deg: tuple[float, float]) -> list[float]:
+    """The servo angle of each image: from the lower limit, `step_deg` apart, over ≤ 320°."""
+    lower, upper = limits_deg
+    span = min(SERVO_SPAN_DEG, upper - lower)
+    if span < step_deg:
+        raise SessionError(f"the servo travels only {span:g}° ({lower:g}° to {upper:g}°), less than one {step_deg:g}° step")
+    return [round(lower + a, 6) for a in servo_angles(step_deg, span)]
+
+
+@dataclass
+class _Shot:
+    iteration: int
+    commanded_deg: float
+    measured_deg: float
+    frame: RawFrame
+    timings: dict = field(default_factory=dict)
+
+
+_END = object()
+
+
+class SessionRunner:
+    """Runs capture sessions under `data_dir`, one at a time; see the module docstring."""
+
+    def __init__(self, data_dir: str | Path, camera: Camera, servo: Servo, *, settle_s: float = 0.2,
+                 min_free_mb: float = 200.0, write_dng: bool = True, locator=None,
+                 on_update: Callable[[SessionUpdate], None] | None = None,
+                 move_timeout_s: float | None = None):
+        self.data_dir = Path(data_dir)
+        self.camera = camera
+        self.servo = servo
+        self.settle_s = float(settle_s)
+        self.min_free_mb = float(min_free_mb)
+        self.write_dng = bool(write_dng)
+        self.locator = locator
+        self.on_update = on_update
+        self.move_timeout_s = move_timeout_s
+        self.timings: list[dict] = []          # per image: move, settle, capture, write seconds
+        self._lock = threading.Lock()
+        self._state = SessionState.STANDBY
+        self._reason = ""
+        self._folder: SessionFolder | None = None
+        self._done: set[int] = set()
+        self._last = SessionUpdate(SessionState.STANDBY, "", 0, 0, 0)
+        self._stop = threading.Event()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._thread: threading.Thread | None = None
+
+    # --- the API the daemon and the CLI use -----------------------------------------------------
+
+    @property
+    def state(self) -> SessionState:
+        return self._state
+
+    @property
+    def reason(self) -> str:
+        return self._reason
+
+    @property
+    def progress(self) -> tuple[int, int]:
+        folder = self._folder
+        return (len(self._done), folder.total if folder else 0)
+
+    @property
+    def folder(self) -> Path | None:
+        return self._folder.path if self._folder else None
+
+    @property
+    def last_update(self) -> SessionUpdate:
+        return self._last
+
+    def start(self, point: str, step_deg: float) -> Path:
+        """Begin a new session (in a worker thread) and return its folder.
+
+        An unfinished session left on disk is marked abandoned: it stays, but is no longer
+        offered by `pending()`.
+        """
+        point, step_deg = validate_request(point, step_deg)
+        with self._lock:
+            self._require_idle()
+            angles = plan_angles(step_deg, tuple(self.servo.limits_deg))
+            old = find_unfinished(self.data_dir)
+            if old is not None:
+                log.warning("abandoning the unfinished session in %s", old.path)
+                old.set_state("abandoned", "a new session was started")
+            try:
+                folder = SessionFolder.create(self.data_dir, point, step_deg, angles,
+                                              {"camera": self._camera_model(), "software": f"vlp-rig {__version__}"})
+            except OSError as exc:
+                raise SessionError(f"cannot create a session folder in {self.data_dir}: {exc.strerror or exc}") from exc
+            self._launch(folder, set())
+        return folder.path
+
+    def pending(self) -> PendingSession | None:
+        """The unfinished session on disk (interrupted, stopped or failed), or None."""
+        running = self._folder.path if self._folder and self._state == SessionState.RUNNING else None
+        folder = find_unfinished(self.data_dir, exclude=running)
+        if folder is None:
+            return None
+        return PendingSession(folder.path, folder.point, folder.step_deg, len(folder.finished_frames()),
+                              folder.total, folder.state, str(folder.info.get("reason", "")))
+
+    def resume(self, folder: str | Path | None = None) -> Path:
+        """Continue the unfinished session (or the one in `folder`) where it stopped."""
+        with self._lock:
+            self._require_idle()
+            if folder is None:
+                found = find_unfinished(self.data_dir)
+                if found is None:
+                    raise SessionError(f"no unfinished session in {self.data_dir}")
+            else:
+                found = SessionFolder.open(Path(folder))
+            found.repair()
+            done = set(found.finished_frames())
+            found.set_state("running")
+            self._launch(found, done)
+        return found.path
+
+    def stop(self) -> None:
+        """Finish the frame in hand, then go to standby. Returns at once; `wait()` to block."""
+        self._stop.set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until no session runs; True if none does."""
+        return self._idle.wait(timeout)
+
+    # --- the two workers -----------------------------------------------------------------------
+
+    def _require_idle(self) -> None:
+        if self._state == SessionState.RUNNING or not self._idle.is_set():
+            raise SessionError("a session is already running; stop it first")
+
+    def _camera_model(self) -> str:
+        try:
+            return str(self.camera.info().get("model", "unknown"))
+        except Exception as exc:  # the model is a label; a camera that cannot say is still usable
+            log.warning("camera info failed: %s", exc)
+            return "unknown"
+
+    def _launch(self, folder: SessionFolder, done: set[int]) -> None:
+        self._folder = folder
+        self._done = done
+        self._reason = ""
+        self._stop.clear()
+        self._idle.clear()
+        self._state = SessionState.RUNNING
+        self.timings = []
+        self._last = SessionUpdate(SessionState.RUNNING, folder.point, 0, len(done), folder.total)
+        self._notify(iteration=max(done, default=0))
+        self._thread = threading.Thread(target=self._run, name=f"session-{folder.point}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        folder = self._folder
+        jobs: queue.Queue = queue.Queue(maxsize=1)
+        errors: list[str] = []
+        writer = threading.Thread(target=self._write_loop, args=(folder, jobs, errors),
+                                  name="session-writer", daemon=True)
+        writer.start()
+        failure = ""
+        try:
+            for iteration, angle in enumerate(folder.angles_deg, start=1):
+                if iteration in self._done:
+                    continue
+                if self._stop.is_set() or errors:
+                    break
+                failure = self._check_disk(folder, iteration)
+                if failure:
+                    break
+                shot, failure = self._take(folder, iteration, angle)
+                if failure:
+                    break
+                jobs.put(shot)
+        finally:
+            jobs.put(_END)
+            writer.join()
+        failure = errors[0] if errors else failure
+        self._finish(folder, failure)
+
+    def _take(self, folder: SessionFolder, iteration: int, angle: float) -> tuple[_Shot | None, str]:
+        where = f"image {iteration} of {folder.total}"
+        t0 = time.perf_counter()
+        try:
+            measured = float(self.servo.move_to(angle, self.move_timeout_s))
+        except ServoFault as exc:
+            faults = ", ".join(exc.faults) if exc.faults else str(exc)
+            return None, f"servo fault ({faults}) moving to {angle:g}° for {where}: {exc}"
+        except ServoTimeout as exc:
+            return None, f"the servo did not reach {angle:g}° in time for {where}: {exc}"
+        except DeviceError as exc:
+            return None, f"servo error moving to {angle:g}° for {where}: {exc}"
+        t1 = time.perf_counter()
+        if self.settle_s > 0:
+            time.sleep(self.settle_s)
+        t2 = time.perf_counter()
+        try:
+            frame = self.camera.capture()
+        except DeviceError as exc:
+            return None, f"camera error at {where}: {exc}"
+        except Exception as exc:  # a backend bug must still end the session with a reason
+            log.exception("camera failed")
+            return None, f"camera error at {where}: {type(exc).__name__}: {exc}"
+        t3 = time.perf_counter()
+        timings = {"move_s": t1 - t0, "settle_s": t2 - t1, "capture_s": t3 - t2}
+        return _Shot(iteration, angle, measured, frame, timings), ""
+
+    def _check_disk(self, folder: SessionFolder, iteration: int) -> str:
+        try:
+            free_mb = shutil.disk_usage(folder.path).free / 1e6
+        except OSError as exc:
+            return f"cannot check the free space in {folder.path}: {exc.strerror or exc}"
+        if free_mb < self.min_free_mb:
+            return (f"disk full: {free_mb:.0f} MB free in {folder.path.parent}, at least "
+                    f"{self.min_free_mb:.0f} MB needed for image {iteration} of {folder.total}")
+        return ""
+
+    def _write_loop(self, folder: SessionFolder, jobs: queue.Queue, errors: list[str]) -> None:
+        while True:
+            shot = jobs.get()
+            if shot is _END:
+                return
+            if errors:
+                continue                     # after a failed write, drop what follows
+            try:
+                self._write(folder, shot)
+            except OSError as exc:
+                stem = frame_stem(folder.point, shot.iteration)
+                if exc.errno == errno.ENOSPC:
+                    errors.append(f"disk full while writing {stem}: {exc.strerror}")
+                else:
+                    errors.append(f"cannot write {stem} in {folder.path}: {exc.strerror or exc}")
+            except Exception as exc:
+                log.exception("writing a frame failed")
+                errors.append(f"cannot save image {shot.iteration}: {type(exc).__name__}: {exc}")
+
+    def _write(self, folder: SessionFolder, shot: _Shot) -> None:
+        t0 = time.perf_counter()
+        stem = frame_stem(folder.point, shot.iteration)
+        frame = shot.frame
+        encoded = encode_frame(frame, description=f"vlp-rig {__version__} {stem}")
+        pose = self._locate(frame, f"{stem}.tiff")
+        sidecar = self._sidecar(folder, shot, stem, pose)
+        sizes = write_frame(folder.path, stem, encoded, sidecar, self.write_dng)
+        folder.append({"iteration": shot.iteration, "image": f"{stem}.tiff", "files": sizes,
+                       "servo_commanded_deg": shot.commanded_deg, "servo_measured_deg": shot.measured_deg,
+                       "sensor_timestamp_ns": frame.metadata.get("SensorTimestamp"),
+                       "written_at": sidecar["captured_at"]})
+        shot.timings["write_s"] = time.perf_counter() - t0
+        self.timings.append(shot.timings)
+        self._done.add(shot.iteration)
+        self._notify(iteration=shot.iteration, last_file=f"{stem}.tiff", pose=pose)
+
+    def _locate(self, frame: RawFrame, name: str) -> dict | None:
+        if self.locator is None:
+            return None
+        try:
+            result = self.locator.locate_bayer(frame.bayer, frame.pattern, frame.black_level)
+            return json_safe(result.to_json(name))
+        except Exception as exc:  # a failed locate is recorded; the capture itself is still good
+            log.warning("locating %s failed: %s", name, exc)
+            return {"image": name, "ok": False, "reason": f"{type(exc).__name__}: {exc}"}
+
+    def _sidecar(self, folder: SessionFolder, shot: _Shot, stem: str, pose: dict | None) -> dict:
+        frame, md = shot.frame, shot.frame.metadata
+        doc = {
+            "image": f"{stem}.tiff", "point": folder.point, "iteration": shot.iteration,
+            "total": folder.total, "step_deg": folder.step_deg,
+            "servo_commanded_deg": shot.commanded_deg, "servo_measured_deg": round(shot.measured_deg, 4),
+            "exposure_us": md.get("ExposureTime"), "analogue_gain": md.get("AnalogueGain"),
+            "digital_gain": md.get("DigitalGain"), "colour_gains": md.get("ColourGains"),
+            "sensor_timestamp_ns": md.get("SensorTimestamp"), "frame_duration_us": md.get("FrameDuration"),
+            "bayer_pattern": frame.pattern, "black_level": frame.black_level, "white_level": frame.white_level,
+            "width": int(frame.bayer.shape[1]), "height": int(frame.bayer.shape[0]),
+            "camera": folder.info.get("camera", "unknown"), "software": f"vlp-rig {__version__}",
+            "captured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "files": {"tiff": f"{stem}.tiff", **({"dng": f"{stem}.dng"} if self.write_dng else {})},
+        }
+        if pose is not None:
+            doc["pose"] = pose
+        if "SimPose" in md:                       # the simulator's ground truth, for evaluation
+            doc["sim_truth"] = {"pose": md["SimPose"], "leds": md.get("SimLeds", [])}
+        return json_safe(doc)
+
+    def _finish(self, folder: SessionFolder, failure: str) -> None:
+        complete = len(self._done) == folder.total
+        if failure:
+            state, disk_state = SessionState.ERROR, "error"
+            log.error("session %s stopped: %s", folder.path.name, failure)
+        elif complete:
+            state, disk_state = SessionState.DONE, "done"
+        else:
+            state, disk_state = SessionState.STANDBY, "stopped"
+        try:
+            folder.set_state(disk_state, failure)
+        except OSError as exc:
+            log.error("cannot record the session state in %s: %s", folder.path, exc)
+        self._reason = failure
+        self._state = state
+        self._notify(iteration=max(self._done, default=0))
+        self._idle.set()
+
+    def _notify(self, iteration: int, last_file: str = "", pose: dict | None = None) -> None:
+        folder = self._folder
+        update = SessionUpdate(self._state, folder.point if folder else "", iteration, len(self._done),
+                               folder.total if folder else 0, last_file or self._last.last_file,
+                               self._reason, pose if pose is not None else self._last.pose,
+                               str(folder.path) if folder else "")
+        self._last = update
+        if self.on_update is not None:
+            try:
+                self.on_update(update)
+            except Exception:
+                log.exception("the session's on_update callback failed")
+
+
+def locator_from_config(cfg, room=None, camera=None):
+    """The positioning pipeline when `[positioning] enabled`, else None (rig.vision loaded lazily)."""
+    if not cfg.positioning.enabled:
+        return None
+    from rig.config import load_room_and_camera
+    from rig.errors import ConfigError
+
+    try:
+        from rig.vision import Locator
+    except ImportError as exc:
+        raise ConfigError(f"{cfg.source}: [positioning] enabled, but the positioning pipeline "
+                          f"(rig.vision) cannot be loaded: {exc}") from exc
+    if room is None or camera is None:
+        room, camera = load_room_and_camera(cfg)
+    return Locator(room, camera)

@@ -1,0 +1,131 @@
+"""The simulated camera: raw frames rendered from the rig's actual state.
+
+The rendered scene follows the rig: each capture asks the servo (or any callable standing in
+for it) for its *measured* angle and renders the room from the rig's floor position turned by
+that angle, so a servo that did not reach its target shows in the image, as it would on the
+real rig. Frames come back like the picamera2 backend's: the unpacked Bayer mosaic, its
+pattern and levels, picamera2-style metadata, and the frame as DNG.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+from rig.devices.base import Camera, CameraError, RawFrame, Servo
+from rig.imaging.raw import dng_bytes
+from rig.model.camera import CameraModel
+from rig.model.pose import Pose
+from rig.model.room import Room
+
+# The IMX219's full-resolution mode frame time (≈ 21.2 fps); the simulated sensor keeps it.
+FRAME_DURATION_US = 47183
+BIT_DEPTH = 10
+
+
+class SimCamera(Camera):
+    """Renders what the rig's camera would see, at the rig's current servo angle."""
+
+    def __init__(self, room: Room, camera: CameraModel, position_m, servo: Servo | Callable[[], float] | None = None,
+                 *, exposure_us: float = 0.0, analogue_gain: float = 1.0, binning: int = 1,
+                 seed: int = 0, scene=None, sensor=None):
+        from rig.sim.render import SceneOptions, Simulator
+        from rig.sim.sensor import SensorModel
+
+        if binning > 1:
+            camera = camera.scaled_to(round(camera.width / binning), round(camera.height / binning))
+        self.min_exposure_us = float(camera.exposure_us or 0.0)
+        if exposure_us and exposure_us < self.min_exposure_us:
+            raise CameraError(f"exposure {exposure_us} µs is below the simulated sensor's minimum "
+                              f"{self.min_exposure_us:.3f} µs")
+        self.exposure_us = self._quantise(exposure_us or self.min_exposure_us, camera.row_time_us)
+        self.analogue_gain = float(analogue_gain)
+        self.camera = camera.with_timing(exposure_us=self.exposure_us)
+        self.position_m = [float(v) for v in position_m]
+        self._angle = _angle_source(servo)
+        base = scene or SceneOptions()
+        self.scene = _with_gain(base, self.analogue_gain)
+        self.sensor = sensor or SensorModel()
+        self.simulator = Simulator(room, self.camera, self.sensor, self.scene)
+        self.seed = int(seed)
+        self._count = 0
+        self._lock = threading.Lock()
+        self._closed = False
+
+    @staticmethod
+    def _quantise(exposure_us: float, row_time_us: float | None) -> float:
+        """Exposure is a whole number of rows on a rolling shutter (the driver rounds the same way)."""
+        if not row_time_us:
+            return float(exposure_us)
+        return max(1, round(exposure_us / row_time_us)) * row_time_us
+
+    def info(self) -> dict:
+        cam = self.camera
+        fmt = f"S{self.sensor.pattern}{BIT_DEPTH}"
+        return {
+            "backend": "sim",
+            "model": "imx219 (simulated)",
+            "sensor_modes": [{"format": f"{fmt}_CSI2P", "unpacked": fmt, "bit_depth": BIT_DEPTH,
+                              "size": [cam.width, cam.height], "fps": round(1e6 / FRAME_DURATION_US, 2),
+                              "exposure_limits": [round(self.min_exposure_us, 3), 11_766_829]}],
+            "controls": {"ExposureTime": [round(self.min_exposure_us), 11_766_829, None],
+                         "AnalogueGain": [1.0, 10.666667, None]},
+            "raw_format": {"format": fmt, "size": [cam.width, cam.height], "stride": cam.width * 2,
+                           "bayer_order": self.sensor.pattern, "bit_depth": BIT_DEPTH},
+            "exposure_us": round(self.exposure_us, 3),
+            "analogue_gain": self.analogue_gain,
+            "row_time_us": cam.row_time_us,
+            "position_m": self.position_m,
+        }
+
+    def capture(self) -> RawFrame:
+        with self._lock:
+            if self._closed:
+                raise CameraError("the simulated camera is closed")
+            angle = float(self._angle())
+            pose = Pose.upward(self.position_m, angle)
+            seed = self.seed * 1_000_003 + self._count
+            self._count += 1
+        started_ns = time.monotonic_ns()
+        frame = self.simulator.render(pose, seed=seed)
+        sim_meta = frame.metadata
+        colour_gains = tuple(float(g) for g in sim_meta["ColourGains"])
+        black = self.sensor.black_level
+        metadata = {
+            "SensorTimestamp": started_ns + int(self.exposure_us * 1000),
+            "ExposureTime": int(round(self.exposure_us)),
+            "ExposureTimeExact": self.exposure_us,
+            "AnalogueGain": self.analogue_gain,
+            "DigitalGain": 1.0,
+            "ColourGains": colour_gains,
+            "SensorBlackLevels": [black << (16 - BIT_DEPTH)] * 4,
+            "FrameDuration": FRAME_DURATION_US,
+            "RowTime": self.camera.row_time_us,
+            "SimServoAngle": angle,
+            "SimPose": pose.to_json(),
+            "SimLeds": [led.to_json() for led in frame.leds],
+        }
+        dng = dng_bytes(frame.bayer, self.sensor.pattern, black, self.sensor.white_level, colour_gains)
+        return RawFrame(frame.bayer, self.sensor.pattern, black, self.sensor.white_level, metadata, dng)
+
+    def close(self) -> None:
+        self._closed = True
+
+
+def _angle_source(servo) -> Callable[[], float]:
+    """The measured servo angle, from a Servo, a callable, or a fixed 0° where there is no servo."""
+    if servo is None:
+        return lambda: 0.0
+    if isinstance(servo, Servo):
+        return lambda: servo.status().angle_deg
+    if callable(servo):
+        return servo
+    raise TypeError(f"servo must be a Servo or a callable returning degrees, not {type(servo).__name__}")
+
+
+def _with_gain(scene, gain: float):
+    """Analogue gain multiplies the signal (and so the shot noise's spread in DN)."""
+    from dataclasses import replace
+    return scene if gain == 1.0 else replace(scene, peak_level=scene.peak_level * gain,
+                                             ambient_level=scene.ambient_level * gain)
