@@ -1,0 +1,210 @@
+"""The HerkuleX servo backend: a DRS-0101 driven with the codec in rig.protocols.herkulex.
+
+The servo logic (probe, limits, torque, move and wait, faults) is written once against a *link*,
+which sends one HerkuleX packet and returns the reply, if one is expected. `DirectLink` is the
+Pi's own UART (or any pyserial URL); the bridge backend supplies a link through the Arduino.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Protocol
+
+from rig.devices.base import Servo, ServoFault, ServoStatus, ServoTimeout
+from rig.errors import ProtocolError, RigError
+from rig.protocols import herkulex as hx
+
+log = logging.getLogger(__name__)
+
+# Faults that stop a move; "invalid packet" is a link hiccup, cleared and retried instead.
+MOTION_FAULTS = frozenset(hx.FAULT_NAMES) - {"invalid packet"}
+
+
+class AngleOutOfRange(RigError, ValueError):
+    """A commanded angle lies outside the servo's position limits."""
+
+
+class HerkulexLink(Protocol):
+    def exchange(self, packet: bytes, expect_reply: bool, timeout_s: float) -> hx.Reply | None: ...
+
+    def close(self) -> None: ...
+
+
+class DirectLink:
+    """HerkuleX packets straight over a serial port (a pyserial object already open)."""
+
+    def __init__(self, port, description: str = ""):
+        self.port = port
+        self.description = description or getattr(port, "port", "") or "serial port"
+        self._parser = hx.PacketParser()
+
+    def exchange(self, packet: bytes, expect_reply: bool, timeout_s: float) -> hx.Reply | None:
+        request = hx.parse(packet)
+        self.port.reset_input_buffer()
+        self._parser.buffer.clear()
+        self.port.write(packet)
+        self.port.flush()
+        if not expect_reply:
+            return None
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            chunk = self.port.read(max(1, self.port.in_waiting))
+            for reply_packet in self._parser.feed(chunk):
+                if reply_packet.cmd == request.cmd + hx.REPLY_OFFSET and reply_packet.servo_id == request.servo_id:
+                    return reply_packet.reply()
+        raise ServoTimeout(f"no reply from servo 0x{request.servo_id:02X} on {self.description} "
+                           f"within {timeout_s:.2f} s")
+
+    def close(self) -> None:
+        self.port.close()
+
+
+class HerkulexServo(Servo):
+    """A DRS-0101 on a link: angles in degrees from centre, limits read from its EEPROM."""
+
+    def __init__(self, link: HerkulexLink, servo_id: int = hx.DEFAULT_ID, tolerance_deg: float = 0.65,
+                 timeout_s: float = 5.0, settle_s: float = 0.0, speed_dps: float = 200.0,
+                 reply_timeout_s: float = 0.1, poll_s: float = 0.02, on_close=None):
+        self.link = link
+        self.servo_id = servo_id
+        self.tolerance_deg = tolerance_deg
+        self.timeout_s = timeout_s
+        self.settle_s = settle_s
+        self.speed_dps = speed_dps
+        self.reply_timeout_s = reply_timeout_s
+        self.poll_s = poll_s
+        self._on_close = on_close
+        self._closed = False
+        self._target_deg: float | None = None
+        try:
+            self._probe()
+        except BaseException:
+            self.close()
+            raise
+
+    # ---- start-up ----------------------------------------------------------------------------
+
+    def _probe(self) -> None:
+        reply = self._query(hx.stat(self.servo_id), retries=3)
+        log.info("servo 0x%02X answers, status %s", self.servo_id, reply.faults or "ok")
+        address, value = self._read(hx.eep_read(self.servo_id, hx.Eep.MIN_POSITION, 4))
+        low, high = hx.position_from_bytes(value[:2]), hx.position_from_bytes(value[2:])
+        if low >= high:
+            raise ServoFault(f"servo 0x{self.servo_id:02X} reports position limits {low}..{high}", ("EEPROM distorted",))
+        self._limits_count = (low, high)
+        _, ack = self._read(hx.ram_read(self.servo_id, hx.Ram.ACK_POLICY, 1))
+        self._ack_all = ack[0] == hx.AckPolicy.ALL
+
+    # ---- link helpers ------------------------------------------------------------------------
+
+    def _query(self, packet: bytes, retries: int = 2) -> hx.Reply:
+        for attempt in range(retries + 1):
+            try:
+                reply = self.link.exchange(packet, True, self.reply_timeout_s)
+                if reply is not None:
+                    return reply
+            except (ServoTimeout, ProtocolError) as exc:
+                if attempt == retries:
+                    raise ServoTimeout(str(exc)) from exc
+                log.debug("retrying after: %s", exc)
+        raise ServoTimeout(f"no reply from servo 0x{self.servo_id:02X}")
+
+    def _read(self, packet: bytes) -> tuple[int, bytes]:
+        reply = self._query(packet)
+        address, value = reply.register()
+        if address != packet[7] or len(value) != packet[8]:
+            raise ProtocolError(f"servo answered register {address} ({len(value)} bytes) "
+                                f"to a read of {packet[7]} ({packet[8]} bytes)")
+        return address, value
+
+    def _send(self, packet: bytes) -> None:
+        """A write or jog: the factory ACK policy sends no reply to it, so none is awaited."""
+        if self._ack_all:
+            self._query(packet)
+        else:
+            self.link.exchange(packet, False, self.reply_timeout_s)
+
+    def _read_state(self) -> tuple[int, hx.Reply]:
+        packet = hx.ram_read(self.servo_id, hx.Ram.CALIBRATED_POSITION, 2)
+        reply = self._query(packet)
+        _, value = reply.register()
+        return hx.position_from_bytes(value), reply
+
+    # ---- Servo interface ---------------------------------------------------------------------
+
+    @property
+    def limits_deg(self) -> tuple[float, float]:
+        low, high = self._limits_count
+        return hx.count_to_angle(low), hx.count_to_angle(high)
+
+    def status(self) -> ServoStatus:
+        count, reply = self._read_state()
+        return ServoStatus(angle_deg=hx.count_to_angle(count), moving=reply.moving,
+                           in_position=reply.in_position, torque_on=reply.motor_on, faults=reply.faults)
+
+    def set_torque(self, on: bool) -> None:
+        self._send(hx.torque(self.servo_id, hx.Torque.ON if on else hx.Torque.FREE))
+
+    def clear_faults(self) -> None:
+        self._send(hx.clear_errors(self.servo_id))
+
+    def move_to(self, angle_deg: float, timeout_s: float | None = None) -> float:
+        low, high = self.limits_deg
+        if not low <= angle_deg <= high:
+            raise AngleOutOfRange(f"{angle_deg:.2f}° is outside the servo's limits {low:.2f}°..{high:.2f}°")
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        start = self._ready_for_motion()
+        count = hx.angle_to_count(angle_deg)
+        playtime = hx.playtime_for(angle_deg - start.angle_deg, self.speed_dps)
+        self._send(hx.s_jog(playtime, [hx.Jog(self.servo_id, count, hx.SET_LED_GREEN)], self.servo_id))
+        self._target_deg = angle_deg
+        measured = self._wait_in_position(angle_deg, timeout_s)
+        if self.settle_s:
+            time.sleep(self.settle_s)
+            measured = self.status().angle_deg
+        return measured
+
+    def _ready_for_motion(self) -> ServoStatus:
+        status = self.status()
+        if "invalid packet" in status.faults:
+            self.clear_faults()
+            status = self.status()
+        self._raise_on_faults(status)
+        if not status.torque_on:
+            self.set_torque(True)
+            status = self.status()
+            self._raise_on_faults(status)
+            if not status.torque_on:
+                raise ServoFault(f"servo 0x{self.servo_id:02X} refuses to turn its torque on")
+        return status
+
+    def _wait_in_position(self, target_deg: float, timeout_s: float) -> float:
+        deadline = time.monotonic() + timeout_s
+        status = self.status()
+        while True:
+            self._raise_on_faults(status)
+            close_enough = abs(status.angle_deg - target_deg) <= self.tolerance_deg
+            if status.in_position and not status.moving and close_enough:
+                return status.angle_deg
+            if time.monotonic() >= deadline:
+                raise ServoTimeout(f"servo stopped at {status.angle_deg:.2f}°, not {target_deg:.2f}° "
+                                   f"± {self.tolerance_deg}°, after {timeout_s:.1f} s")
+            time.sleep(self.poll_s)
+            status = self.status()
+
+    def _raise_on_faults(self, status: ServoStatus) -> None:
+        faults = tuple(f for f in status.faults if f in MOTION_FAULTS)
+        if faults:
+            raise ServoFault(f"servo 0x{self.servo_id:02X} at {status.angle_deg:.2f}° reports: "
+                             f"{', '.join(faults)}", faults)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.link.close()
+        finally:
+            if self._on_close is not None:
+                self._on_close()

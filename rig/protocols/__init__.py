@@ -1,0 +1,1 @@
+"""Wire protocols as pure codecs (bytes in, values out; no I/O): HerkuleX, the Arduino bridge."""

@@ -1,0 +1,111 @@
+"""One behaviour suite that every servo backend passes, each real backend against its simulated twin.
+
+A *twin* is the simulated hardware at the far end of the wire: `position_deg()`, `moving()`,
+`inject_fault(name)`, `muted`. The backend under test only sees bytes on a pty.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from rig.devices.base import ServoFault, ServoTimeout
+from rig.devices.servo.twins import open_twin_rig, twin_backends
+
+FAST = dict(settle_s=0.0, speed_dps=600.0, timeout_s=3.0)
+FAULTS = ["overload", "overheating", "input voltage", "pot limit"]
+
+
+BACKENDS = twin_backends()
+
+
+@pytest.fixture(params=list(BACKENDS))
+def rig(request):
+    with open_twin_rig(request.param, **FAST) as (servo, twin):
+        yield servo, twin
+
+
+def test_starts_at_home_with_no_faults_and_320_degrees_of_travel(rig):
+    servo, twin = rig
+    status = servo.status()
+    assert status.faults == ()
+    assert status.angle_deg == pytest.approx(0.0, abs=0.7)
+    low, high = servo.limits_deg
+    assert low < -150 and high > 150 and 300 <= high - low <= 340
+
+
+def test_move_returns_the_measured_angle_within_tolerance(rig):
+    servo, twin = rig
+    measured = servo.move_to(90.0)
+    assert measured == pytest.approx(90.0, abs=0.65)
+    assert twin.position_deg() == pytest.approx(90.0, abs=0.65)
+    status = servo.status()
+    assert status.in_position and not status.moving and status.torque_on
+    assert status.angle_deg == pytest.approx(measured, abs=0.65)
+
+
+def test_a_move_takes_time_and_passes_through_the_angles_between(rig):
+    servo, twin = rig
+    servo.move_to(-120.0)
+    done = threading.Thread(target=servo.move_to, args=(120.0,))
+    done.start()
+    seen = []
+    while done.is_alive():
+        if twin.moving():
+            seen.append(twin.position_deg())
+        time.sleep(0.01)
+    done.join()
+    assert any(-100 < angle < 100 for angle in seen), seen
+    assert twin.position_deg() == pytest.approx(120.0, abs=0.65)
+
+
+@pytest.mark.parametrize("fault", FAULTS)
+def test_each_fault_stops_a_move_with_its_plain_name_and_clears(rig, fault):
+    servo, twin = rig
+    servo.move_to(30.0)
+    twin.inject_fault(fault)
+    assert fault in servo.status().faults
+    with pytest.raises(ServoFault) as caught:
+        servo.move_to(60.0)
+    assert fault in caught.value.faults and fault in str(caught.value)
+    assert twin.position_deg() == pytest.approx(30.0, abs=0.65)
+    servo.clear_faults()
+    assert servo.status().faults == ()
+    assert servo.move_to(60.0) == pytest.approx(60.0, abs=0.65)
+
+
+def test_an_angle_outside_the_limits_is_refused_before_anything_moves(rig):
+    servo, twin = rig
+    with pytest.raises(ValueError):
+        servo.move_to(170.0)
+    assert not twin.moving() and twin.position_deg() == pytest.approx(0.0, abs=0.7)
+
+
+def test_torque_off_is_reported_and_a_move_turns_it_back_on(rig):
+    servo, twin = rig
+    servo.set_torque(False)
+    assert not servo.status().torque_on
+    assert servo.move_to(-45.0) == pytest.approx(-45.0, abs=0.65)
+    assert servo.status().torque_on
+
+
+def test_a_silent_servo_is_a_timeout(rig):
+    servo, twin = rig
+    twin.muted = True
+    with pytest.raises(ServoTimeout):
+        servo.status()
+
+
+def test_a_blocked_horn_times_out_the_move(rig):
+    servo, twin = rig
+    twin.max_speed_dps = 1.0        # far too slow to arrive within the timeout
+    with pytest.raises(ServoTimeout):
+        servo.move_to(90.0, timeout_s=0.3)
+
+
+def test_close_is_safe_twice(rig):
+    servo, twin = rig
+    servo.close()
+    servo.close()
