@@ -17,6 +17,7 @@ from rig.errors import RigError
 COMMANDS = [
     "rig.tools.config_cli",   # config
     "rig.sim.cli",            # simulate
+    "rig.devices.servo.cli",  # servo
 ]
 
 log = logging.getLogger("rig")

@@ -1,0 +1,67 @@
+"""`vlp-rig servo` as a person at the rig uses it: printed angles, plain fault words, exit codes."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from rig.cli import main
+from rig.devices.servo.sim_drs0101 import SimulatedDRS0101
+
+
+@pytest.fixture
+def twin():
+    with SimulatedDRS0101() as twin:
+        yield twin
+
+
+def _angle(text: str, prefix: str) -> float:
+    return float(re.search(prefix + r" (-?\d+\.\d+)°", text).group(1))
+
+
+def test_move_with_the_sim_backend_prints_the_measured_angle(capsys):
+    assert main(["servo", "move", "90", "--backend", "sim"]) == 0
+    out = capsys.readouterr().out
+    assert _angle(out, "moved to") == pytest.approx(90, abs=0.65)
+    assert "in position, torque on" in out
+
+
+def test_port_override_reaches_a_real_backend_and_step_is_relative(twin, capsys):
+    assert main(["servo", "--backend", "herkulex", "--port", twin.port, "move", "40"]) == 0
+    assert main(["servo", "step", "-25", "--backend", "herkulex", "--port", twin.port]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert _angle(out[-1], "servo at") == pytest.approx(15, abs=1.3)
+    assert twin.position_deg() == pytest.approx(15, abs=1.3)
+
+
+def test_torque_off_and_home(twin, capsys):
+    args = ["--backend", "herkulex", "--port", twin.port]
+    assert main(["servo", "torque", "off", *args]) == 0
+    assert "torque off" in capsys.readouterr().out
+    assert main(["servo", "home", *args]) == 0
+    assert _angle(capsys.readouterr().out, "servo at") == pytest.approx(0, abs=0.65)
+
+
+def test_a_fault_is_named_and_exits_non_zero(twin, capsys):
+    twin.inject_fault("overheating")
+    assert main(["servo", "move", "10", "--backend", "herkulex", "--port", twin.port]) == 3
+    captured = capsys.readouterr()
+    assert "overheating" in captured.err and "FAULT: overheating" in captured.out
+    assert twin.position_deg() == pytest.approx(0, abs=0.7)
+
+
+def test_status_with_a_fault_exits_non_zero(twin, capsys):
+    twin.inject_fault("input voltage")
+    assert main(["servo", "status", "--backend", "herkulex", "--port", twin.port]) == 3
+    assert "input voltage" in capsys.readouterr().out
+
+
+def test_no_answer_is_a_timeout_exit(capsys):
+    assert main(["servo", "status", "--backend", "herkulex", "--port", "loop://"]) == 4
+    assert "timeout" in capsys.readouterr().err
+
+
+def test_an_angle_beyond_the_limits_is_an_error(capsys):
+    assert main(["servo", "move", "200"]) == 2
+    assert "outside" in capsys.readouterr().err
