@@ -80,6 +80,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "daemon": {
         "socket": Key(str, "/run/vlp-rig/ctl.sock"),
+        "socket_group": Key(str, "", help="group allowed to use the socket (0660, folder 0750); empty: owner only (0600, 0700)"),
+        "device_retry_s": Key(float, 5.0, "s", 0.1, 3600, help="how often to retry a device that cannot be opened"),
     },
 }
 
