@@ -18,6 +18,7 @@ COMMANDS = [
     "rig.tools.config_cli",   # config
     "rig.sim.cli",            # simulate
     "rig.devices.servo.cli",  # servo
+    "rig.devices.camera.cli", # camera
 ]
 
 log = logging.getLogger("rig")

@@ -56,6 +56,21 @@ def write_frame(folder: str | Path, stem: str, encoded: EncodedFrame, sidecar: d
     return sizes
 
 
+def frame_fields(frame: RawFrame) -> dict:
+    """What a sidecar records about a frame itself: exposure, gains, timing, mosaic layout."""
+    md = frame.metadata
+    doc = {
+        "exposure_us": md.get("ExposureTime"), "analogue_gain": md.get("AnalogueGain"),
+        "digital_gain": md.get("DigitalGain"), "colour_gains": md.get("ColourGains"),
+        "sensor_timestamp_ns": md.get("SensorTimestamp"), "frame_duration_us": md.get("FrameDuration"),
+        "bayer_pattern": frame.pattern, "black_level": frame.black_level, "white_level": frame.white_level,
+        "width": int(frame.bayer.shape[1]), "height": int(frame.bayer.shape[0]),
+    }
+    if "SimPose" in md:                       # the simulator's ground truth, for evaluation
+        doc["sim_truth"] = {"pose": md["SimPose"], "leds": md.get("SimLeds", [])}
+    return doc
+
+
 def json_safe(value):
     """Metadata as JSON can carry it: tuples to lists, numpy scalars to numbers."""
     return json.loads(json.dumps(value, default=_json_default))

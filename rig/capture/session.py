@@ -9,8 +9,8 @@ free disk and captures; the *writer* thread demosaics, optionally locates, and w
 (DNG, TIFF, sidecar, then its manifest line). The queue between them holds one frame, so saving
 frame i overlaps moving to and capturing frame i+1 while memory stays bounded.
 
-Servo mapping: image i (1..N) is taken at `lower_limit + (i - 1) * step`, with
-N = floor(span / step) + 1 and span = min(320°, the servo's travel): 161 images for 2°.
+Servo mapping: image i (1..N) is taken at `lower_limit + (i - 1) * step`, N = floor(320 / step) + 1
+(161 images for 2°), the few degrees past the upper limit clamped to it (see plan_angles).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from rig import __version__
-from rig.capture.files import encode_frame, json_safe, write_frame
+from rig.capture.files import encode_frame, frame_fields, json_safe, write_frame
 from rig.capture.layout import SessionFolder, find_unfinished, frame_stem
 from rig.devices.base import Camera, CameraError, RawFrame, Servo, ServoFault, ServoTimeout
 from rig.errors import DeviceError, RigError
@@ -37,6 +37,7 @@ from rig.sim.points import SERVO_SPAN_DEG, servo_angles
 log = logging.getLogger("rig.capture")
 
 MAX_POINT = 99_999
+MAX_CLAMP_DEG = 2.0      # how far a full turn may overrun the servo's upper limit
 
 
 class SessionState(str, Enum):
@@ -102,12 +103,18 @@ def validate_request(point_text, step_text) -> tuple[str, float]:
 
 
 def plan_angles(step_deg: float, limits_deg: tuple[float, float]) -> list[float]:
-    """The servo angle of each image: from the lower limit, `step_deg` apart, over ≤ 320°."""
-    lower, upper = limits_deg
-    span = min(SERVO_SPAN_DEG, upper - lower)
-    if span < step_deg:
-        raise SessionError(f"the servo travels only {span:g}° ({lower:g}° to {upper:g}°), less than one {step_deg:g}° step")
-    return [round(lower + a, 6) for a in servo_angles(step_deg, span)]
+    """The servo angle of each image: from the lower limit, `step_deg` apart, over a 320° turn.
+
+    A DRS-0101's factory limits span 318.8°, so the last angles of a full turn may lie up to
+    MAX_CLAMP_DEG beyond the upper limit: they are taken at the limit (the sidecar records both
+    the commanded and the measured angle). A servo with less travel than that is refused.
+    """
+    lower, upper = (float(v) for v in limits_deg)
+    angles = [lower + a for a in servo_angles(step_deg)]
+    if angles[-1] - upper > MAX_CLAMP_DEG:
+        raise SessionError(f"the servo travels {upper - lower:.1f}° ({lower:.1f}° to {upper:.1f}°), "
+                           f"too little for a {SERVO_SPAN_DEG:g}° turn")
+    return [round(min(a, upper), 4) for a in angles]
 
 
 @dataclass
@@ -365,24 +372,18 @@ class SessionRunner:
             return {"image": name, "ok": False, "reason": f"{type(exc).__name__}: {exc}"}
 
     def _sidecar(self, folder: SessionFolder, shot: _Shot, stem: str, pose: dict | None) -> dict:
-        frame, md = shot.frame, shot.frame.metadata
+        frame = shot.frame
         doc = {
             "image": f"{stem}.tiff", "point": folder.point, "iteration": shot.iteration,
             "total": folder.total, "step_deg": folder.step_deg,
             "servo_commanded_deg": shot.commanded_deg, "servo_measured_deg": round(shot.measured_deg, 4),
-            "exposure_us": md.get("ExposureTime"), "analogue_gain": md.get("AnalogueGain"),
-            "digital_gain": md.get("DigitalGain"), "colour_gains": md.get("ColourGains"),
-            "sensor_timestamp_ns": md.get("SensorTimestamp"), "frame_duration_us": md.get("FrameDuration"),
-            "bayer_pattern": frame.pattern, "black_level": frame.black_level, "white_level": frame.white_level,
-            "width": int(frame.bayer.shape[1]), "height": int(frame.bayer.shape[0]),
+            **frame_fields(frame),
             "camera": folder.info.get("camera", "unknown"), "software": f"vlp-rig {__version__}",
             "captured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "files": {"tiff": f"{stem}.tiff", **({"dng": f"{stem}.dng"} if self.write_dng else {})},
         }
         if pose is not None:
             doc["pose"] = pose
-        if "SimPose" in md:                       # the simulator's ground truth, for evaluation
-            doc["sim_truth"] = {"pose": md["SimPose"], "leds": md.get("SimLeds", [])}
         return json_safe(doc)
 
     def _finish(self, folder: SessionFolder, failure: str) -> None:

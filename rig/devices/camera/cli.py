@@ -1,0 +1,88 @@
+"""`vlp-rig camera info` and `vlp-rig camera capture OUT`: the camera, checked by a person at the rig."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from rig import __version__
+from rig import config as rigconfig
+from rig.config import CAMERA_BACKENDS
+
+
+def register(sub) -> None:
+    p = sub.add_parser("camera", help="inspect the camera or capture one frame",
+                       description="Camera checks: its sensor modes, limits and configured raw format; one frame to files.")
+    csub = p.add_subparsers(dest="camera_command", metavar="ACTION", required=True)
+    info = csub.add_parser("info", help="sensor modes, control limits, the configured raw format")
+    capture = csub.add_parser("capture", help="capture one frame: OUT.dng, OUT.tiff and OUT.json",
+                              description="Capture one frame at the configured exposure and write OUT.dng (raw), "
+                                          "OUT.tiff (16-bit, demosaiced from the DNG) and OUT.json (sidecar). "
+                                          "OUT may be a folder: the files are then named capture_<UTC time>.")
+    capture.add_argument("out", metavar="OUT", help="file stem (or folder) for the frame")
+    capture.add_argument("--no-dng", action="store_true", help="do not keep the DNG")
+    capture.add_argument("--angle", type=float, help="sim backend: the simulated servo angle, degrees (default [servo] home_deg)")
+    for q in (info, capture):
+        q.add_argument("--config", help="rig.toml (default: the embedded simulated rig)")
+        q.add_argument("--backend", choices=CAMERA_BACKENDS, help="override [camera] backend")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(func=run_info)
+    capture.set_defaults(func=run_capture)
+
+
+def _open(args, angle: float | None = None):
+    from rig.devices.camera import open_camera
+
+    cfg = rigconfig.load(args.config)
+    servo = None if angle is None else (lambda: angle)
+    return open_camera(cfg, servo, backend=args.backend)
+
+
+def run_info(args) -> int:
+    with _open(args) as camera:
+        info = camera.info()
+    if args.json:
+        print(json.dumps(info, default=str))
+        return 0
+    raw = info["raw_format"]
+    print(f"backend: {info['backend']}    model: {info['model']}")
+    print(f"configured raw: {raw['format']} {raw['size'][0]}x{raw['size'][1]}, stride {raw['stride']} bytes, "
+          f"Bayer order {raw['bayer_order']}, {raw['bit_depth']} bits")
+    print(f"exposure applied: {info['exposure_us']} µs at analogue gain {info['analogue_gain']:.3f}")
+    print("sensor modes:")
+    for mode in info["sensor_modes"]:
+        size = mode.get("size", ["?", "?"])
+        limits = mode.get("exposure_limits") or []
+        print(f"  {mode.get('format', '?'):>14} {size[0]}x{size[1]}  {mode.get('fps', '?')} fps  "
+              f"exposure from {limits[0] if limits else '?'} µs")
+    print("control limits (min, max, default):")
+    for name in ("ExposureTime", "AnalogueGain", "FrameDurationLimits", "ColourGains"):
+        if name in info["controls"]:
+            print(f"  {name}: {tuple(info['controls'][name])}")
+    return 0
+
+
+def run_capture(args) -> int:
+    from rig.capture.files import encode_frame, frame_fields, json_safe, write_frame
+    from rig.errors import RigError
+
+    out = Path(args.out)
+    if out.is_dir():
+        out = out / time.strftime("capture_%Y%m%d-%H%M%S", time.gmtime())
+    elif out.suffix.lower() in (".tiff", ".tif", ".dng", ".json"):
+        out = out.with_suffix("")
+    if not out.parent.is_dir():
+        raise RigError(f"{out.parent}: no such folder")
+    with _open(args, args.angle) as camera:
+        info = camera.info()
+        frame = camera.capture()
+    encoded = encode_frame(frame, description=f"vlp-rig {__version__} {out.name}")
+    sidecar = {"image": f"{out.name}.tiff", **frame_fields(frame), "camera": info.get("model", "unknown"),
+               "backend": info.get("backend"), "software": f"vlp-rig {__version__}",
+               "captured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+               "files": {"tiff": f"{out.name}.tiff", **({} if args.no_dng else {"dng": f"{out.name}.dng"})}}
+    sizes = write_frame(out.parent, out.name, encoded, json_safe(sidecar), write_dng=not args.no_dng)
+    for name, size in sizes.items():
+        print(f"{out.parent / name}  {size / 1e6:.1f} MB")
+    return 0

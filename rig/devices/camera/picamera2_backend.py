@@ -1,0 +1,205 @@
+"""The IMX219 through picamera2/libcamera: full-resolution unpacked raw at manual, minimum exposure.
+
+Only this module imports picamera2, and only when the backend is opened (picamera2 imports
+libcamera and probes devices at import). The camera is configured once:
+- the sensor mode with the most pixels (then the most bits), as an *unpacked* raw stream
+  (16 bits per pixel), and a small main stream so the ISP does little work;
+- auto-exposure and auto white balance off, ExposureTime (the mode's minimum unless
+  configured) and AnalogueGain set by hand; the values that reach the sensor are read back
+  from the frames' metadata, waiting the few frames libcamera takes to apply them;
+- the Bayer order read from the configured raw format, never assumed.
+Each capture is `capture_request(flush=True)` (a frame whose exposure began after the call,
+i.e. after the servo stopped), its raw array cropped out of the padded stride, its metadata,
+its DNG (`save_dng`), then `release()`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import io
+import logging
+import re
+
+import numpy as np
+
+from rig.devices.base import Camera, CameraError, RawFrame
+
+log = logging.getLogger(__name__)
+
+_BAYER = re.compile(r"^S(RGGB|GRBG|GBRG|BGGR)(\d+)(?:_(\w+))?$")
+MAIN_STREAM_SIZE = (640, 480)     # unused by vlp-rig; kept small to spare the ISP and memory
+
+
+def parse_raw_format(fmt: str) -> tuple[str, int, str | None]:
+    """'SBGGR10' -> ('BGGR', 10, None); 'SBGGR10_CSI2P' -> ('BGGR', 10, 'CSI2P')."""
+    match = _BAYER.match(str(fmt))
+    if not match:
+        raise CameraError(f"raw format {fmt!r} is not a Bayer format (S<order><bits>[_packing])")
+    return match.group(1), int(match.group(2)), match.group(3)
+
+
+def _import_picamera2():
+    try:
+        return importlib.import_module("picamera2")
+    except ImportError as exc:
+        raise CameraError("the picamera2 backend needs picamera2: on the Pi run `sudo apt install "
+                          "python3-picamera2 --no-install-recommends` and make the virtual environment with "
+                          f"--system-site-packages ({exc})") from exc
+
+
+class Picamera2Camera(Camera):
+    """A Raspberry Pi camera (IMX219) as vlp-rig needs it: raw, full resolution, manual exposure."""
+
+    def __init__(self, camera_index: int = 0, *, exposure_us: float = 0.0, analogue_gain: float = 1.0,
+                 module=None, capture_timeout_s: float = 5.0, apply_frames: int = 12):
+        picamera2 = module or _import_picamera2()
+        self.capture_timeout_s = capture_timeout_s
+        self._cam = None
+        try:
+            self._cam = picamera2.Picamera2(camera_index)
+        except IndexError:
+            raise CameraError(f"no camera number {camera_index}: is the ribbon cable in and the camera "
+                              "enabled (libcamera-hello --list-cameras)?") from None
+        except Exception as exc:
+            raise CameraError(f"cannot open camera {camera_index}: {exc} (is another program using it?)") from exc
+        try:
+            self._configure()
+            self._start_manual(float(exposure_us), float(analogue_gain), apply_frames)
+        except CameraError:
+            self.close()
+            raise
+        except Exception as exc:
+            self.close()
+            raise CameraError(f"cannot configure camera {camera_index}: {type(exc).__name__}: {exc}") from exc
+
+    # --- set-up -------------------------------------------------------------------------------
+
+    def _configure(self) -> None:
+        cam = self._cam
+        modes = [m for m in cam.sensor_modes if "size" in m and "unpacked" in m]
+        if not modes:
+            raise CameraError("the camera lists no raw sensor modes")
+        mode = max(modes, key=lambda m: (m["size"][0] * m["size"][1], m["bit_depth"]))
+        config = cam.create_still_configuration(main={"size": MAIN_STREAM_SIZE},
+                                                raw={"format": mode["unpacked"], "size": tuple(mode["size"])},
+                                                buffer_count=2)
+        cam.configure(config)
+        raw = cam.camera_configuration()["raw"]
+        self.pattern, self.bit_depth, packing = parse_raw_format(raw["format"])
+        if packing:
+            raise CameraError(f"the camera delivered packed raw {raw['format']}; unpacked {mode['unpacked']} was asked for")
+        self.width, self.height = (int(v) for v in raw["size"])
+        self.stride = int(raw["stride"])
+        if (self.width, self.height) != tuple(mode["size"]):
+            raise CameraError(f"raw stream is {self.width}x{self.height}, not the full {mode['size'][0]}x{mode['size'][1]}")
+        self.raw_format = dict(raw)
+        self.mode = mode
+
+    def _start_manual(self, exposure_us: float, gain: float, apply_frames: int) -> None:
+        cam = self._cam
+        limits = cam.camera_controls
+        exp_min, exp_max, _ = limits["ExposureTime"]
+        gain_min, gain_max, _ = limits["AnalogueGain"]
+        target = exposure_us or float(exp_min)
+        if not exp_min <= target <= exp_max:
+            raise CameraError(f"exposure {target:g} µs is outside the camera's {exp_min}..{exp_max} µs")
+        if not gain_min <= gain <= gain_max:
+            raise CameraError(f"analogue gain {gain:g} is outside the camera's {gain_min:g}..{gain_max:g}")
+        cam.set_controls({"AeEnable": False, "AwbEnable": False,
+                          "ExposureTime": int(round(target)), "AnalogueGain": gain})
+        cam.start()
+        self.requested_exposure_us, self.requested_gain = target, gain
+        seen = {}
+        for _ in range(apply_frames):
+            request = self._request(flush=False)
+            try:
+                seen = request.get_metadata()
+            finally:
+                request.release()
+            if self._matches(seen):
+                self.exposure_us = float(seen["ExposureTime"])
+                self.analogue_gain = float(seen["AnalogueGain"])
+                log.info("manual exposure applied: %s µs, gain %.3f", self.exposure_us, self.analogue_gain)
+                return
+        raise CameraError(f"the camera did not apply the manual exposure: asked {target:g} µs at gain {gain:g}, "
+                          f"it reports {seen.get('ExposureTime')} µs at gain {seen.get('AnalogueGain')} after "
+                          f"{apply_frames} frames (is auto-exposure still on?)")
+
+    def _matches(self, md: dict) -> bool:
+        """Exposure within a line or two (it is whole lines), gain within a gain code."""
+        exposure, gain = md.get("ExposureTime"), md.get("AnalogueGain")
+        if exposure is None or gain is None:
+            return False
+        tolerance = max(25.0, 0.02 * self.requested_exposure_us)
+        return (abs(exposure - self.requested_exposure_us) <= tolerance
+                and abs(gain - self.requested_gain) <= 0.02 * self.requested_gain)
+
+    def _request(self, flush: bool):
+        try:
+            return self._cam.capture_request(flush=flush or None, wait=self.capture_timeout_s)
+        except TimeoutError as exc:
+            raise CameraError(f"no frame from the camera within {self.capture_timeout_s:g} s "
+                              f"(cable, power or driver?): {exc}") from exc
+        except RuntimeError as exc:
+            raise CameraError(f"the camera refused to capture: {exc}") from exc
+
+    # --- the Camera interface -----------------------------------------------------------------
+
+    def info(self) -> dict:
+        if self._cam is None:
+            raise CameraError("the camera is closed")
+        props = self._cam.camera_properties
+        return {
+            "backend": "picamera2",
+            "model": str(props.get("Model", "unknown")),
+            "properties": {k: props[k] for k in ("Model", "Rotation", "PixelArraySize", "UnitCellSize") if k in props},
+            "sensor_modes": [_mode_json(m) for m in self._cam.sensor_modes],
+            "controls": {k: list(v) for k, v in self._cam.camera_controls.items()},
+            "raw_format": {"format": self.raw_format["format"], "size": [self.width, self.height],
+                           "stride": self.stride, "bayer_order": self.pattern, "bit_depth": self.bit_depth},
+            "exposure_us": self.exposure_us,
+            "analogue_gain": self.analogue_gain,
+        }
+
+    def capture(self) -> RawFrame:
+        if self._cam is None:
+            raise CameraError("the camera is closed")
+        request = self._request(flush=True)
+        try:
+            metadata = request.get_metadata()
+            buffer = request.make_array("raw")
+            dng = io.BytesIO()
+            request.save_dng(dng)
+        except Exception as exc:
+            raise CameraError(f"cannot read the captured frame: {type(exc).__name__}: {exc}") from exc
+        finally:
+            request.release()
+        if not self._matches(metadata):
+            raise CameraError(f"the frame's exposure is {metadata.get('ExposureTime')} µs at gain "
+                              f"{metadata.get('AnalogueGain')}, not the {self.requested_exposure_us:g} µs "
+                              f"at {self.requested_gain:g} set")
+        bayer = self._unpack(buffer)
+        levels = metadata.get("SensorBlackLevels")
+        black = int(levels[0]) >> (16 - self.bit_depth) if levels else 64 << max(self.bit_depth - 10, 0)
+        return RawFrame(bayer, self.pattern, black, (1 << self.bit_depth) - 1, metadata, dng.getvalue())
+
+    def _unpack(self, buffer: np.ndarray) -> np.ndarray:
+        """(h, stride) bytes of unpacked raw -> (h, w) uint16, the stride's padding dropped."""
+        if buffer.dtype != np.uint8 or buffer.shape != (self.height, self.stride):
+            raise CameraError(f"raw buffer is {buffer.dtype} {buffer.shape}, expected uint8 ({self.height}, {self.stride})")
+        return np.ascontiguousarray(buffer.view("<u2")[:, : self.width]).astype(np.uint16, copy=False)
+
+    def close(self) -> None:
+        cam, self._cam = self._cam, None
+        if cam is not None:
+            try:
+                cam.stop()
+            finally:
+                cam.close()
+
+
+def _mode_json(mode: dict) -> dict:
+    out = {}
+    for key, value in mode.items():
+        out[key] = str(value) if key == "format" else (list(value) if isinstance(value, tuple) else value)
+    return out

@@ -1,0 +1,528 @@
+"""A stand-in for the `picamera2` package that behaves like an IMX219 on a Raspberry Pi.
+
+It follows picamera2's public API as its sources define it (Picamera2, configuration dicts,
+sensor_modes, camera_controls, CompletedRequest) and refuses what the real one refuses: unknown
+stream keys and controls, configuring while started, starting unconfigured, using a released
+request. Beyond that it models what matters for raw capture:
+
+- a frame clock at the mode's frame duration; `capture_request(flush=True)` returns the first
+  frame whose exposure began after the call, waiting (really sleeping) for it;
+- controls reach the sensor two frames after the frame they were submitted for, like
+  libcamera's delayed controls; ExposureTime is quantised to whole lines (at least 4) and
+  AnalogueGain to the IMX219's gain codes; with AeEnable/AwbEnable on the algorithms override
+  the manual values;
+- the raw stream as the driver gives it: unpacked `SBGGR10` is 16 bits per pixel in a stride
+  padded to 64 bytes (the padding holds junk), packed `SBGGR10_CSI2P` is 5 bytes per 4 pixels;
+- pictures rendered with vlp-rig's simulator from `RIG.pose()`, and DNGs that rawpy reads.
+
+Two deliberate differences: capturing before start() or with every buffer held raises at once
+(the real library would wait forever), and an ExposureTime or AnalogueGain outside the limits
+in `camera_controls` raises (libcamera would clamp it silently).
+Tests steer it through `RIG` (what the camera looks at, faults to inject) and reset it with
+`RIG.reset()`.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__version__ = "0.3.99-fake"
+
+LINE_TIME_US = 18.904          # 3448 px line at 182.4 MHz
+MIN_LINES = 4
+CONTROL_DELAY_FRAMES = 2
+BLACK_LEVEL_16 = 64 << 6       # 64 DN at 10 bits, reported on a 16-bit scale like libcamera
+STRIDE_ALIGN = 64
+
+
+class SensorFormat:
+    """A Bayer format name such as 'SBGGR10_CSI2P', as picamera2.sensor_format parses it."""
+
+    def __init__(self, fmt_string: str):
+        pixels, _, packing = fmt_string.partition("_")
+        self.packing = packing or None
+        self.bit_depth = int(re.search(r"\d+$", pixels).group())
+        self.bayer_order = re.search(r"[RGB]+", pixels).group()
+
+    @property
+    def format(self) -> str:
+        return f"{self.unpacked}{f'_{self.packing}' if self.packing else ''}"
+
+    @property
+    def unpacked(self) -> str:
+        return f"S{self.bayer_order}{self.bit_depth}"
+
+    def __repr__(self) -> str:
+        return self.format
+
+
+# The IMX219's modes as libcamera lists them (the module is mounted rotated: BGGR out).
+_MODES = [
+    ("SBGGR10_CSI2P", (640, 480), 103.33), ("SBGGR10_CSI2P", (1640, 1232), 41.85),
+    ("SBGGR10_CSI2P", (1920, 1080), 47.57), ("SBGGR10_CSI2P", (3280, 2464), 21.19),
+    ("SBGGR8", (640, 480), 103.33), ("SBGGR8", (1640, 1232), 41.85),
+    ("SBGGR8", (1920, 1080), 47.57), ("SBGGR8", (3280, 2464), 21.19),
+]
+_RAW_FORMAT = re.compile(r"^S(RGGB|GRBG|GBRG|BGGR)(8|10|12|16)(_CSI2P)?$")
+_PIXEL_FORMATS = {"BGR888": 3, "RGB888": 3, "XBGR8888": 4, "XRGB8888": 4, "YUV420": 1.5}
+_STREAM_KEYS = ("format", "size", "stride", "preserve_ar")
+_IGNORED_RAW_KEYS = ("bit_depth", "crop_limits", "exposure_limits", "fps", "unpacked")
+_MAX_EXPOSURE_US = 11_766_829
+_MAX_GAIN = 10.666666984558105
+
+
+@dataclass
+class FakeRig:
+    """What the fake camera sees and how it misbehaves; tests change it, `reset()` restores it."""
+    cameras: int = 1
+    pose: object = None                 # callable -> rig.model.pose.Pose; None: point 6, 0°
+    ae_exposure_us: float = 30_000.0    # what auto-exposure settles on in a lit room
+    ae_gain: float = 2.0
+    awb_gains: tuple = (1.83, 1.62)
+    fail_after_frames: int | None = None   # frames delivered before the cable "falls out"
+    ignore_manual_exposure: bool = False   # an IPA that keeps auto-exposure running regardless
+    opened: list = field(default_factory=list)
+
+    def reset(self) -> None:
+        self.__init__()
+
+
+RIG = FakeRig()
+
+
+def _quantise_exposure(us: float) -> int:
+    lines = max(MIN_LINES, round(us / LINE_TIME_US))
+    return int(lines * LINE_TIME_US)
+
+
+def _quantise_gain(gain: float) -> float:
+    code = round(256 - 256 / gain)            # the IMX219's analogue gain register
+    return 256 / (256 - code)
+
+
+class Picamera2:
+    def __init__(self, camera_num: int = 0, verbose_console=None, tuning=None, allocator=None):
+        if camera_num >= RIG.cameras:
+            raise IndexError("list index out of range")
+        if camera_num in RIG.opened:
+            raise RuntimeError("Camera __init__ sequence did not complete.")
+        RIG.opened.append(camera_num)
+        self.camera_idx = camera_num
+        self.is_open = True
+        self.started = False
+        self.camera_config = None
+        self._mode = self._native_mode()
+        self.sensor_resolution = self._mode["size"]
+        self.sensor_format = str(self._mode["format"])
+        self.camera_properties = {
+            "Model": "imx219", "Location": 2, "Rotation": 180, "PixelArraySize": (3280, 2464),
+            "PixelArrayActiveAreas": [(0, 0, 3280, 2464)], "ColorFilterArrangement": 0,
+            "UnitCellSize": (1120, 1120), "ScalerCropMaximum": (0, 0, 0, 0), "SystemDevices": (20749, 20737, 20738, 20739),
+        }
+        self._lock = threading.Lock()
+        self._pending_controls: dict = {}
+        self._schedule: list[tuple[int, dict]] = []   # (first frame, controls) in submission order
+        self._held = 0
+        self._last_frame = -1
+        self._frames_delivered = 0
+
+    # --- sensor modes and controls ----------------------------------------------------------
+
+    @property
+    def sensor_modes(self) -> list:
+        self._require_open()
+        modes = []
+        for fmt, size, fps in _MODES:
+            f = SensorFormat(fmt)
+            modes.append({"format": f, "unpacked": f.unpacked, "bit_depth": f.bit_depth, "size": size,
+                          "fps": fps, "crop_limits": (0, 0, 3280, 2464) if size[0] >= 1640 else (1000, 752, 1280, 960),
+                          "exposure_limits": (_quantise_exposure(0), _MAX_EXPOSURE_US, None)})
+        return modes
+
+    def _native_mode(self) -> dict:
+        return max(self.sensor_modes_raw(), key=lambda m: (m["size"][0] * m["size"][1], m["format"].bit_depth))
+
+    @staticmethod
+    def sensor_modes_raw() -> list:
+        return [{"format": SensorFormat(f), "size": s, "fps": fps} for f, s, fps in _MODES]
+
+    @property
+    def camera_controls(self) -> dict:
+        self._require_open()
+        fps = self._mode["fps"]
+        return {
+            "AeEnable": (False, True, None), "AwbEnable": (False, True, None),
+            "ExposureTime": (_quantise_exposure(0), _MAX_EXPOSURE_US, None),
+            "AnalogueGain": (1.0, _MAX_GAIN, None),
+            "ColourGains": (0.0, 32.0, None),
+            "FrameDurationLimits": (int(1e6 / fps), 11_767_556, None),
+            "AeMeteringMode": (0, 3, 0), "AeConstraintMode": (0, 3, 0), "AeExposureMode": (0, 3, 0),
+            "AwbMode": (0, 7, 0), "ExposureValue": (-8.0, 8.0, 0.0), "Brightness": (-1.0, 1.0, 0.0),
+            "Contrast": (0.0, 32.0, 1.0), "Saturation": (0.0, 32.0, 1.0), "Sharpness": (0.0, 16.0, 1.0),
+            "NoiseReductionMode": (0, 4, 0), "ScalerCrop": ((0, 0, 64, 64), (0, 0, 3280, 2464), (0, 0, 3280, 2464)),
+            "StatsOutputEnable": (False, True, False), "HdrMode": (0, 4, 0),
+        }
+
+    def set_controls(self, controls: dict) -> None:
+        self._require_open()
+        limits = self.camera_controls
+        for name, value in controls.items():
+            if name not in limits:
+                raise RuntimeError(f"Control {name} is not advertised by libcamera")
+            if name in ("ExposureTime", "AnalogueGain"):
+                lo, hi, _ = limits[name]
+                if not lo <= value <= hi:
+                    raise RuntimeError(f"{name} {value} is outside [{lo}, {hi}]")
+        with self._lock:
+            if self.started:
+                self._schedule.append((self._frame_after(time.monotonic_ns()) + CONTROL_DELAY_FRAMES, dict(controls)))
+            else:
+                self._pending_controls.update(controls)
+
+    # --- configurations -----------------------------------------------------------------------
+
+    @staticmethod
+    def _stream(defaults: dict, updates, ignore=()) -> dict | None:
+        if updates is None:
+            return None
+        stream = dict(defaults)
+        for key, value in updates.items():
+            if isinstance(value, SensorFormat):
+                value = str(value)
+            if key in _STREAM_KEYS:
+                stream[key] = value
+            elif key not in ignore:
+                raise ValueError(f"Bad key {key!r}: valid stream configuration keys are {_STREAM_KEYS}")
+        return stream
+
+    def _create(self, use_case, main_defaults, main, lores, raw, buffer_count, controls, display, encode,
+                queue, sensor, transform, colour_space) -> dict:
+        self._require_open()
+        main = self._stream(main_defaults, main)
+        lores = self._stream({"format": "YUV420", "size": main["size"], "preserve_ar": False}, lores)
+        raw = self._stream({"format": self.sensor_format, "size": main["size"]}, raw, _IGNORED_RAW_KEYS)
+        config = {"use_case": use_case, "transform": transform or {"hflip": 0, "vflip": 0},
+                  "colour_space": colour_space or "Sycc", "buffer_count": buffer_count, "queue": queue,
+                  "main": main, "lores": lores, "raw": raw, "controls": dict(controls), "sensor": sensor}
+        for name in (display, encode):
+            if name is not None and config.get(name) is None:
+                raise RuntimeError(f"Display stream {name} was not defined")
+        config["display"], config["encode"] = display, encode
+        return config
+
+    def create_still_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
+                                   buffer_count=1, controls={}, display=None, encode=None, queue=True,
+                                   sensor={}, use_case="still") -> dict:
+        return self._create(use_case, {"format": "BGR888", "size": self.sensor_resolution, "preserve_ar": True},
+                            main, lores, raw, buffer_count, controls, display, encode, queue, sensor,
+                            transform, colour_space)
+
+    def create_preview_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
+                                     buffer_count=4, controls={}, display="main", encode="main", queue=True,
+                                     sensor={}, use_case="preview") -> dict:
+        return self._create(use_case, {"format": "XBGR8888", "size": (640, 480), "preserve_ar": True},
+                            main, lores, raw, buffer_count, controls, display, encode, queue, sensor,
+                            transform, colour_space)
+
+    def configure(self, camera_config=None) -> None:
+        self._require_open()
+        if self.started:
+            raise RuntimeError("Camera must be stopped before configuring")
+        if camera_config is None or isinstance(camera_config, str):
+            camera_config = self.create_preview_configuration()
+        config = {k: (dict(v) if isinstance(v, dict) else v) for k, v in camera_config.items()}
+        for key in ("colour_space", "transform", "main", "lores", "raw"):
+            if key not in config:
+                raise RuntimeError(f"{key!r} key expected in camera configuration")
+        self._check_stream(config["main"], "main")
+        if config["lores"] is not None:
+            self._check_stream(config["lores"], "lores")
+        want = config["main"]["size"]
+        if config["raw"] is not None:
+            self._check_stream(config["raw"], "raw")
+            want = config["raw"]["size"]
+            bit_depth = SensorFormat(config["raw"]["format"]).bit_depth
+        else:
+            bit_depth = 10
+        mode = min(self.sensor_modes_raw(), key=lambda m: _mode_score(m, bit_depth, want))
+        self._mode = mode
+        if config["raw"] is not None:
+            raw = config["raw"]
+            fmt = SensorFormat(raw["format"])
+            fmt.bayer_order = mode["format"].bayer_order       # the sensor decides the order
+            raw["format"] = fmt.format
+            raw["size"] = mode["size"]
+            raw["stride"] = _raw_stride(raw["format"], mode["size"][0])
+            raw["framesize"] = raw["stride"] * mode["size"][1]
+        main = config["main"]
+        main["stride"] = int(math.ceil(main["size"][0] * _PIXEL_FORMATS[main["format"]] / STRIDE_ALIGN) * STRIDE_ALIGN) \
+            if main["format"] != "YUV420" else main["size"][0]
+        main["framesize"] = int(main["stride"] * main["size"][1] * (1.5 if main["format"] == "YUV420" else 1))
+        config["sensor"] = {"bit_depth": mode["format"].bit_depth, "output_size": mode["size"]}
+        self.camera_config = config
+        self._pending_controls = {}
+        self.set_controls(config.get("controls") or {})
+
+    @staticmethod
+    def _check_stream(stream, name) -> None:
+        if type(stream) is not dict:
+            raise RuntimeError(name + " stream should be a dictionary")
+        for key in ("format", "size"):
+            if key not in stream:
+                raise RuntimeError(f"{key} not found in {name} stream")
+        fmt, size = stream["format"], stream["size"]
+        if type(fmt) is not str:
+            raise RuntimeError("format in " + name + " stream should be a string")
+        if name == "raw" and not _RAW_FORMAT.match(fmt):
+            raise RuntimeError("Unrecognised raw format " + fmt)
+        if name != "raw" and fmt not in _PIXEL_FORMATS:
+            raise RuntimeError("Bad format " + fmt + " in stream " + name)
+        if type(size) is not tuple or len(size) != 2:
+            raise RuntimeError("size in " + name + " stream should be (width, height)")
+        if size[0] % 2 or size[1] % 2:
+            raise RuntimeError("width and height should be even")
+
+    def camera_configuration(self) -> dict:
+        return self.camera_config
+
+    def stream_configuration(self, name="main") -> dict:
+        return self.camera_config[name]
+
+    # --- running -----------------------------------------------------------------------------
+
+    def start(self, config=None, show_preview=False) -> None:
+        self._require_open()
+        if config is not None:
+            self.configure(config)
+        if self.camera_config is None:
+            raise RuntimeError("Camera has not been configured")
+        if self.started:
+            return
+        # The sensor starts from the algorithms' defaults; controls given before start() reach
+        # it with the same delay as any other.
+        self._t0_ns = time.monotonic_ns()
+        self._schedule = [(0, {"AeEnable": True, "AwbEnable": True}),
+                          (CONTROL_DELAY_FRAMES, dict(self._pending_controls))]
+        self._pending_controls = {}
+        self._last_frame = -1
+        self.started = True
+
+    def stop(self) -> None:
+        self.started = False
+
+    def close(self) -> None:
+        if not self.is_open:
+            return
+        self.stop()
+        self.is_open = False
+        RIG.opened.remove(self.camera_idx)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def _frame_us(self) -> float:
+        return 1e6 / self._mode["fps"]
+
+    def _frame_after(self, t_ns: int) -> int:
+        """Index of the first frame whose exposure starts at or after t_ns."""
+        return max(0, math.ceil((t_ns - self._t0_ns) / (self._frame_us * 1000)))
+
+    def capture_request(self, wait=None, signal_function=None, flush=None):
+        self._require_open()
+        if not self.started:
+            raise RuntimeError("Camera is not started: capture_request would wait forever")
+        if self._held >= self.camera_config["buffer_count"]:
+            raise RuntimeError(f"all {self.camera_config['buffer_count']} buffers are held by the "
+                               "application: release requests (the real camera would stall)")
+        if RIG.fail_after_frames is not None and self._frames_delivered >= RIG.fail_after_frames:
+            if isinstance(wait, (int, float)) and not isinstance(wait, bool):
+                time.sleep(min(wait, 0.05))
+            raise TimeoutError("Job timed out: no frame from the camera")
+        now = time.monotonic_ns()
+        flush_ns = now if flush is True else (flush or 0)
+        # The newest completed frame is at hand; with flush, the first that began after flush_ns.
+        frame = max(self._frame_after(flush_ns), self._last_frame + 1,
+                    math.floor((now - self._t0_ns) / (self._frame_us * 1000)) - 1)
+        ready_ns = self._t0_ns + int((frame + 1) * self._frame_us * 1000)
+        if ready_ns > now:
+            time.sleep((ready_ns - now) / 1e9)
+        self._last_frame = frame
+        self._held += 1
+        self._frames_delivered += 1
+        return CompletedRequest(self, frame, self._frame_state(frame))
+
+    def _frame_state(self, frame: int) -> dict:
+        controls: dict = {}
+        for first, values in self._schedule:
+            if first <= frame:
+                controls.update(values)
+        if controls.get("AeEnable", True) or RIG.ignore_manual_exposure:
+            exposure, gain = RIG.ae_exposure_us, RIG.ae_gain
+        else:
+            exposure = controls.get("ExposureTime", RIG.ae_exposure_us)
+            gain = controls.get("AnalogueGain", RIG.ae_gain)
+        gains = RIG.awb_gains if controls.get("AwbEnable", True) else controls.get("ColourGains", RIG.awb_gains)
+        start_ns = self._t0_ns + int(frame * self._frame_us * 1000)
+        exposure = _quantise_exposure(exposure)
+        return {
+            "SensorTimestamp": start_ns + exposure * 1000, "ExposureTime": exposure,
+            "AnalogueGain": _quantise_gain(gain), "DigitalGain": 1.0, "ColourGains": tuple(gains),
+            "ColourTemperature": 4500, "Lux": 180.5, "FrameDuration": int(self._frame_us),
+            "SensorBlackLevels": (BLACK_LEVEL_16,) * 4, "SensorTemperature": 41.0, "AeLocked": False,
+            "ColourCorrectionMatrix": (1.72, -0.55, -0.17, -0.36, 1.63, -0.27, -0.05, -0.62, 1.67),
+            "ScalerCrop": (0, 0, 3280, 2464), "FocusFoM": 812,
+        }
+
+    def _require_open(self) -> None:
+        if not self.is_open:
+            raise RuntimeError("Camera is closed")
+
+
+class CompletedRequest:
+    def __init__(self, picam2: Picamera2, frame: int, metadata: dict):
+        self.picam2 = picam2
+        self.frame = frame
+        self.ref_count = 1
+        self.config = {k: (dict(v) if isinstance(v, dict) else v) for k, v in picam2.camera_config.items()}
+        self._metadata = metadata
+        self._bayer = None
+
+    def acquire(self) -> None:
+        if self.ref_count == 0:
+            raise RuntimeError("CompletedRequest: acquiring lock with ref_count 0")
+        self.ref_count += 1
+
+    def release(self) -> None:
+        self.ref_count -= 1
+        if self.ref_count < 0:
+            raise RuntimeError("CompletedRequest: lock now has negative ref_count")
+        if self.ref_count == 0:
+            self.picam2._held -= 1
+            self.config = None
+
+    def _require_live(self) -> None:
+        if self.ref_count <= 0 or self.config is None:
+            raise RuntimeError("CompletedRequest: this request has been released")
+
+    def get_metadata(self) -> dict:
+        self._require_live()
+        return dict(self._metadata)
+
+    def make_buffer(self, name: str) -> np.ndarray:
+        self._require_live()
+        if self.config.get(name) is None:
+            raise RuntimeError(f"Stream {name!r} is not defined")
+        return self.make_array(name).reshape(-1).copy()
+
+    def make_array(self, name: str) -> np.ndarray:
+        self._require_live()
+        stream = self.config.get(name)
+        if stream is None:
+            raise RuntimeError(f"Stream {name!r} is not defined")
+        if name == "raw":
+            return _raw_buffer(self._render(), stream)
+        return _rgb_buffer(self._render(), stream)
+
+    def save_dng(self, file_output, name: str = "raw") -> None:
+        self._require_live()
+        from rig.imaging.raw import dng_bytes
+
+        stream = self.config.get(name)
+        if stream is None:
+            raise RuntimeError(f"Stream {name!r} is not defined")
+        fmt = SensorFormat(stream["format"])
+        black = self._metadata["SensorBlackLevels"][0] >> (16 - fmt.bit_depth)
+        data = dng_bytes(self._render_at(fmt.bit_depth), fmt.bayer_order, black, (1 << fmt.bit_depth) - 1,
+                         tuple(self._metadata["ColourGains"]), model="imx219")
+        if isinstance(file_output, (str, Path)):
+            Path(file_output).write_bytes(data)
+        else:
+            file_output.write(data)
+
+    def _render(self) -> np.ndarray:
+        """The 10-bit mosaic of this frame, rendered once."""
+        if self._bayer is None:
+            from rig.model.camera import CameraModel
+            from rig.model.pose import Pose
+            from rig.model.room import Room
+            from rig.sim.render import SceneOptions, Simulator
+
+            w, h = self.picam2._mode["size"]
+            full = CameraModel.load()
+            camera = full.scaled_to(w, h).with_timing(LINE_TIME_US, float(self._metadata["ExposureTime"]))
+            pose = RIG.pose() if RIG.pose else Pose.upward([1.623, 1.010, 0.256], 0.0)
+            gain = self._metadata["AnalogueGain"]
+            scene = SceneOptions(peak_level=0.8 * gain, ambient_level=0.003 * gain)
+            self._bayer = Simulator(Room.load(), camera, scene=scene).render(pose, seed=self.frame).bayer
+        return self._bayer
+
+    def _render_at(self, bit_depth: int) -> np.ndarray:
+        bayer = self._render()
+        return bayer if bit_depth == 10 else (bayer >> (10 - bit_depth)).astype(np.uint16)
+
+
+def _mode_score(mode, bit_depth, size) -> float:
+    """libcamera's choice of sensor mode for a requested output size and depth."""
+    def score(desired, actual):
+        d = desired - actual
+        return -d / 4 if d < 0 else d * 2
+    mw, mh = mode["size"]
+    s = score(size[0], mw) + score(size[1], mh)
+    s += 1500 * score(size[0] / size[1], mw / mh)
+    s += 500 * abs(bit_depth - mode["format"].bit_depth)
+    return s
+
+
+def _raw_stride(fmt: str, width: int) -> int:
+    f = SensorFormat(fmt)
+    if f.packing == "CSI2P":
+        row = width * f.bit_depth // 8
+    else:
+        row = width * (2 if f.bit_depth > 8 else 1)
+    return int(math.ceil(row / STRIDE_ALIGN) * STRIDE_ALIGN)
+
+
+def _raw_buffer(bayer10: np.ndarray, stream: dict) -> np.ndarray:
+    """The raw stream as the driver lays it out: (h, stride) bytes, junk in the padding."""
+    fmt = SensorFormat(stream["format"])
+    h, w = bayer10.shape
+    out = np.full((h, stream["stride"]), 0xA5, dtype=np.uint8)
+    values = bayer10 if fmt.bit_depth == 10 else bayer10 >> (10 - fmt.bit_depth)
+    if fmt.packing == "CSI2P" and fmt.bit_depth == 10:
+        quads = values.reshape(h, w // 4, 4).astype(np.uint16)
+        packed = np.empty((h, w // 4, 5), dtype=np.uint8)
+        packed[..., :4] = (quads >> 2).astype(np.uint8)
+        packed[..., 4] = ((quads[..., 0] & 3) | (quads[..., 1] & 3) << 2 | (quads[..., 2] & 3) << 4
+                          | (quads[..., 3] & 3) << 6).astype(np.uint8)
+        out[:, : w * 5 // 4] = packed.reshape(h, -1)
+    elif fmt.bit_depth > 8:
+        out[:, : w * 2] = values.astype("<u2").view(np.uint8).reshape(h, w * 2)
+    else:
+        out[:, :w] = values.astype(np.uint8)
+    return out
+
+
+def _rgb_buffer(bayer10: np.ndarray, stream: dict) -> np.ndarray:
+    import cv2
+
+    w, h = stream["size"]
+    rgb = cv2.cvtColor(bayer10, cv2.COLOR_BayerBGGR2RGB)
+    rgb = cv2.resize((np.clip(rgb.astype(np.int32) - 64, 0, 959) >> 2).astype(np.uint8), (w, h))
+    # picamera2's names are DRM fourcc orders: BGR888 arrays hold R, G, B; RGB888 hold B, G, R.
+    alpha = np.full((h, w), 255, np.uint8)
+    arrays = {"BGR888": lambda: rgb, "RGB888": lambda: rgb[:, :, ::-1].copy(),
+              "XBGR8888": lambda: np.dstack([rgb, alpha]), "XRGB8888": lambda: np.dstack([rgb[:, :, ::-1], alpha]),
+              "YUV420": lambda: cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV_I420)}
+    return arrays[stream["format"]]()

@@ -1,0 +1,198 @@
+"""The picamera2 backend against a fake picamera2 that behaves like an IMX219 on a Pi.
+
+The fake (tests/fakes/picamera2) renders its frames with the simulator, pads the raw stride with
+junk, applies controls two frames late and refuses what the real library refuses; these tests
+check what a user of the backend would see: the mosaic, its order and levels, the DNG, the
+exposure that reached the sensor, and plain-word errors.
+"""
+
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.config import defaults
+from rig.devices.base import CameraError
+from rig.imaging.raw import read_dng_bayer
+from rig.model.pose import Pose
+
+FAKES = Path(__file__).parent / "fakes"
+
+
+@pytest.fixture
+def fake_picamera2(monkeypatch):
+    monkeypatch.syspath_prepend(str(FAKES))
+    sys.modules.pop("picamera2", None)
+    module = importlib.import_module("picamera2")
+    module.RIG.reset()
+    yield module
+    module.RIG.reset()
+    sys.modules.pop("picamera2", None)
+
+
+@pytest.fixture
+def backend(fake_picamera2):
+    from rig.devices.camera.picamera2_backend import Picamera2Camera
+    return Picamera2Camera
+
+
+def test_importing_rig_and_the_sim_camera_never_imports_picamera2():
+    code = ("import sys, rig, rig.cli, rig.devices.camera as c, rig.config as k; rig.cli.build_parser(); "
+            "cam = c.open_camera(k.defaults().with_overrides({'sim': {'binning': 8}})); cam.capture(); "
+            "print('picamera2' in sys.modules, 'libcamera' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
+
+
+def test_full_resolution_unpacked_raw_at_minimum_exposure(backend):
+    with backend(0) as cam:
+        info = cam.info()
+        frame = cam.capture()
+    raw = info["raw_format"]
+    assert raw["format"] == "SBGGR10" and raw["size"] == [3280, 2464] and raw["bit_depth"] == 10
+    assert raw["stride"] > 3280 * 2, "the fake pads the stride, so cropping is exercised"
+    # Auto-exposure would have given 30000 µs: the manual minimum reached the sensor.
+    assert info["exposure_us"] == 75 and frame.metadata["ExposureTime"] == 75
+    assert frame.metadata["AnalogueGain"] == pytest.approx(1.0)
+    assert frame.bayer.shape == (2464, 3280) and frame.bayer.dtype == np.uint16
+    assert frame.bayer.max() <= 1023, "stride padding (0xA5A5) leaked into the mosaic"
+    assert (frame.pattern, frame.black_level, frame.white_level) == ("BGGR", 64, 1023)
+    assert abs(np.median(frame.bayer) - 64) <= 2          # a dark room at 75 µs: black level
+    # The DNG picamera2 wrote holds the same mosaic, order and levels.
+    mosaic, pattern, black, white = read_dng_bayer(frame.dng)
+    assert (pattern, black, white) == ("BGGR", 64, 1023)
+    assert np.array_equal(mosaic, frame.bayer)
+
+
+def test_frames_show_the_scene_the_fake_camera_looks_at(backend, fake_picamera2, room, camera):
+    from rig.sim.render import Simulator
+
+    pose = Pose.upward([1.873, 1.260, 0.256], 35.0)
+    fake_picamera2.RIG.pose = lambda: pose
+    with backend(0) as cam:
+        frame = cam.capture()
+    truth = Simulator(room, camera.with_timing(exposure_us=75.0)).render(pose).leds
+    assert len(truth) >= 3
+    for led in truth:
+        if led.visible_fraction < 1:
+            continue
+        x, y = (int(round(v)) for v in led.center_px)
+        patch = frame.bayer[y - 20:y + 20, x - 20:x + 20].astype(float)
+        assert patch.mean() > 64 + 40, f"{led.id} is not lit at its projected centre"
+
+
+def test_bayer_order_comes_from_the_configured_format(backend, fake_picamera2, monkeypatch):
+    rggb = [(f.replace("BGGR", "RGGB"), size, fps) for f, size, fps in fake_picamera2._MODES]
+    monkeypatch.setattr(fake_picamera2, "_MODES", rggb)
+    with backend(0) as cam:
+        assert cam.info()["raw_format"]["bayer_order"] == "RGGB"
+        frame = cam.capture()
+    assert frame.pattern == "RGGB"
+    assert read_dng_bayer(frame.dng)[1] == "RGGB"
+
+
+def test_exposure_that_never_applies_is_an_error(backend, fake_picamera2):
+    fake_picamera2.RIG.ignore_manual_exposure = True
+    with pytest.raises(CameraError, match=r"did not apply the manual exposure: asked 75 µs.*30000"):
+        backend(0, apply_frames=4)
+    assert fake_picamera2.RIG.opened == [], "a failed start must release the camera"
+
+
+def test_configured_exposure_and_gain_are_applied_and_checked(backend):
+    with backend(0, exposure_us=300, analogue_gain=2.0) as cam:
+        info = cam.info()
+    assert abs(info["exposure_us"] - 300) < 19          # whole lines of 18.9 µs
+    assert info["analogue_gain"] == pytest.approx(2.0, rel=0.01)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"exposure_us": 10}, r"exposure 10 µs is outside the camera's 75\.\.11766829 µs"),
+    ({"analogue_gain": 20}, r"analogue gain 20 is outside"),
+])
+def test_settings_outside_the_limits_are_refused(backend, kwargs, message):
+    with pytest.raises(CameraError, match=message):
+        backend(0, **kwargs)
+
+
+def test_missing_camera_and_busy_camera(backend, fake_picamera2):
+    fake_picamera2.RIG.cameras = 0
+    with pytest.raises(CameraError, match="no camera number 0"):
+        backend(0)
+    fake_picamera2.RIG.cameras = 1
+    with backend(0):
+        with pytest.raises(CameraError, match="cannot open camera 0"):
+            backend(0)
+
+
+def test_a_camera_that_stops_delivering_frames(backend, fake_picamera2):
+    with backend(0, capture_timeout_s=0.05) as cam:
+        fake_picamera2.RIG.fail_after_frames = 0
+        with pytest.raises(CameraError, match="no frame from the camera within 0.05 s"):
+            cam.capture()
+
+
+def test_open_camera_picks_the_backend_from_the_config(fake_picamera2):
+    from rig.devices.camera import open_camera
+
+    cfg = defaults().with_overrides({"camera": {"backend": "picamera2"}})
+    cam = open_camera(cfg, picamera2_module=fake_picamera2)
+    assert cam.info()["backend"] == "picamera2"
+    cam.close()
+    cam.close()                                        # safe twice
+    assert fake_picamera2.RIG.opened == []
+
+
+# --- the fake refuses what the real picamera2 refuses ----------------------------------------------
+
+def test_fake_refuses_misuse(fake_picamera2):
+    cam = fake_picamera2.Picamera2(0)
+    with pytest.raises(ValueError, match="Bad key 'sise'"):
+        cam.create_still_configuration(raw={"sise": (1, 2)})
+    config = cam.create_still_configuration(raw={"format": "SBGGR10", "size": cam.sensor_resolution})
+    with pytest.raises(RuntimeError, match="has not been configured"):
+        cam.start()
+    cam.configure(config)
+    with pytest.raises(RuntimeError, match="not started"):
+        cam.capture_request()
+    with pytest.raises(RuntimeError, match="Control ExposureTme is not advertised"):
+        cam.set_controls({"ExposureTme": 100})
+    with pytest.raises(RuntimeError, match="ExposureTime 10 is outside"):
+        cam.set_controls({"ExposureTime": 10})
+    cam.start()
+    with pytest.raises(RuntimeError, match="must be stopped before configuring"):
+        cam.configure(config)
+    request = cam.capture_request(flush=True)
+    assert request.get_metadata()["ExposureTime"] == 30000      # auto-exposure until told otherwise
+    request.release()
+    with pytest.raises(RuntimeError, match="released"):
+        request.make_array("raw")
+    with pytest.raises(RuntimeError, match="negative ref_count"):
+        request.release()
+    held = cam.capture_request()                 # a still configuration has one buffer
+    with pytest.raises(RuntimeError, match="buffers are held"):
+        cam.capture_request()
+    held.release()
+    cam.close()
+
+
+def test_fake_applies_controls_a_few_frames_late_and_packs_csi2p(fake_picamera2):
+    cam = fake_picamera2.Picamera2(0)
+    cam.configure(cam.create_still_configuration(raw={"size": (1640, 1232)}, buffer_count=2))
+    assert cam.camera_configuration()["raw"]["format"] == "SBGGR10_CSI2P"
+    cam.start()
+    cam.set_controls({"AeEnable": False, "ExposureTime": 1000})
+    seen = []
+    for _ in range(5):
+        request = cam.capture_request()
+        seen.append(request.get_metadata()["ExposureTime"])
+        if len(seen) == 1:
+            packed = request.make_array("raw")
+        request.release()
+    assert seen[0] == 30000 and seen[-1] == int(53 * 18.904)
+    assert packed.shape[1] >= 1640 * 5 // 4 and packed.dtype == np.uint8
+    cam.close()
