@@ -1,0 +1,237 @@
+"""Inside one detected region: the disc's support, its row profile, its outline and its centre.
+
+Rows of a rolling-shutter frame are one instant each, so a luminaire's image is its still image
+with every row scaled by that row's on-fraction. `measure_region` finds the disc's support (lit
+pixels with the dark stripes closed vertically), reads the row profile for the frequency decoder,
+and finds the outline: on every well-lit row, where the brightness crosses half of that row's plateau,
+interpolated to sub-pixel. Crossings that touch the image border are not outline and are dropped, so a disc
+cut by the border is fitted on its true edge only.
+
+Centres: the outline points are undistorted to an ideal pinhole image and fitted with a circle
+for a first estimate. The perspective image of a disc's centre is not the centre of its outline
+ellipse, so once a pose is known `refine_on_plane` back-projects the outline onto the luminaire's
+own plane (room Z = its height), fits a circle there (radius free, or fixed from the room's
+diameter for a cut disc) and projects that circle's centre: exact up to the pose's error, which
+enters only to second order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from rig.model.pose import Pose
+from rig.vision.decode import RowProfile
+from rig.vision.detect import DetectorSettings, Region
+from rig.vision.frames import FrameView
+
+_UNDISTORT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
+
+
+@dataclass
+class RegionMeasurement:
+    """Everything measured inside one region; outline filled in by `find_outline`."""
+    region: Region
+    origin: tuple[int, int]            # full-resolution pixel of crop[0, 0]
+    scale: int                         # full-resolution pixels per crop pixel
+    crop: np.ndarray                   # grey, background removed, float32
+    support: np.ndarray                # bool, the disc with its dark stripes closed
+    profile: RowProfile
+    outline: np.ndarray | None = None  # (n, 2) full-resolution pixel coordinates
+    support_area_px: float = 0.0
+
+    def to_full(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        s = self.scale
+        return np.stack([self.origin[0] + (xs + 0.5) * s - 0.5, self.origin[1] + (ys + 0.5) * s - 0.5], 1)
+
+
+def fine_scale(settings: DetectorSettings, view: FrameView) -> int:
+    """Crop resolution: as coarse as keeps the nominal luminaire >= 60 px across (max 4)."""
+    scale = 1
+    while scale * 2 <= min(4, settings.coarse_factor) and settings.nominal_diameter_px / (scale * 2) >= 60:
+        scale *= 2
+    return scale
+
+
+def measure_region(view: FrameView, region: Region, settings: DetectorSettings, background: float,
+                   row_time_s: float) -> RegionMeasurement | None:
+    """Support and row profile of one region; None when nothing disc-like is inside."""
+    scale = fine_scale(settings, view)
+    x0, y0, x1, y1 = region.bbox
+    crop = view.crop(x0, y0, x1, y1, scale) - np.float32(background)
+    if crop.size == 0 or min(crop.shape) < 3:
+        return None
+    peak = float(np.percentile(crop, 99.5))
+    if peak <= 0:
+        return None
+    lit = (crop > 0.25 * peak).astype(np.uint8)
+    close_rows = max(3, int(math.ceil(settings.gap_rows / scale)) | 1)
+    lit = cv2.morphologyEx(lit, cv2.MORPH_CLOSE, np.ones((close_rows, 1), np.uint8))
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(lit, connectivity=8)
+    if count < 2:
+        return None
+    biggest = 1 + int(np.argmax(stats[1:, 4]))
+    support = labels == biggest
+    rows = np.flatnonzero(support.any(axis=1))
+    left = np.argmax(support[rows], axis=1)
+    right = support.shape[1] - np.argmax(support[rows][:, ::-1], axis=1)
+    inner = (right - left) > 4                 # keep clear of the rim where rows are short
+    left = np.where(inner, left + 1, left)
+    right = np.where(inner, right - 1, right)
+    profile = _row_profile(view, rows, left, right, (x0, y0), scale, row_time_s)
+    if profile is None:
+        return None
+    area = float(support.sum()) * scale * scale
+    return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area)
+
+
+def _row_profile(view, rows, left, right, origin, scale, row_time_s) -> RowProfile | None:
+    x0, y0 = origin
+    full_rows = (y0 + rows[:, None] * scale + np.arange(scale)[None, :]).reshape(-1)
+    keep = full_rows < view.height
+    l_full = np.repeat(x0 + left * scale, scale)[keep]
+    r_full = np.repeat(x0 + right * scale, scale)[keep]
+    full_rows = full_rows[keep]
+    if full_rows.size < 8:
+        return None
+    # Rows of the support are contiguous; read them as one block.
+    first, last = int(full_rows[0]), int(full_rows[-1])
+    if last - first + 1 != full_rows.size:
+        order = np.arange(first, last + 1)
+        lf = np.interp(order, full_rows, l_full).astype(int)
+        rf = np.interp(order, full_rows, r_full).astype(int)
+        full_rows, l_full, r_full = order, lf, rf
+    values, counts = view.row_means(first, l_full, np.minimum(r_full, view.width))
+    good = counts > 0
+    return RowProfile(full_rows[good].astype(np.float64), values[good].astype(np.float64),
+                      counts[good].astype(np.float64), row_time_s)
+
+
+def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
+    """Sub-pixel outline points (n, 2) in full-resolution pixels, border crossings excluded.
+
+    Each row is one instant, so each row is the still disc scaled by its on-fraction: the edge is
+    where a row crosses half of that row's own plateau. Rows too dim to trust are skipped.
+    """
+    s = m.scale
+    near = _dilate_cols(m.support, 2)
+    smooth = cv2.blur(m.crop, (3, 1))
+    plateau = np.where(near, smooth, -np.inf).max(axis=1)
+    plateau = np.where(np.isfinite(plateau), plateau, 0.0)
+    if plateau.max() <= 0:
+        m.outline = np.empty((0, 2))
+        return m.outline
+    rows = np.flatnonzero((plateau >= 0.35 * plateau.max()) & m.support.any(axis=1))
+    if rows.size < 3:
+        m.outline = np.empty((0, 2))
+        return m.outline
+    demod = m.crop[rows]
+    threshold = (0.5 * plateau[rows])[:, None]
+    above = (demod >= threshold) & near[rows]
+    has = above.any(axis=1)
+    first = np.argmax(above, axis=1)
+    last = above.shape[1] - 1 - np.argmax(above[:, ::-1], axis=1)
+    idx = np.arange(rows.size)
+    thr = threshold[:, 0]
+    w = demod.shape[1]
+    xs, ys = [], []
+    fl = np.clip(first, 1, w - 1)
+    lo, hi = demod[idx, fl - 1], demod[idx, fl]
+    ok_left = has & (first >= 1) & (lo < thr)
+    frac = (thr - lo) / np.maximum(hi - lo, 1e-9)
+    xs.append((fl - 1 + frac)[ok_left]); ys.append(rows[ok_left])
+    lr = np.clip(last, 0, w - 2)
+    hi, lo = demod[idx, lr], demod[idx, lr + 1]
+    ok_right = has & (last <= w - 2) & (lo < thr)
+    frac = (hi - thr) / np.maximum(hi - lo, 1e-9)
+    xs.append((lr + frac)[ok_right]); ys.append(rows[ok_right])
+    pts = m.to_full(np.concatenate(xs), np.concatenate(ys).astype(np.float64))
+    margin = 1.5 * s
+    inside = ((pts[:, 0] > margin) & (pts[:, 0] < view.width - 1 - margin)
+              & (pts[:, 1] > margin) & (pts[:, 1] < view.height - 1 - margin))
+    m.outline = pts[inside]
+    return m.outline
+
+
+def _dilate_cols(mask: np.ndarray, n: int) -> np.ndarray:
+    return cv2.dilate(mask.astype(np.uint8), np.ones((1, 2 * n + 1), np.uint8)).astype(bool)
+
+
+# --- geometry -------------------------------------------------------------------------------
+
+def undistort_px(points: np.ndarray, matrix: np.ndarray, distortion: np.ndarray) -> np.ndarray:
+    """Image pixels -> pixels of the ideal (distortion-free) pinhole camera with the same matrix."""
+    if len(points) == 0:
+        return np.empty((0, 2))
+    out = cv2.undistortPoints(np.asarray(points, np.float64).reshape(-1, 1, 2), matrix, distortion,
+                              R=np.eye(3), P=matrix, criteria=_UNDISTORT)
+    return out.reshape(-1, 2)
+
+
+def distort_px(points: np.ndarray, matrix: np.ndarray, distortion: np.ndarray) -> np.ndarray:
+    """Ideal pinhole pixels -> image pixels (inverse of undistort_px)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    norm = (pts - matrix[:2, 2]) / np.array([matrix[0, 0], matrix[1, 1]])
+    obj = np.concatenate([norm, np.ones((len(pts), 1))], 1).reshape(-1, 1, 3)
+    out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), matrix, distortion)
+    return out.reshape(-1, 2)
+
+
+def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int = 8):
+    """Geometric least-squares circle (cx, cy, r, rms); radius fixed when given. None if < 5 pts."""
+    pts = np.asarray(points, np.float64)
+    if len(pts) < 5:
+        return None
+    mean = pts.mean(axis=0)
+    p = pts - mean
+    a = np.column_stack([2 * p, np.ones(len(p))])
+    sol, *_ = np.linalg.lstsq(a, (p ** 2).sum(axis=1), rcond=None)
+    c = sol[:2]
+    r = math.sqrt(max(sol[2] + c @ c, 1e-12)) if radius is None else radius
+    for _ in range(iterations):
+        d = p - c
+        dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
+        res = dist - r
+        jac = -d / dist[:, None]
+        if radius is None:
+            jac = np.column_stack([jac, -np.ones(len(p))])
+        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        c = c + step[:2]
+        if radius is None:
+            r = r + step[2]
+        if np.abs(step).max() < 1e-9 * max(r, 1e-9):
+            break
+    d = p - c
+    res = np.hypot(d[:, 0], d[:, 1]) - r
+    return float(c[0] + mean[0]), float(c[1] + mean[1]), float(abs(r)), float(np.sqrt(np.mean(res ** 2)))
+
+
+def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane: float) -> np.ndarray:
+    """Ideal pixels (n, 2) -> where their rays meet the room plane Z = z_plane, (n, 2) X, Y."""
+    ones = np.ones((len(points_ideal), 1))
+    rays = np.linalg.solve(matrix, np.concatenate([points_ideal, ones], 1).T).T
+    dirs = rays @ pose.rotation                     # rotation.T applied to each ray
+    lam = (z_plane - pose.position[2]) / dirs[:, 2]
+    return pose.position[:2] + lam[:, None] * dirs[:, :2]
+
+
+def refine_on_plane(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane: float,
+                    radius_m: float | None = None):
+    """The luminaire's centre on its own plane from its outline: ((X, Y), radius_m, rms_m)."""
+    plane = back_project(points_ideal, matrix, pose, z_plane)
+    if not np.all(np.isfinite(plane)):
+        return None
+    fit = fit_circle(plane, radius_m)
+    if fit is None:
+        return None
+    cx, cy, r, rms = fit
+    return (cx, cy), r, rms
+
+
+def project_ideal(point_room: np.ndarray, matrix: np.ndarray, pose: Pose) -> np.ndarray:
+    cam = pose.to_camera(np.asarray(point_room, np.float64).reshape(1, 3))[0]
+    uvw = matrix @ cam
+    return uvw[:2] / uvw[2]

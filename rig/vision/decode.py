@@ -1,0 +1,199 @@
+"""LED identification from physics: the blink frequency in a luminaire's row profile.
+
+A rolling-shutter sensor exposes row r at t0 + r * t_row, so an LED keyed at f Hz lights its rows
+with a period of 1 / (f * t_row) rows. `RowProfile` holds the mean brightness of the luminaire's
+chord in each sensor row; `estimate_frequency` divides out the slowly varying envelope (diffuser,
+vignetting, chord length) and fits a sinusoid on a fine frequency grid (a weighted generalised
+Lomb-Scargle periodogram), refined between grid points to sub-bin precision. The fundamental of an
+on-off wave is always its strongest harmonic (|sin(n x)| <= n |sin x|), so the highest peak in the
+room's band is the blink frequency even for square waves.
+
+`FrequencyDecoder` matches that frequency against the room's table with a likelihood score per
+LED and an explicit "none of them" hypothesis, so an unknown light is rejected rather than forced
+onto the nearest ID. It implements the `IdClassifier` interface that a learned classifier (ONNX)
+implements too, so the two can replace each other or vote (`combine_scores`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from rig.model.room import Room
+
+
+@dataclass(frozen=True)
+class RowProfile:
+    """Per sensor row: mean brightness of one luminaire's chord (black level removed)."""
+    rows: np.ndarray        # sensor row index of each sample (full-resolution rows)
+    values: np.ndarray      # mean brightness over the chord in that row
+    weights: np.ndarray     # how many pixels were averaged (the chord length)
+    row_time_s: float       # time between consecutive rows of this image
+
+    def normalised(self, degree: int = 2) -> np.ndarray:
+        """Stripe modulation q(r) = values / envelope - 1, the envelope a weighted polynomial."""
+        return self.values / self.envelope(degree) - 1.0
+
+    def envelope(self, degree: int = 2) -> np.ndarray:
+        if len(self.rows) <= degree + 2:
+            return np.full_like(self.values, max(float(np.mean(self.values)), 1e-9))
+        span = max(float(self.rows[-1] - self.rows[0]), 1.0)
+        x = (self.rows - self.rows[0]) / span * 2 - 1
+        coeffs = np.polynomial.polynomial.polyfit(x, self.values, degree, w=np.sqrt(self.weights))
+        env = np.polynomial.polynomial.polyval(x, coeffs)
+        return np.maximum(env, 1e-6 * max(float(np.max(self.values)), 1e-9))
+
+
+@dataclass(frozen=True)
+class FrequencyEstimate:
+    frequency_hz: float
+    sigma_hz: float         # 1-sigma uncertainty (Cramer-Rao-like, inflated for model mismatch)
+    amplitude: float        # stripe contrast: amplitude of the fundamental in q(r) (square wave ~1.27)
+    explained: float        # fraction of q's variance the sinusoid explains, 0..1
+    rows: int               # how many rows carried the estimate
+
+
+def frequency_band(room: Room, margin: float = 0.25) -> tuple[float, float]:
+    """The band worth searching: the room's frequencies widened by `margin` either side."""
+    freqs = room.frequencies
+    return float(freqs.min()) * (1 - margin), float(freqs.max()) * (1 + margin)
+
+
+def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
+                       oversample: int = 16) -> FrequencyEstimate | None:
+    """Blink frequency of a row profile within [f_lo, f_hi] Hz; None when too few rows."""
+    n = len(profile.rows)
+    if n < 8:
+        return None
+    nyquist = 0.5 / profile.row_time_s
+    f_hi = min(f_hi, 0.98 * nyquist)
+    if f_hi <= f_lo:
+        return None
+    q = profile.normalised()
+    w = profile.weights / profile.weights.sum()
+    t = (profile.rows - 0.5 * (profile.rows[0] + profile.rows[-1])) * profile.row_time_s
+    duration = n * profile.row_time_s
+    step = 1.0 / (duration * oversample)
+    grid = np.arange(f_lo, f_hi + step, step)
+    fraction, a, b, total = _sinusoid_fit(grid, t, q, w)
+    k = int(np.argmax(fraction))
+    f_peak, frac_peak = _parabolic_peak(grid, fraction, k)
+    frac_peak, a, b, total = _sinusoid_fit(np.array([f_peak]), t, q, w)
+    amplitude = float(np.hypot(a[0], b[0]))
+    explained = float(np.clip(frac_peak[0], 0.0, 1.0))
+    residual_var = max(total * (1 - explained), 1e-12)
+    sigma_omega = math.sqrt(12 * residual_var / (max(amplitude, 1e-6) ** 2 * n * (n * n - 1)))
+    # Residuals are square-wave harmonics and envelope error, not white noise: inflate.
+    sigma_hz = 2.5 * sigma_omega / (2 * math.pi * profile.row_time_s) + 0.05 * step * oversample
+    return FrequencyEstimate(float(f_peak), float(sigma_hz), amplitude, explained, n)
+
+
+def _sinusoid_fit(freqs: np.ndarray, t: np.ndarray, q: np.ndarray, w: np.ndarray):
+    """Weighted least-squares fit of c + a cos + b sin at each frequency (generalised Lomb-Scargle)."""
+    qc = q - np.dot(w, q)
+    total = float(np.dot(w, qc * qc))
+    phase = 2 * np.pi * np.outer(freqs, t)
+    cos, sin = np.cos(phase), np.sin(phase)
+    cm, sm = cos @ w, sin @ w
+    cc = (cos * cos) @ w - cm * cm
+    ss = (sin * sin) @ w - sm * sm
+    cs = (cos * sin) @ w - cm * sm
+    yc, ys = cos @ (w * qc), sin @ (w * qc)
+    det = np.maximum(cc * ss - cs * cs, 1e-18)
+    a = (yc * ss - ys * cs) / det
+    b = (ys * cc - yc * cs) / det
+    fraction = (a * yc + b * ys) / max(total, 1e-18)
+    return fraction, a, b, total
+
+
+def _parabolic_peak(grid: np.ndarray, values: np.ndarray, k: int) -> tuple[float, float]:
+    if k == 0 or k == len(grid) - 1:
+        return float(grid[k]), float(values[k])
+    y0, y1, y2 = values[k - 1], values[k], values[k + 1]
+    denom = y0 - 2 * y1 + y2
+    shift = 0.0 if denom >= 0 else 0.5 * (y0 - y2) / denom
+    shift = float(np.clip(shift, -0.5, 0.5))
+    return float(grid[k] + shift * (grid[1] - grid[0])), float(y1 - 0.25 * (y0 - y2) * shift)
+
+
+class IdClassifier(Protocol):
+    """Anything that scores a luminaire crop against the room's LEDs.
+
+    `scores(crop, profile)` gets the luminaire's grey crop (float32, background removed) and its
+    row profile, and returns one score in [0, 1] per LED of the room, in room order; the scores
+    sum to at most 1, the rest being "none of these". A learned ONNX classifier implements the
+    same method; `replaces_physics = True` on it makes the Locator use it alone, otherwise the
+    two vote (`combine_scores`).
+    """
+
+    def scores(self, crop: np.ndarray, profile: RowProfile) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """What the frequency decoder concluded about one luminaire."""
+    estimate: FrequencyEstimate | None
+    scores: np.ndarray      # per room LED
+    best: int               # index into room.leds, or -1 when rejected
+    reason: str = ""        # why it was rejected
+
+    @property
+    def score(self) -> float:
+        return float(self.scores[self.best]) if self.best >= 0 else 0.0
+
+
+class FrequencyDecoder:
+    """Matches a luminaire's blink frequency against the room's table.
+
+    rel_tolerance: how far a real LED may drift from its nominal frequency (relative), added in
+    quadrature to the estimate's own uncertainty. min_contrast / min_explained: below these the
+    light is taken as unmodulated (a lamp, a reflection). min_score: the decision threshold.
+    """
+
+    replaces_physics = False
+
+    def __init__(self, room: Room, rel_tolerance: float = 0.01, min_contrast: float = 0.12,
+                 min_explained: float = 0.2, min_score: float = 0.6, none_sigmas: float = 3.0):
+        self.room = room
+        self.freqs = room.frequencies
+        self.band = frequency_band(room)
+        self.rel_tolerance = rel_tolerance
+        self.min_contrast = min_contrast
+        self.min_explained = min_explained
+        self.min_score = min_score
+        self.none_likelihood = math.exp(-0.5 * none_sigmas ** 2)
+
+    def decode(self, profile: RowProfile) -> Decoded:
+        est = estimate_frequency(profile, *self.band)
+        empty = np.zeros(len(self.freqs))
+        if est is None:
+            return Decoded(None, empty, -1, "too few rows to measure stripes")
+        if est.amplitude < self.min_contrast or est.explained < self.min_explained:
+            return Decoded(est, empty, -1, f"not modulated (stripe contrast {est.amplitude:.2f}, "
+                                           f"fit {est.explained:.2f})")
+        scores = self.match(est)
+        best = int(np.argmax(scores))
+        if scores[best] < self.min_score:
+            return Decoded(est, scores, -1, f"{est.frequency_hz:.0f} Hz (±{est.sigma_hz:.0f}) matches "
+                                            f"no LED of the room (best score {scores[best]:.2f})")
+        return Decoded(est, scores, best)
+
+    def match(self, est: FrequencyEstimate) -> np.ndarray:
+        """Posterior-like score per room LED, with a "none of them" hypothesis at `none_sigmas`."""
+        sigma = np.hypot(est.sigma_hz, self.rel_tolerance * self.freqs)
+        like = np.exp(-0.5 * ((est.frequency_hz - self.freqs) / sigma) ** 2)
+        return like / (like.sum() + self.none_likelihood)
+
+    def scores(self, crop: np.ndarray, profile: RowProfile) -> np.ndarray:
+        return self.decode(profile).scores
+
+
+def combine_scores(physics: np.ndarray, learned: np.ndarray) -> np.ndarray:
+    """Vote of two classifiers: product of their scores, renormalised with the none mass kept."""
+    none_p = max(1.0 - float(physics.sum()), 1e-6)
+    none_l = max(1.0 - float(learned.sum()), 1e-6)
+    joint = physics * learned
+    return joint / (joint.sum() + none_p * none_l)

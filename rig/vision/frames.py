@@ -1,0 +1,152 @@
+"""Input for the pipeline: a raw Bayer mosaic or a grey/RGB image, seen through one small interface.
+
+`FrameView` never converts the whole frame. It offers what the stages need:
+- `coarse(factor)`: a grey image reduced by an even factor (block means, cv2.INTER_AREA). From a
+  Bayer mosaic every block holds whole 2x2 cells, so it is grey without demosaicing;
+- `crop(x0, y0, x1, y1, scale)`: a grey crop at 1/scale resolution, black level removed (from a
+  mosaic at scale 1 only that crop is demosaiced);
+- `row_means(...)`: mean of each sensor row over a span of columns at full row resolution, from
+  the green pixels of a mosaic (one colour, so rows are comparable) or the grey image.
+
+File loading (`load_file`) dispatches on content: DNG via rawpy (kept as a mosaic, the fast path),
+everything else through OpenCV with tifffile as the fallback for TIFFs OpenCV cannot read.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rig.errors import ImageError
+from rig.imaging.raw import read_dng_bayer
+
+IMAGE_SUFFIXES = (".dng", ".tif", ".tiff", ".png", ".jpg", ".jpeg")
+_BAYER_TO_GREY = {"BGGR": cv2.COLOR_BayerBGGR2GRAY, "RGGB": cv2.COLOR_BayerRGGB2GRAY,
+                  "GRBG": cv2.COLOR_BayerGRBG2GRAY, "GBRG": cv2.COLOR_BayerGBRG2GRAY}
+# Column parity of the green pixel in even and odd rows for each pattern.
+_GREEN_COLUMN = {"BGGR": (1, 0), "RGGB": (1, 0), "GRBG": (0, 1), "GBRG": (0, 1)}
+
+
+class FrameView:
+    """One frame, mosaic or image, with the accessors the pipeline uses."""
+
+    def __init__(self, data: np.ndarray, *, pattern: str | None = None, black_level: float = 0.0):
+        if pattern is not None:
+            pattern = pattern.upper()
+            if pattern not in _BAYER_TO_GREY:
+                raise ImageError(f"unknown Bayer pattern {pattern!r}; expected one of {', '.join(_BAYER_TO_GREY)}")
+            if data.ndim != 2:
+                raise ImageError(f"a Bayer mosaic must be 2-D, got shape {data.shape}")
+        elif data.ndim == 3 and data.shape[2] in (3, 4):
+            data = data[:, :, :3]
+        elif data.ndim != 2:
+            raise ImageError(f"expected a grey (H, W) or colour (H, W, 3) image, got shape {data.shape}")
+        if data.size == 0:
+            raise ImageError("empty image")
+        if data.dtype not in (np.uint8, np.uint16, np.float32):
+            data = data.astype(np.float32)
+        self.data = data
+        self.pattern = pattern
+        self.black_level = float(black_level)
+        self.height, self.width = data.shape[:2]
+        self.full_scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(data.dtype, 1.0)
+
+    @property
+    def is_mosaic(self) -> bool:
+        return self.pattern is not None
+
+    def coarse(self, factor: int) -> np.ndarray:
+        """Grey image reduced `factor` times (even for a mosaic), float32, black removed."""
+        size = (max(self.width // factor, 1), max(self.height // factor, 1))
+        src = self.data[: size[1] * factor, : size[0] * factor]
+        small = cv2.resize(src, size, interpolation=cv2.INTER_AREA)
+        small = small.astype(np.float32)
+        if small.ndim == 3:
+            small = small.mean(axis=2)
+        return small - np.float32(self.black_level)
+
+    def crop(self, x0: int, y0: int, x1: int, y1: int, scale: int) -> np.ndarray:
+        """Grey crop of [x0, x1) x [y0, y1) at 1/scale resolution (x0, y0 multiples of scale)."""
+        part = self.data[y0:y1, x0:x1]
+        h, w = (part.shape[0] // scale) * scale, (part.shape[1] // scale) * scale
+        part = part[:h, :w]
+        if scale == 1 and self.is_mosaic:
+            grey = cv2.cvtColor(np.ascontiguousarray(part), _BAYER_TO_GREY[_shifted(self.pattern, x0, y0)])
+            grey = grey.astype(np.float32)
+        else:
+            grey = part.astype(np.float32)
+            if grey.ndim == 3:
+                grey = grey.mean(axis=2)
+            if scale > 1:
+                grey = grey.reshape(h // scale, scale, w // scale, scale).mean(axis=(1, 3))
+        return grey - np.float32(self.black_level)
+
+    def row_means(self, y0: int, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean over columns [left[i], right[i]) of sensor row y0 + i, and the pixel count used."""
+        n = len(left)
+        x0, x1 = int(left.min()), int(right.max())
+        part = self.data[y0:y0 + n, x0:x1]
+        if part.ndim == 3:
+            part = part[:, :, 1]            # green: the channel with the most signal
+        part = part.astype(np.float32) - np.float32(self.black_level)
+        use = np.ones(part.shape, dtype=np.float32)
+        if self.is_mosaic:
+            even, odd = _GREEN_COLUMN[self.pattern]
+            cols = np.arange(x0, x1)
+            parity = np.where((np.arange(y0, y0 + n) % 2 == 0)[:, None], even, odd)
+            use = (cols[None, :] % 2 == parity).astype(np.float32)
+        cols = np.arange(x0, x1)[None, :]
+        use = use * ((cols >= left[:, None]) & (cols < right[:, None]))
+        counts = use.sum(axis=1)
+        sums = (part * use).sum(axis=1)
+        return sums / np.maximum(counts, 1), counts
+
+
+def _shifted(pattern: str, x0: int, y0: int) -> str:
+    """The Bayer pattern name of a crop that starts at (x0, y0)."""
+    if x0 % 2:
+        pattern = pattern[1] + pattern[0] + pattern[3] + pattern[2]
+    if y0 % 2:
+        pattern = pattern[2:] + pattern[:2]
+    return pattern
+
+
+def image_to_view(array: np.ndarray) -> FrameView:
+    """A grey or RGB image (8/16-bit or float) as a FrameView."""
+    return FrameView(np.asarray(array))
+
+
+def load_file(path: str | Path) -> FrameView:
+    """Read a DNG (kept as its mosaic), TIFF, PNG or JPEG; ImageError when unreadable."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ImageError(f"{path}: cannot read: {exc.strerror}") from exc
+    return decode_bytes(data, path.name)
+
+
+def decode_bytes(data: bytes, name: str = "<image>") -> FrameView:
+    if not data:
+        raise ImageError(f"{name}: empty file")
+    if name.lower().endswith(".dng"):
+        bayer, pattern, black, _white = read_dng_bayer(data, name)
+        return FrameView(bayer, pattern=pattern, black_level=black)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None and data[:4] in (b"II*\x00", b"MM\x00*"):
+        image = _read_tiff(data, name)
+    # OpenCV gives BGR: left as it is, since the pipeline uses the channel mean and green only.
+    if image is None:
+        raise ImageError(f"{name}: not a readable DNG, TIFF, PNG or JPEG image")
+    return FrameView(image)
+
+
+def _read_tiff(data: bytes, name: str) -> np.ndarray:
+    import tifffile
+    try:
+        return tifffile.imread(io.BytesIO(data))
+    except Exception as exc:   # tifffile raises many kinds for damaged files
+        raise ImageError(f"{name}: not a readable TIFF: {exc}") from exc

@@ -1,0 +1,54 @@
+"""Constant-velocity Kalman filter for a stream of positions (the thesis's future work).
+
+State: position and velocity in the room (6 values). Each fix is a measurement of position with
+a standard deviation; between fixes the velocity is assumed constant up to white acceleration
+noise. A fix further than `gate_sigmas` from the prediction is reported as rejected and does not
+update the state, so one bad frame cannot drag the track. Off by default in the Locator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ConstantVelocityFilter:
+    def __init__(self, accel_sigma: float = 0.5, measurement_sigma_m: float = 0.01, gate_sigmas: float = 5.0):
+        self.accel_sigma = accel_sigma
+        self.measurement_sigma_m = measurement_sigma_m
+        self.gate_sigmas = gate_sigmas
+        self.state: np.ndarray | None = None
+        self.cov: np.ndarray | None = None
+        self.time_s: float | None = None
+
+    def reset(self) -> None:
+        self.state = self.cov = self.time_s = None
+
+    def update(self, position_m, time_s: float) -> tuple[np.ndarray, bool]:
+        """Fold in one fix; returns (filtered position, whether the fix was accepted)."""
+        z = np.asarray(position_m, np.float64)
+        if self.state is None:
+            self.state = np.concatenate([z, np.zeros(3)])
+            self.cov = np.diag([self.measurement_sigma_m ** 2] * 3 + [1.0] * 3)
+            self.time_s = time_s
+            return z.copy(), True
+        self.predict(time_s)
+        h = np.hstack([np.eye(3), np.zeros((3, 3))])
+        innovation = z - h @ self.state
+        s = h @ self.cov @ h.T + np.eye(3) * self.measurement_sigma_m ** 2
+        if float(innovation @ np.linalg.solve(s, innovation)) > self.gate_sigmas ** 2:
+            return self.state[:3].copy(), False
+        gain = self.cov @ h.T @ np.linalg.inv(s)
+        self.state = self.state + gain @ innovation
+        self.cov = (np.eye(6) - gain @ h) @ self.cov
+        return self.state[:3].copy(), True
+
+    def predict(self, time_s: float) -> np.ndarray:
+        dt = max(time_s - self.time_s, 0.0)
+        f = np.eye(6)
+        f[:3, 3:] = np.eye(3) * dt
+        q = self.accel_sigma ** 2 * np.block([[np.eye(3) * dt ** 4 / 4, np.eye(3) * dt ** 3 / 2],
+                                              [np.eye(3) * dt ** 3 / 2, np.eye(3) * dt ** 2]])
+        self.state = f @ self.state
+        self.cov = f @ self.cov @ f.T + q
+        self.time_s = time_s
+        return self.state[:3].copy()

@@ -1,0 +1,303 @@
+"""The positioning pipeline end to end: frame -> luminaires -> IDs -> centres -> pose.
+
+    loc = Locator(room, camera)
+    res = loc.locate_bayer(bayer, pattern="BGGR", black_level=64)   # raw mosaic, the fast path
+    res = loc.locate_image(rgb_or_grey)                             # 8/16-bit grey or RGB
+    res = loc.locate_file("VLP_6_1.tiff")                           # DNG, TIFF, PNG, JPEG
+
+Stages, each timed in `res.timings` (ms): detect (coarse image, threshold, stripe grouping),
+decode (row profile, frequency, ID), centre (outline, circle fit), pose (robust PnP, then the
+outlines are re-fitted on each luminaire's plane with that pose and the pose solved again).
+A frame of another size than the camera file is scaled when the aspect ratio agrees, else
+refused. Any failure is a LocateResult with ok False and a reason; only programming errors raise.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rig.errors import RigError
+from rig.model.camera import CameraModel
+from rig.model.pose import Pose
+from rig.model.room import Room
+from rig.vision import centre as ctr
+from rig.vision.decode import FrequencyDecoder, IdClassifier, combine_scores
+from rig.vision.detect import DetectorSettings, detect_regions
+from rig.vision.frames import FrameView, image_to_view, load_file
+from rig.vision.kalman import ConstantVelocityFilter
+from rig.vision.pnp import solve_pose
+
+
+@dataclass
+class LedFix:
+    """One identified luminaire in the frame."""
+    id: str
+    center_px: tuple[float, float]          # image pixels (with the lens's distortion)
+    frequency_hz: float
+    score: float
+    bbox: tuple[int, int, int, int]         # x0, y0, x1, y1 of its region, end exclusive
+    visible_fraction: float = 1.0
+    residual_px: float = float("nan")       # reprojection error under the final pose
+    used: bool = False                      # part of the consistent set the pose rests on
+
+    def to_json(self) -> dict:
+        return {"id": self.id, "center_px": [round(self.center_px[0], 2), round(self.center_px[1], 2)],
+                "frequency_hz": round(self.frequency_hz, 1), "score": round(self.score, 3)}
+
+
+@dataclass
+class LocateResult:
+    ok: bool
+    reason: str = ""
+    position_m: tuple[float, float, float] | None = None
+    rpy_deg: tuple[float, float, float] | None = None
+    rotation: np.ndarray | None = None      # 3x3, room -> camera
+    leds: list[LedFix] = field(default_factory=list)
+    reprojection_rms_px: float | None = None
+    elapsed_ms: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    rejected: list[str] = field(default_factory=list)   # why candidate regions were dropped
+
+    @property
+    def pose(self) -> Pose | None:
+        if not self.ok:
+            return None
+        return Pose(self.rotation, np.asarray(self.position_m))
+
+    def to_json(self, image_name: str) -> dict:
+        """The `vlp-rig locate --json` line of design.md."""
+        doc = {"image": image_name, "ok": self.ok}
+        if self.ok:
+            doc["position_m"] = [round(v, 4) for v in self.position_m]
+            doc["rpy_deg"] = [round(v, 3) for v in self.rpy_deg]
+        else:
+            doc["reason"] = self.reason
+        doc["leds"] = [led.to_json() for led in self.leds]
+        if self.ok:
+            doc["reprojection_rms_px"] = round(self.reprojection_rms_px, 3)
+        doc["elapsed_ms"] = round(self.elapsed_ms, 2)
+        return doc
+
+
+class Locator:
+    """Locates the camera in `room` from single frames (or a stream, with `kalman=True`).
+
+    classifier: an IdClassifier (e.g. a learned ONNX model) that votes with the physics decoder,
+    or replaces it when its `replaces_physics` is true. max_tilt_deg: how far from straight up
+    the camera may look (used to choose among P3P's solutions and reject absurd poses).
+    """
+
+    def __init__(self, room: Room, camera: CameraModel, *, classifier: IdClassifier | None = None,
+                 kalman: bool = False, max_tilt_deg: float = 60.0, min_visible_fraction: float = 1 / 3):
+        self.room = room
+        self.camera = camera
+        self.classifier = classifier
+        self.decoder = FrequencyDecoder(room)
+        self.max_tilt_deg = max_tilt_deg
+        self.min_visible_fraction = min_visible_fraction
+        self.filter = ConstantVelocityFilter() if kalman else None
+        self._scaled: dict[tuple[int, int], tuple[CameraModel, DetectorSettings]] = {}
+
+    # --- entry points ------------------------------------------------------------------------
+
+    def locate_bayer(self, bayer: np.ndarray, pattern: str = "BGGR", black_level: float = 64,
+                     timestamp_s: float | None = None) -> LocateResult:
+        started = time.perf_counter()
+        try:
+            view = FrameView(np.asarray(bayer), pattern=pattern, black_level=black_level)
+        except RigError as exc:
+            return _failed(str(exc), started)
+        return self._locate(view, started, timestamp_s)
+
+    def locate_image(self, image: np.ndarray, timestamp_s: float | None = None) -> LocateResult:
+        started = time.perf_counter()
+        try:
+            view = image_to_view(image)
+        except RigError as exc:
+            return _failed(str(exc), started)
+        return self._locate(view, started, timestamp_s)
+
+    def locate_file(self, path: str | Path, timestamp_s: float | None = None) -> LocateResult:
+        started = time.perf_counter()
+        try:
+            view = load_file(path)
+        except RigError as exc:
+            return _failed(str(exc), started)
+        loaded = time.perf_counter()
+        result = self._locate(view, loaded, timestamp_s)
+        result.timings = {"load": (loaded - started) * 1e3, **result.timings}
+        result.elapsed_ms = (time.perf_counter() - started) * 1e3
+        return result
+
+    # --- pipeline ----------------------------------------------------------------------------
+
+    def _for_size(self, width: int, height: int):
+        key = (width, height)
+        if key not in self._scaled:
+            camera = self.camera.scaled_to(width, height)
+            self._scaled[key] = (camera, DetectorSettings.for_room(self.room, camera, self.min_visible_fraction))
+        return self._scaled[key]
+
+    def _locate(self, view: FrameView, started: float, timestamp_s: float | None) -> LocateResult:
+        timings: dict[str, float] = {}
+        clock = [time.perf_counter()]
+
+        def lap(name):
+            now = time.perf_counter()
+            timings[name] = (now - clock[0]) * 1e3
+            clock[0] = now
+
+        try:
+            camera, settings = self._for_size(view.width, view.height)
+        except RigError as exc:
+            return _failed(str(exc), started)
+        if not camera.row_time_us:
+            return _failed(f"camera file {camera.source} has no row_time_us; LED IDs cannot be decoded", started)
+        regions, background = detect_regions(view, settings)
+        lap("detect")
+        candidates, rejected = self._identify(view, regions, settings, background, camera)
+        lap("decode")
+        fixes = self._first_centres(view, candidates, camera, rejected)
+        lap("centre")
+        result = self._solve(fixes, camera, rejected)
+        lap("pose")
+        result.timings = timings
+        result.rejected = rejected
+        if result.ok and self.filter is not None:
+            t = timestamp_s if timestamp_s is not None else (self.filter.time_s or 0.0) + 1.0
+            filtered, accepted = self.filter.update(result.position_m, t)
+            if accepted:
+                result.position_m = tuple(float(v) for v in filtered)
+            else:
+                result.ok, result.reason = False, "fix rejected by the stream filter (jump from the track)"
+        result.elapsed_ms = (time.perf_counter() - started) * 1e3
+        return result
+
+    def _identify(self, view, regions, settings, background, camera):
+        """Row profile and ID of each region; the rest are rejected with a reason."""
+        row_time_s = camera.row_time_us * 1e-6
+        found, rejected = [], []
+        for region in regions:
+            where = f"region at {region.center_px[0]:.0f},{region.center_px[1]:.0f}"
+            m = ctr.measure_region(view, region, settings, background, row_time_s)
+            if m is None:
+                rejected.append(f"{where}: no disc inside")
+                continue
+            decoded = self.decoder.decode(m.profile)
+            scores = decoded.scores
+            if self.classifier is not None:
+                learned = np.asarray(self.classifier.scores(m.crop, m.profile), np.float64)
+                scores = learned if getattr(self.classifier, "replaces_physics", False) else combine_scores(scores, learned)
+                best = int(np.argmax(scores))
+                ok = scores[best] >= self.decoder.min_score
+            else:
+                best, ok = decoded.best, decoded.best >= 0
+            if not ok:
+                rejected.append(f"{where}: {decoded.reason or 'classifier found no LED'}")
+                continue
+            found.append((m, best, float(scores[best]), decoded))
+        # One luminaire per ID: keep the most confident region of each.
+        found.sort(key=lambda f: -f[2])
+        seen, unique = set(), []
+        for item in found:
+            if item[1] in seen:
+                rejected.append(f"region decoded as {self.room.leds[item[1]].id} again; kept the better one")
+                continue
+            seen.add(item[1])
+            unique.append(item)
+        return unique, rejected
+
+    def _first_centres(self, view, candidates, camera, rejected):
+        fixes = []
+        for m, best, score, decoded in candidates:
+            led = self.room.leds[best]
+            outline = ctr.find_outline(m, view)
+            ideal = ctr.undistort_px(outline, camera.matrix, camera.distortion)
+            fit = ctr.fit_circle(ideal)
+            if fit is None:
+                rejected.append(f"{led.id}: outline too short to fit")
+                continue
+            cx, cy, r, _ = fit
+            fraction = min(1.0, m.support_area_px / (np.pi * r * r)) if r > 0 else 0.0
+            if fraction < self.min_visible_fraction:
+                rejected.append(f"{led.id}: only {fraction:.0%} of the luminaire in the frame")
+                continue
+            freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
+            fixes.append(_Fix(led, best, score, freq, m, ideal, np.array([cx, cy]), r, fraction))
+        return fixes
+
+    def _solve(self, fixes, camera, rejected) -> LocateResult:
+        leds_out = []
+        if len(fixes) < 3:
+            for f in fixes:
+                leds_out.append(f.to_led_fix(camera))
+            return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3", leds=leds_out)
+        threshold = max(2.5, 1.2e-3 * camera.fx)
+        obj = np.array([f.led.position for f in fixes])
+        sol = None
+        for _ in range(3):                     # solve, re-fit centres on their planes, solve again
+            img = np.array([f.centre for f in fixes])
+            sol = solve_pose(obj, img, camera.matrix, max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
+            if not sol.ok:
+                break
+            self._refine_centres(fixes, sol, camera)
+        img = np.array([f.centre for f in fixes])
+        if sol is not None and sol.ok:
+            sol = solve_pose(obj, img, camera.matrix, max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
+        for i, f in enumerate(fixes):
+            fix = f.to_led_fix(camera)
+            if sol is not None and sol.ok:
+                fix.residual_px = float(sol.residuals_px[i])
+                fix.used = bool(sol.inliers[i])
+                if not fix.used:
+                    rejected.append(f"{f.led.id}: inconsistent with the others "
+                                    f"({fix.residual_px:.1f} px off), dropped")
+            leds_out.append(fix)
+        if sol is None or not sol.ok:
+            return LocateResult(False, sol.reason if sol else "no pose", leds=leds_out)
+        pose = sol.pose
+        used = [fix for fix in leds_out if fix.used]
+        return LocateResult(True, "", tuple(float(v) for v in pose.position), pose.rpy_deg,
+                            pose.rotation.copy(), used, sol.rms_px)
+
+    def _refine_centres(self, fixes, sol, camera) -> None:
+        full = [f for f, ok in zip(fixes, sol.inliers) if ok and f.fraction > 0.9]
+        ratios = []
+        for f in full:
+            fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
+            if fit is not None:
+                ratios.append(fit[1] / (0.5 * f.led.diameter_m))
+        scale = float(np.median(ratios)) if ratios else 1.0
+        for f in fixes:
+            radius = None if f.fraction > 0.9 else scale * 0.5 * f.led.diameter_m
+            fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2], radius)
+            if fit is None:
+                continue
+            (x, y), _, _ = fit
+            f.centre = ctr.project_ideal(np.array([x, y, f.led.position_m[2]]), camera.matrix, sol.pose)
+
+
+@dataclass
+class _Fix:
+    led: object
+    index: int
+    score: float
+    frequency_hz: float
+    measurement: object
+    ideal: np.ndarray          # outline in ideal pixels
+    centre: np.ndarray         # ideal pixels
+    radius_px: float
+    fraction: float
+
+    def to_led_fix(self, camera: CameraModel) -> LedFix:
+        c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0]
+        return LedFix(self.led.id, (float(c[0]), float(c[1])), self.frequency_hz, self.score,
+                      self.measurement.region.bbox, self.fraction)
+
+
+def _failed(reason: str, started: float) -> LocateResult:
+    return LocateResult(False, reason, elapsed_ms=(time.perf_counter() - started) * 1e3)
