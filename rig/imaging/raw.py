@@ -18,6 +18,8 @@ import tifffile
 from rig.errors import ImageError
 
 _CFA_CODES = {"R": 0, "G": 1, "B": 2}
+_XYZ_TO_LINEAR_SRGB = [[int(round(v * 10000)), 10000] for v in (
+    3.2404542, -1.5371385, -0.4985314, -0.9692660, 1.8760108, 0.0415560, 0.0556434, -0.2040259, 1.0572252)]
 
 
 def dng_bytes(bayer: np.ndarray, pattern: str, black_level: int, white_level: int,
@@ -43,7 +45,10 @@ def dng_bytes(bayer: np.ndarray, pattern: str, black_level: int, white_level: in
     tags.set(Tag.CFAPattern, [_CFA_CODES[c] for c in pattern.upper()])
     tags.set(Tag.BlackLevel, int(black_level))
     tags.set(Tag.WhiteLevel, int(white_level))
-    tags.set(Tag.ColorMatrix1, [[1, 1], [0, 1], [0, 1], [0, 1], [1, 1], [0, 1], [0, 1], [0, 1], [1, 1]])
+    # ColorMatrix1 maps XYZ to camera RGB. Declaring the camera's space linear sRGB (D65) makes
+    # raw converters' camera->sRGB step the identity, so only the white balance changes colours
+    # (an identity matrix would mix channels through XYZ->sRGB's negative lobes).
+    tags.set(Tag.ColorMatrix1, _XYZ_TO_LINEAR_SRGB)
     tags.set(Tag.CalibrationIlluminant1, CalibrationIlluminant.D65)
     # AsShotNeutral is the camera's response to white: the reciprocal of the white-balance gains.
     tags.set(Tag.AsShotNeutral, [[1000, int(round(1000 * r_gain))], [1, 1], [1000, int(round(1000 * b_gain))]])

@@ -1,0 +1,71 @@
+"""The simulated camera is coupled to the rig: the servo's measured angle turns the rendered scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.config import defaults
+from rig.devices.camera import open_camera
+from rig.imaging.raw import read_dng_bayer
+from rig.model.pose import Pose
+from rig.sim.render import Simulator
+
+QUICK = {"sim": {"binning": 4}}
+
+
+def _lit(frame, x: float, y: float, r: int = 4) -> float:
+    xi, yi = int(round(x)), int(round(y))
+    return float(frame.bayer[yi - r:yi + r, xi - r:xi + r].mean())
+
+
+def test_the_servo_angle_turns_the_rendered_scene(room):
+    angle = {"deg": 0.0}
+    cfg = defaults().with_overrides(QUICK)
+    cam = open_camera(cfg, lambda: angle["deg"])
+    position = cfg.sim.position_m
+    expected = {}
+    for deg in (0.0, 57.0):
+        angle["deg"] = deg
+        frame = cam.capture()
+        # An independent projection of the same pose says where each LED must appear.
+        truth = Simulator(room, cam.camera).render(Pose.upward(position, deg)).leds
+        expected[deg] = {led.id: led.center_px for led in truth if led.visible_fraction == 1}
+        assert frame.metadata["SimServoAngle"] == deg
+        for led_id, (x, y) in expected[deg].items():
+            assert _lit(frame, x, y) > 64 + 60, f"{led_id} not lit at {deg}°"
+    moved = [np.hypot(*np.subtract(expected[0.0][k], expected[57.0][k])) for k in expected[0.0] if k in expected[57.0]]
+    assert moved and min(moved) > 20, "turning the servo must move the LEDs in the image"
+
+
+def test_the_sim_camera_reads_the_real_sim_servo():
+    from rig.devices.servo import open_servo
+
+    with open_servo(backend="sim") as servo:
+        cam = open_camera(defaults().with_overrides(QUICK), servo)
+        measured = servo.move_to(40.0)
+        frame = cam.capture()
+    assert frame.metadata["SimServoAngle"] == pytest.approx(measured)
+    expected = Pose.upward(defaults().sim.position_m, measured).rpy_deg
+    assert frame.metadata["SimPose"]["rpy_deg"] == pytest.approx(list(expected), abs=1e-6)
+
+
+def test_raw_frame_carries_mosaic_levels_metadata_and_dng():
+    cfg = defaults().with_overrides({**QUICK, "camera": {"exposure_us": 300.0, "analogue_gain": 2.0}})
+    frame = open_camera(cfg).capture()
+    assert frame.bayer.shape == (616, 820) and frame.bayer.dtype == np.uint16
+    assert (frame.pattern, frame.black_level, frame.white_level) == ("BGGR", 64, 1023)
+    # Exposure is whole rows of the (binned) row time, and reported like picamera2 does.
+    row = open_camera(cfg).camera.row_time_us
+    assert frame.metadata["ExposureTimeExact"] == pytest.approx(round(300 / row) * row)
+    assert frame.metadata["AnalogueGain"] == 2.0
+    assert frame.metadata["SensorBlackLevels"] == [4096] * 4
+    mosaic, pattern, black, white = read_dng_bayer(frame.dng)
+    assert (pattern, black, white) == ("BGGR", 64, 1023) and np.array_equal(mosaic, frame.bayer)
+
+
+def test_exposure_below_the_sensor_minimum_is_refused():
+    from rig.devices.base import CameraError
+
+    with pytest.raises(CameraError, match="below the simulated sensor's minimum"):
+        open_camera(defaults().with_overrides({"camera": {"exposure_us": 9.0}}))
