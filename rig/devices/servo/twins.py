@@ -1,20 +1,64 @@
 """Each servo backend wired to its simulated twin: the rigs the shared behaviour tests run on.
 
-`open_twin_rig(backend)` starts the twin at the far end of a pty (for `herkulex-bridge`, the
-bridge firmware's own protocol core built for the host, then the DRS-0101 twin behind it) and
-opens the real backend on it. Usable outside tests too, e.g. to try `vlp-rig servo` by hand.
+`open_twin_rig(backend)` starts the twin at the far end of a pty and opens the real backend on it:
+- `sim`, `herkulex`: the simulated DRS-0101 (sim_drs0101) on a pty;
+- `herkulex-bridge`: the bridge firmware's protocol core built for Linux (arduino/host), between
+  the backend's pty and the simulated DRS-0101's;
+- `dynamixel`: a simulated Protocol 2.0 XL430 (sim_dynamixel) on a pty.
+`open_firmware_rig()` runs the real Uno ELF under simavr instead (arduino/simavr). Both need the
+arduino/ builds, made here with `make -C arduino` when missing. Usable by hand too.
 """
 
 from __future__ import annotations
 
 import contextlib
+import subprocess
+from pathlib import Path
 from typing import Iterator
 
 from rig.devices.servo import open_servo
+from rig.errors import DeviceError
+
+ARDUINO_DIR = Path(__file__).resolve().parents[3] / "arduino"
+BRIDGE_HOST = ARDUINO_DIR / "build" / "bridge_host"
+BRIDGE_SIM = ARDUINO_DIR / "build" / "bridge_sim"
+SIM_FIRMWARE = ARDUINO_DIR / "herkulex_bridge" / "build-sim" / "herkulex_bridge.elf"
 
 
 def twin_backends() -> list[str]:
-    return ["sim", "herkulex"]
+    return ["sim", "herkulex", "herkulex-bridge", "dynamixel"]
+
+
+def ensure_built(artifact: Path, target: str) -> Path:
+    """Build an arduino/ artifact with make when it is missing (a source checkout is needed)."""
+    if not artifact.exists():
+        if not (ARDUINO_DIR / "Makefile").exists():
+            raise DeviceError(f"{artifact} is missing and there is no arduino/ source tree to build it")
+        result = subprocess.run(["make", "-s", "-C", str(ARDUINO_DIR), target], capture_output=True, text=True)
+        if result.returncode or not artifact.exists():
+            raise DeviceError(f"make -C arduino {target} failed:\n{result.stdout[-2000:]}{result.stderr[-2000:]}")
+    return artifact
+
+
+@contextlib.contextmanager
+def pty_process(argv: list[str], marker: str = "") -> Iterator[str]:
+    """Run a program that prints the pty it serves (after `marker`); stop it afterwards."""
+    process = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                               stderr=subprocess.DEVNULL, text=True)
+    try:
+        for line in process.stdout:
+            if line.startswith(marker) and "/dev/" in line:
+                yield line[len(marker):].strip()
+                return
+        raise DeviceError(f"{argv[0]} exited before naming its pty")
+    finally:
+        process.stdin.close()      # the programs exit when their stdin closes
+        try:
+            process.wait(timeout=3)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        process.stdout.close()
 
 
 @contextlib.contextmanager
@@ -24,12 +68,31 @@ def open_twin_rig(backend: str, **settings) -> Iterator[tuple]:
         if backend == "sim":
             servo = open_servo(backend="sim", **settings)
             twin = servo.twin
-        elif backend == "herkulex":
+        elif backend in ("herkulex", "herkulex-bridge"):
             from rig.devices.servo.sim_drs0101 import SimulatedDRS0101
 
             twin = stack.enter_context(SimulatedDRS0101())
-            servo = open_servo(backend="herkulex", port=twin.port, **settings)
+            port = twin.port
+            if backend == "herkulex-bridge":
+                bridge = ensure_built(BRIDGE_HOST, "host")
+                port = stack.enter_context(pty_process([str(bridge), twin.port]))
+            servo = open_servo(backend=backend, port=port, **settings)
+        elif backend == "dynamixel":
+            from rig.devices.servo.sim_dynamixel import SimulatedXL430
+
+            twin = stack.enter_context(SimulatedXL430())
+            servo = open_servo(backend="dynamixel", port=twin.port, baudrate=57600, id=1, **settings)
         else:
             raise ValueError(f"no twin rig for servo backend {backend!r}")
         stack.callback(servo.close)
         yield servo, twin
+
+
+@contextlib.contextmanager
+def open_firmware_rig(**settings):
+    """The real Uno firmware (simulated-servo build) under simavr, driven by herkulex-bridge."""
+    ensure_built(SIM_FIRMWARE, "simavr")
+    harness = ensure_built(BRIDGE_SIM, "simavr")
+    with pty_process([str(harness), str(SIM_FIRMWARE)], marker="PTY ") as port:
+        with open_servo(backend="herkulex-bridge", port=port, **settings) as servo:
+            yield servo, port
