@@ -19,6 +19,7 @@ COMMANDS = [
     "rig.sim.cli",            # simulate
     "rig.devices.servo.cli",  # servo
     "rig.devices.camera.cli", # camera
+    "rig.learn.cli",          # crops, label, train, eval
 ]
 
 log = logging.getLogger("rig")

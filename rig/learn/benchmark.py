@@ -1,0 +1,147 @@
+"""Train, export and judge LED-ID classifiers; the comparison with the frequency decoder.
+
+The simulated test set is rendered LED by LED with dark ceiling around each (see synth.py), so
+the same luminaire instance is given to the CNN (as its 150×150 crop) and to the positioning
+pipeline's detector + frequency decoder (as the image window): both are scored on identical
+LEDs, the ones cut by the image border reported apart. Latency is the median of single-crop
+onnxruntime calls on one thread.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rig.errors import ConfigError
+from rig.learn.crops import from_uint8
+from rig.learn.report import classification_report, confusion_matrix, plot_confusion
+from rig.learn.synth import CropSet, simulate_crops
+
+log = logging.getLogger("rig.learn.benchmark")
+MIXED_EXPOSURES_US = (None, 9.0)   # the camera file's (today's libcamera minimum) and the thesis's 9 µs
+
+
+def decoder_hook(room):
+    """A window hook: the room index the pipeline's detector + frequency decoder give the LED, or -1."""
+    from rig.learn.regions import find_leds, identify
+    from rig.vision.frames import image_to_view
+
+    ids = [led.id for led in room.leds]
+
+    def decode(rgb, camera) -> int:
+        view = image_to_view(rgb)
+        found = find_leds(view, room, camera)
+        if not found:
+            return -1
+        biggest = max(found, key=lambda f: (f.bbox[2] - f.bbox[0]) * (f.bbox[3] - f.bbox[1]))
+        named = identify([biggest], view, room)
+        return ids.index(named[0].led_id) if named else -1
+    return decode
+
+
+def simulated_sets(room, camera, train_per_class: int, test_per_class: int, seed: int, decoder: bool = True):
+    """(train, test) CropSets from different seeds; the test set also holds the decoder's answers."""
+    train = simulate_crops(room, camera, train_per_class, seed=seed * 2 + 1, exposures_us=MIXED_EXPOSURES_US,
+                           cut_share=0.4) if train_per_class else None
+    test = simulate_crops(room, camera, test_per_class, seed=seed * 2 + 2, exposures_us=MIXED_EXPOSURES_US,
+                          cut_share=0.4, window_hook=decoder_hook(room) if decoder else None)
+    return train, test
+
+
+def load_crops_folder(folder: Path) -> tuple[CropSet, CropSet]:
+    """The train and test splits written by `vlp-rig crops`."""
+    manifest_path = folder / "crops.json"
+    if not manifest_path.is_file():
+        raise ConfigError(f"{folder}: no crops.json; write the folder with `vlp-rig crops`")
+    classes = json.loads(manifest_path.read_text())["classes"]
+    sets = []
+    for split in ("train", "test"):
+        crops, labels = [], []
+        for cls, name in enumerate(classes):
+            for path in sorted((folder / split / name).glob("*.png")):
+                crops.append(from_uint8(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE))); labels.append(cls)
+        n = len(labels)
+        if n == 0:
+            raise ConfigError(f"{folder / split}: no crops")
+        sets.append(CropSet(np.stack(crops), np.array(labels), classes, np.ones(n), np.zeros(n, bool), np.zeros(n)))
+    return sets[0], sets[1]
+
+
+def train_and_export(arch: str, train_set: CropSet, room, path: Path, epochs: int, batch: int, seed: int,
+                     threads: int) -> None:
+    try:
+        from rig.learn import train as trainer
+    except ImportError as exc:
+        raise ConfigError("training needs torch: pip install 'vlp-rig[train]'") from exc
+    started = time.perf_counter()
+    net = trainer.train(arch, train_set.crops, train_set.labels, len(train_set.classes), epochs, batch, seed,
+                        threads=threads)
+    freqs = [room.by_id(c).frequency_hz if c in {l.id for l in room.leds} else 0.0 for c in train_set.classes]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trainer.export(net, path, train_set.classes, freqs, arch,
+                   extra={"train_crops": len(train_set.labels), "epochs": epochs, "seed": seed,
+                          "train_seconds": round(time.perf_counter() - started)})
+    log.warning("wrote %s (%.0f kB)", path, path.stat().st_size / 1024)
+
+
+def single_crop_latency_ms(classifier, crop: np.ndarray, repeats: int = 200) -> float:
+    classifier.predict(crop[None])
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        classifier.predict(crop[None])
+        times.append(time.perf_counter() - t)
+    return 1000 * float(np.median(times))
+
+
+def evaluate(model_path: Path, test: CropSet) -> dict:
+    from rig.learn.classifier import LedClassifier
+
+    clf = LedClassifier(model_path, threads=1)
+    index = [clf.classes.index(c) if c in clf.classes else -1 for c in test.classes]
+    probs = np.concatenate([clf.predict(test.crops[i:i + 256]) for i in range(0, len(test.crops), 256)])
+    to_test = {m: t for t, m in enumerate(index) if m >= 0}
+    pred = np.array([to_test.get(int(k), -1) for k in probs.argmax(1)])
+    text, summary = classification_report(test.labels, np.where(pred < 0, 0, pred), test.classes)
+    cnn_ok = pred == test.labels
+    lines = [f"model {model_path.name}: {clf.metadata.get('arch', '?')}, {model_path.stat().st_size / 1024:.0f} kB, "
+             f"version {clf.version}", text, ""]
+    result = {"model": model_path.name, "size_bytes": model_path.stat().st_size, "classes": test.classes,
+              "cnn": _accuracy(cnn_ok, test.cut), "summary": summary,
+              "confusion": confusion_matrix(test.labels, np.where(pred < 0, 0, pred), len(test.classes)).tolist(),
+              "latency_ms_per_crop": single_crop_latency_ms(clf, test.crops[0])}
+    lines.append(_line("CNN", result["cnn"]))
+    if test.hooked:
+        dec_ok = np.array(test.hooked) == test.labels
+        result["decoder"] = _accuracy(dec_ok, test.cut)
+        result["decoder"]["rejected"] = int(np.sum(np.array(test.hooked) < 0))
+        lines.append(_line("frequency decoder", result["decoder"]) + f" ({result['decoder']['rejected']} rejected)")
+    lines.append(f"CNN latency: {result['latency_ms_per_crop']:.2f} ms per crop (onnxruntime, 1 thread, median)")
+    result["text"] = "\n".join(lines)
+    return result
+
+
+def _accuracy(ok: np.ndarray, cut: np.ndarray) -> dict:
+    return {"accuracy": float(ok.mean()), "errors": int((~ok).sum()), "n": int(len(ok)),
+            "cut_accuracy": float(ok[cut].mean()) if cut.any() else None, "cut_n": int(cut.sum()),
+            "full_accuracy": float(ok[~cut].mean()) if (~cut).any() else None}
+
+
+def _line(name: str, acc: dict) -> str:
+    cut = f"{100 * acc['cut_accuracy']:.2f} %" if acc["cut_accuracy"] is not None else "-"
+    full = f"{100 * acc['full_accuracy']:.2f} %" if acc["full_accuracy"] is not None else "-"
+    return (f"{name}: {100 * acc['accuracy']:.2f} % of {acc['n']} ({acc['errors']} wrong); "
+            f"fully visible {full}, cut by the border {cut} ({acc['cut_n']})")
+
+
+def write_report(report: dict, test: CropSet, folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "report.txt").write_text(report["text"] + "\n")
+    (folder / "report.json").write_text(json.dumps({k: v for k, v in report.items() if k != "text"}, indent=1))
+    plot_confusion(np.array(report["confusion"]), test.classes, folder / "confusion_matrix.png",
+                   f"Normalised confusion matrix: {report['model']}")

@@ -1,0 +1,108 @@
+"""Position-error statistics of `vlp-rig locate --json` results against simulator truth (thesis §5).
+
+Results and truth are joined by image file name. Errors are the distance between the estimated
+and true optical centre, in the floor plane (2D: x, y) and in space (3D). Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import PurePath
+
+import numpy as np
+
+from rig.errors import ConfigError
+
+POSE_STAGE_WORDS = ("pose", "pnp", "solve", "world")   # stage names counted as camera-to-world
+
+
+@dataclass
+class Matched:
+    image: str
+    point: str
+    truth_m: np.ndarray
+    estimate_m: np.ndarray | None      # None when locate gave no fix
+    elapsed_ms: float | None
+    stages_ms: dict = field(default_factory=dict)
+
+    @property
+    def error_2d(self) -> float:
+        return float(np.linalg.norm(self.estimate_m[:2] - self.truth_m[:2]))
+
+    @property
+    def error_3d(self) -> float:
+        return float(np.linalg.norm(self.estimate_m - self.truth_m))
+
+
+def _key(name: str) -> str:
+    return PurePath(str(name)).name
+
+
+def _stages(result: dict) -> dict:
+    for key in ("timings_ms", "stages_ms", "timings", "stage_ms"):
+        value = result.get(key)
+        if isinstance(value, dict):
+            return {k: float(v) for k, v in value.items() if isinstance(v, (int, float))}
+    return {}
+
+
+def match(results: list[dict], truth: list[dict]) -> list[Matched]:
+    """One Matched per result whose image is in the truth; a result of an unknown image is an error."""
+    by_name = {_key(t["image"]): t for t in truth}
+    matched = []
+    for res in results:
+        name = _key(res.get("image", ""))
+        if name not in by_name:
+            raise ConfigError(f"result for {name!r} has no truth line; is TRUTH the dataset these images came from?")
+        t = by_name[name]
+        est = np.asarray(res["position_m"], float) if res.get("ok") and res.get("position_m") else None
+        point = str(t.get("point", _point_from_name(name)))
+        matched.append(Matched(name, point, np.asarray(t["position_m"], float), est,
+                               res.get("elapsed_ms"), _stages(res)))
+    return matched
+
+
+def _point_from_name(name: str) -> str:
+    parts = PurePath(name).stem.split("_")
+    return parts[1] if len(parts) >= 3 and parts[0] == "VLP" else "?"
+
+
+def summarise(matched: list[Matched], gross_m: float = 0.10) -> dict:
+    fixes = [m for m in matched if m.estimate_m is not None]
+    out = {"frames": len(matched), "fixes": len(fixes),
+           "fix_rate": len(fixes) / len(matched) if matched else 0.0}
+    for dim, attr in (("2d", "error_2d"), ("3d", "error_3d")):
+        errors = np.array([getattr(m, attr) for m in fixes])
+        if len(errors):
+            out[f"error_{dim}_m"] = {"mean": float(errors.mean()), "median": float(np.median(errors)),
+                                     "p95": float(np.percentile(errors, 95)), "max": float(errors.max())}
+    out["gross_errors"] = int(sum(m.error_3d > gross_m for m in fixes))
+    elapsed = [m.elapsed_ms for m in matched if m.elapsed_ms is not None]
+    if elapsed:
+        out["elapsed_ms"] = {"mean": float(np.mean(elapsed)), "median": float(np.median(elapsed)),
+                             "p95": float(np.percentile(elapsed, 95)), "max": float(np.max(elapsed))}
+    return out
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"frames {summary['frames']}, fixes {summary['fixes']} ({100 * summary['fix_rate']:.1f} %), "
+             f"gross errors (> 10 cm) {summary['gross_errors']}"]
+    for dim in ("2d", "3d"):
+        e = summary.get(f"error_{dim}_m")
+        if e:
+            lines.append(f"{dim.upper()} error: mean {100 * e['mean']:.2f} cm, median {100 * e['median']:.2f} cm, "
+                         f"p95 {100 * e['p95']:.2f} cm, max {100 * e['max']:.2f} cm")
+    t = summary.get("elapsed_ms")
+    if t:
+        lines.append(f"latency: mean {t['mean']:.1f} ms, median {t['median']:.1f} ms, p95 {t['p95']:.1f} ms")
+    return "\n".join(lines)
+
+
+def split_latency(m: Matched) -> tuple[float | None, float | None]:
+    """(detection + identification ms, camera-to-world ms) from a result's per-stage timings."""
+    if not m.stages_ms:
+        return None, None
+    pose = sum(v for k, v in m.stages_ms.items() if any(w in k.lower() for w in POSE_STAGE_WORDS))
+    rest = sum(v for k, v in m.stages_ms.items() if not any(w in k.lower() for w in POSE_STAGE_WORDS)
+               and k.lower() not in ("total", "elapsed"))
+    return rest, pose

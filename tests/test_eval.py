@@ -1,0 +1,67 @@
+"""`vlp-rig eval`: error statistics against truth and the thesis's figures on disk."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rig.cli import main
+from rig.learn.evaluate import match, summarise
+
+
+def write_case(tmp_path):
+    truth, results = [], []
+    offsets = {  # image -> offset of the estimate from the truth, metres (None: no fix)
+        "VLP_6_1.tiff": (0.01, 0, 0), "VLP_6_2.tiff": (0, 0.03, 0), "VLP_6_3.tiff": None,
+        "VLP_7_1.tiff": (0, 0, 0.02), "VLP_7_2.tiff": (0.03, 0.04, 0), "VLP_7_3.tiff": (0, 0, 0),
+    }
+    for n, (image, off) in enumerate(offsets.items()):
+        point = image.split("_")[1]
+        pos = np.array([1.623 if point == "6" else 1.873, 1.010, 0.256])
+        truth.append({"image": image, "point": point, "position_m": pos.tolist()})
+        if off is None:
+            results.append({"image": f"some/dir/{image}", "ok": False, "reason": "fewer than 3 LEDs",
+                            "elapsed_ms": 9.0})
+        else:
+            results.append({"image": f"some/dir/{image}", "ok": True, "position_m": (pos + off).tolist(),
+                            "elapsed_ms": 10.0 + n, "timings_ms": {"detect": 4.0 + n, "decode": 1.0, "pose": 2.0}})
+    (tmp_path / "truth.jsonl").write_text("".join(json.dumps(t) + "\n" for t in truth))
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in results))
+    return results, truth
+
+
+def test_statistics_match_the_known_offsets(tmp_path):
+    results, truth = write_case(tmp_path)
+    summary = summarise(match(results, truth))
+    errors_2d = [0.01, 0.03, 0.0, 0.05, 0.0]
+    errors_3d = [0.01, 0.03, 0.02, 0.05, 0.0]
+    assert summary["frames"] == 6 and summary["fixes"] == 5
+    assert summary["error_2d_m"]["mean"] == pytest.approx(np.mean(errors_2d))
+    assert summary["error_3d_m"]["median"] == pytest.approx(0.02)
+    assert summary["error_3d_m"]["p95"] == pytest.approx(np.percentile(errors_3d, 95))
+    assert summary["gross_errors"] == 0
+
+
+def test_eval_prints_summary_and_draws_every_figure(tmp_path, capsys):
+    write_case(tmp_path)
+    out = tmp_path / "figs"
+    assert main(["eval", str(tmp_path / "results.jsonl"), "--truth", str(tmp_path / "truth.jsonl"),
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "fixes 5 (83.3 %)" in printed
+    assert "2D error: mean 1.80 cm, median 1.00 cm" in printed
+    for name in ("fig5_3_estimates_2d", "fig5_4_estimates_3d", "fig5_5_error_per_point", "fig5_6_error_cdf",
+                 "fig5_7_latency_detection", "fig5_8_latency_pose", "fig5_9_latency_total"):
+        data = (out / f"{name}.png").read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
+    assert json.loads((out / "summary.json").read_text())["fixes"] == 5
+
+
+def test_result_for_an_image_outside_the_truth_is_refused(tmp_path, capsys):
+    write_case(tmp_path)
+    (tmp_path / "other.jsonl").write_text(json.dumps({"image": "VLP_99_1.tiff", "ok": False}) + "\n")
+    assert main(["eval", str(tmp_path / "other.jsonl"), "--truth", str(tmp_path / "truth.jsonl"),
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "VLP_99_1.tiff" in capsys.readouterr().err

@@ -1,0 +1,123 @@
+"""YOLO ONNX detection: tiny ONNX graphs with known outputs check layouts, coordinates and NMS exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper, numpy_helper
+
+from rig.errors import ConfigError
+from rig.learn.yolo import Letterbox, YoloDetector, decode, letterbox, nms, parse_names
+
+
+def constant_model(path, output: np.ndarray, input_hw=(64, 64), metadata: dict | None = None):
+    """An ONNX graph that ignores its image and returns `output` (it still reads the input)."""
+    h, w = input_hw
+    const = numpy_helper.from_array(output.astype(np.float32), "table")
+    nodes = [
+        helper.make_node("ReduceSum", ["images"], ["total"], keepdims=0),
+        helper.make_node("Mul", ["total", "zero"], ["nothing"]),
+        helper.make_node("Add", ["table", "nothing"], ["output0"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "constant_yolo",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, h, w])],
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(output.shape))],
+        initializer=[const, numpy_helper.from_array(np.zeros((), np.float32), "zero")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    for key, value in (metadata or {}).items():
+        model.metadata_props.add(key=key, value=value)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path
+
+
+def v8_output(rows):
+    """rows of (cx, cy, w, h, score per class...) -> (1, 4 + C, N)."""
+    return np.asarray(rows, np.float32).T[None]
+
+
+def test_v8_layout_nms_per_class_and_letterbox_mapping(tmp_path):
+    # image 32x64 into a 64x64 input: scale 1, 16 px of grey above and below
+    rows = [
+        [20, 30, 10, 8, 0.10, 0.90],   # A: LED7, kept
+        [21, 30, 10, 8, 0.00, 0.80],   # B: IoU with A = 0.82 > 0.45, same class: suppressed
+        [20, 31, 10, 8, 0.70, 0.05],   # C: overlaps A but another class: kept
+        [50, 40, 6, 6, 0.30, 0.20],    # D: best score 0.30 < 0.35: dropped
+        [26, 30, 10, 8, 0.00, 0.50],   # E: IoU with A = 0.25 <= 0.45: kept
+    ]
+    path = constant_model(tmp_path / "v8.onnx", v8_output(rows),
+                          metadata={"names": "{0: 'LED13', 1: 'LED7'}", "imgsz": "[64, 64]"})
+    det = YoloDetector(path)
+    assert det.names == ["LED13", "LED7"]
+    found = det.detect(np.zeros((32, 64), np.uint16))
+    assert [(d.led_id, round(d.score, 6)) for d in found] == [("LED7", 0.9), ("LED13", 0.7), ("LED7", 0.5)]
+    np.testing.assert_allclose(found[0].bbox, (15, 10, 25, 18), atol=1e-5)   # y shifted by the 16 px pad
+    np.testing.assert_allclose(found[1].bbox, (15, 11, 25, 19), atol=1e-5)
+    np.testing.assert_allclose(found[2].bbox, (21, 10, 31, 18), atol=1e-5)
+
+
+def test_v5_layout_scores_are_objectness_times_class(tmp_path):
+    rows = np.array([
+        [32, 32, 8, 8, 0.5, 0.6, 0.1],    # 0.30: below the confidence threshold
+        [10, 20, 4, 6, 0.9, 0.1, 0.5],    # 0.45 for class 1: kept
+        [40, 20, 4, 4, 1.0, 0.36, 0.0],   # 0.36 for class 0: kept
+    ], np.float32)[None]
+    path = constant_model(tmp_path / "v5.onnx", rows)
+    det = YoloDetector(path, names=["LED3", "LED4"])
+    # image 128x256 into 64x64: scale 0.25, 16 px pad on top
+    found = det.detect(np.zeros((128, 256, 3), np.uint8))
+    assert [(d.led_id, round(d.score, 6)) for d in found] == [("LED4", 0.45), ("LED3", 0.36)]
+    np.testing.assert_allclose(found[0].bbox, (32, 4, 48, 28), atol=1e-4)   # (y - 16) / 0.25
+    np.testing.assert_allclose(found[1].bbox, (152, 8, 168, 24), atol=1e-4)
+
+
+def test_boxes_are_clipped_to_the_image(tmp_path):
+    path = constant_model(tmp_path / "edge.onnx", v8_output([[2, 20, 10, 10, 0.9]]), input_hw=(32, 32))
+    found = YoloDetector(path, names=["LED13"]).detect(np.zeros((32, 32), np.uint8))
+    assert found[0].bbox == (0.0, 15.0, 7.0, 25.0)
+
+
+def test_layouts_are_told_apart_by_class_count():
+    # 6 rows x 6 columns is ambiguous by shape alone; the class count settles it
+    table = np.zeros((6, 6), np.float32)
+    anchor = [5, 5, 2, 2, 0.9, 0.9]
+    table[0, :] = anchor       # read as v5 (1 class): the first row is an anchor, score 0.9 x 0.9
+    table[:, 0] = anchor       # read as v8 (2 classes): the first column is one, score 0.9
+    boxes, scores, classes = decode(table[None], n_classes=1)
+    assert len(scores) == 1 and scores[0] == pytest.approx(0.81)
+    boxes, scores, classes = decode(table[None], n_classes=2)     # v8 with 2 classes: columns
+    assert len(scores) == 1 and scores[0] == pytest.approx(0.9) and classes[0] == 0
+
+
+def test_nms_keeps_best_of_each_cluster():
+    boxes = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [50, 50, 60, 60], [0, 0, 10, 10]], float)
+    scores = np.array([0.6, 0.9, 0.5, 0.7])
+    classes = np.array([0, 0, 0, 1])
+    assert nms(boxes, scores, classes).tolist() == [1, 3, 2]
+    assert nms(boxes, scores, classes, iou=0.7).tolist() == [1, 3, 0, 2]   # IoU(0,1) = 0.68
+
+
+def test_letterbox_pads_grey_and_maps_back():
+    img = np.full((50, 100, 3), 7, np.uint8)
+    boxed, box = letterbox(img, (64, 64))
+    assert box == Letterbox(0.64, 0, 16)
+    assert boxed[:16].max() == 114 and boxed[16:48].max() == 7 and boxed[48:].min() == 114
+    np.testing.assert_allclose(box.to_image(np.array([[0, 16, 64, 48]])), [[0, 0, 100, 50]])
+
+
+def test_names_parse_from_json_or_ultralytics_dict():
+    assert parse_names('["LED13", "LED7"]') == ["LED13", "LED7"]
+    assert parse_names("{1: 'LED7', 0: 'LED13'}") == ["LED13", "LED7"]
+    with pytest.raises(ValueError):
+        parse_names("__import__('os')")
+
+
+def test_missing_or_broken_model_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="no such model"):
+        YoloDetector(tmp_path / "absent.onnx")
+    (tmp_path / "junk.onnx").write_bytes(b"not onnx")
+    with pytest.raises(ConfigError, match="not a loadable"):
+        YoloDetector(tmp_path / "junk.onnx")
