@@ -180,29 +180,39 @@ def distort_px(points: np.ndarray, matrix: np.ndarray, distortion: np.ndarray) -
     return out.reshape(-1, 2)
 
 
-def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int = 8):
-    """Geometric least-squares circle (cx, cy, r, rms); radius fixed when given. None if < 5 pts."""
+def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int = 6):
+    """Geometric least-squares circle (cx, cy, r, rms); radius fixed when given. None if < 5 pts.
+
+    Algebraic (Kasa) start, then Gauss-Newton on the distances to the circle.
+    """
     pts = np.asarray(points, np.float64)
     if len(pts) < 5:
         return None
     mean = pts.mean(axis=0)
     p = pts - mean
     a = np.column_stack([2 * p, np.ones(len(p))])
-    sol, *_ = np.linalg.lstsq(a, (p ** 2).sum(axis=1), rcond=None)
+    try:
+        sol = np.linalg.solve(a.T @ a, a.T @ (p ** 2).sum(axis=1))
+    except np.linalg.LinAlgError:
+        return None
     c = sol[:2]
-    r = math.sqrt(max(sol[2] + c @ c, 1e-12)) if radius is None else radius
+    r = math.sqrt(max(sol[2] + c @ c, 1e-12)) if radius is None else float(radius)
+    free = radius is None
     for _ in range(iterations):
         d = p - c
         dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
         res = dist - r
         jac = -d / dist[:, None]
-        if radius is None:
+        if free:
             jac = np.column_stack([jac, -np.ones(len(p))])
-        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        try:
+            step = np.linalg.solve(jac.T @ jac, -(jac.T @ res))
+        except np.linalg.LinAlgError:
+            return None
         c = c + step[:2]
-        if radius is None:
+        if free:
             r = r + step[2]
-        if np.abs(step).max() < 1e-9 * max(r, 1e-9):
+        if np.abs(step).max() < 1e-7 * max(r, 1e-9):
             break
     d = p - c
     res = np.hypot(d[:, 0], d[:, 1]) - r

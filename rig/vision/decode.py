@@ -76,8 +76,14 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     w = profile.weights / profile.weights.sum()
     t = (profile.rows - 0.5 * (profile.rows[0] + profile.rows[-1])) * profile.row_time_s
     duration = n * profile.row_time_s
+    # A coarse grid (4 points per Fourier bin) finds the peak, a fine one around it refines it.
+    coarse_step = 1.0 / (duration * 4)
+    grid = np.arange(f_lo, f_hi + coarse_step, coarse_step)
+    fraction, a, b, total = _sinusoid_fit(grid, t, q, w)
+    k = int(np.argmax(fraction))
     step = 1.0 / (duration * oversample)
-    grid = np.arange(f_lo, f_hi + step, step)
+    grid = grid[k] + step * np.arange(-oversample // 4 - 1, oversample // 4 + 2)
+    grid = grid[(grid >= f_lo) & (grid <= f_hi)]
     fraction, a, b, total = _sinusoid_fit(grid, t, q, w)
     k = int(np.argmax(fraction))
     f_peak, frac_peak = _parabolic_peak(grid, fraction, k)

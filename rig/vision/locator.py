@@ -60,6 +60,7 @@ class LocateResult:
     reprojection_rms_px: float | None = None
     elapsed_ms: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
+    dropped: list[LedFix] = field(default_factory=list)  # identified, but left out of the pose
     rejected: list[str] = field(default_factory=list)   # why candidate regions were dropped
 
     @property
@@ -238,43 +239,44 @@ class Locator:
             return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3", leds=leds_out)
         threshold = max(2.5, 1.2e-3 * camera.fx)
         obj = np.array([f.led.position for f in fixes])
-        sol = None
-        for _ in range(3):                     # solve, re-fit centres on their planes, solve again
-            img = np.array([f.centre for f in fixes])
-            sol = solve_pose(obj, img, camera.matrix, max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
-            if not sol.ok:
-                break
+        # Solve, re-fit the outlines on their planes with that pose, solve again.
+        sol = solve_pose(obj, np.array([f.centre for f in fixes]), camera.matrix,
+                         max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
+        if sol.ok:
             self._refine_centres(fixes, sol, camera)
-        img = np.array([f.centre for f in fixes])
-        if sol is not None and sol.ok:
-            sol = solve_pose(obj, img, camera.matrix, max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
+            sol = solve_pose(obj, np.array([f.centre for f in fixes]), camera.matrix,
+                             max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
         for i, f in enumerate(fixes):
             fix = f.to_led_fix(camera)
-            if sol is not None and sol.ok:
+            if sol.ok:
                 fix.residual_px = float(sol.residuals_px[i])
                 fix.used = bool(sol.inliers[i])
                 if not fix.used:
                     rejected.append(f"{f.led.id}: inconsistent with the others "
                                     f"({fix.residual_px:.1f} px off), dropped")
             leds_out.append(fix)
-        if sol is None or not sol.ok:
-            return LocateResult(False, sol.reason if sol else "no pose", leds=leds_out)
+        if not sol.ok:
+            return LocateResult(False, sol.reason, leds=leds_out)
         pose = sol.pose
         used = [fix for fix in leds_out if fix.used]
         return LocateResult(True, "", tuple(float(v) for v in pose.position), pose.rpy_deg,
-                            pose.rotation.copy(), used, sol.rms_px)
+                            pose.rotation.copy(), used, sol.rms_px,
+                            dropped=[fix for fix in leds_out if not fix.used])
 
     def _refine_centres(self, fixes, sol, camera) -> None:
-        full = [f for f, ok in zip(fixes, sol.inliers) if ok and f.fraction > 0.9]
-        ratios = []
-        for f in full:
-            fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
-            if fit is not None:
-                ratios.append(fit[1] / (0.5 * f.led.diameter_m))
+        """Re-fit every outline on its luminaire's plane under the current pose."""
+        free = {}
+        for i, (f, ok) in enumerate(zip(fixes, sol.inliers)):
+            if f.fraction > 0.9:
+                free[i] = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
+        ratios = [free[i][1] / (0.5 * fixes[i].led.diameter_m) for i in free
+                  if free[i] is not None and sol.inliers[i]]
         scale = float(np.median(ratios)) if ratios else 1.0
-        for f in fixes:
-            radius = None if f.fraction > 0.9 else scale * 0.5 * f.led.diameter_m
-            fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2], radius)
+        for i, f in enumerate(fixes):
+            fit = free.get(i)
+            if i not in free:
+                fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2],
+                                          scale * 0.5 * f.led.diameter_m)
             if fit is None:
                 continue
             (x, y), _, _ = fit

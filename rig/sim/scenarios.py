@@ -1,0 +1,218 @@
+"""Named benchmark scenarios: a room, a camera, scene options and a list of poses each.
+
+Only the room file, the camera file and the scene change between scenarios, never the code that
+locates: that is how the bench shows nothing is tuned to the thesis's 150 mm discs or the IMX219.
+
+    thesis-grid     the 12 thesis floor points, a full servo turn each (coarse step; --full: 2°)
+    tilted          rig tilted up to ±10° about X and Y, camera 0.2-1.2 m above the floor
+    distractors     unmodulated ceiling lamps and glare blobs in the frame
+    border          poses where some luminaire is cut by the image border
+    ids32           a generated room of 32 LEDs 250 Hz apart (1.00-8.75 kHz)
+    thesis-timing   the thesis's camera stack: 18 µs rows, 9 µs exposure (sharp stripes)
+    phone40mp       a 40 MP phone-like camera (7296x5472, its own optics and row time)
+    small-leds      40 mm point-like LEDs blooming into saturated soft blobs, 3.0-6.5 kHz
+    jpeg            frames handed over as 8-bit JPEG (quality 85): block artefacts
+    long-exposure   exposure 8 rows (151 µs): soft, low-contrast stripes
+
+`build(name, quick=..., full=...)` returns a Scenario; `frames()` renders its frames lazily.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from rig.model.camera import CameraModel
+from rig.model.pose import Pose
+from rig.model.room import Led, Room
+from rig.sim.dataset import ShotSpec, grid_shots
+from rig.sim.points import CAMERA_HEIGHT_M, THESIS_POINTS
+from rig.sim.render import Distractor, SceneOptions, SimFrame, Simulator
+
+NAMES = ("thesis-grid", "tilted", "distractors", "border", "ids32", "thesis-timing",
+         "phone40mp", "small-leds", "jpeg", "long-exposure")
+QUICK_NAMES = ("thesis-grid", "ids32", "jpeg")
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    room: Room
+    camera: CameraModel
+    shots: list[ShotSpec]
+    scene: SceneOptions = field(default_factory=SceneOptions)
+    glare_per_frame: int = 0          # glare blobs placed at random in each frame
+    delivery: str = "raw"             # how frames reach the locator: "raw" mosaic or "jpeg"
+    jpeg_quality: int = 85
+    seed: int = 0
+
+    def simulator(self, index: int = 0) -> Simulator:
+        scene = self.scene
+        if self.glare_per_frame:
+            rng = np.random.default_rng(self.seed * 7919 + index)
+            glare = tuple(Distractor("glare", float(rng.uniform(0.3, 0.6)),
+                                     center_px=(float(rng.uniform(0, self.camera.width)),
+                                                float(rng.uniform(0, self.camera.height))),
+                                     sigma_px=float(rng.uniform(0.02, 0.05) * self.camera.width))
+                          for _ in range(self.glare_per_frame))
+            scene = replace(scene, distractors=scene.distractors + glare)
+        return Simulator(self.room, self.camera, scene=scene)
+
+    def render(self, index: int) -> SimFrame:
+        return self.simulator(index).render(self.shots[index].pose, seed=self.seed * 1_000_003 + index)
+
+    def frames(self):
+        for i in range(len(self.shots)):
+            yield self.shots[i], self.render(i)
+
+
+def build(name: str, *, quick: bool = False, full: bool = False, seed: int = 0) -> Scenario:
+    """The scenario called `name`; quick: a handful of frames, full: the thesis's 2° step."""
+    makers = {"thesis-grid": _thesis_grid, "tilted": _tilted, "distractors": _distractors,
+              "border": _border, "ids32": _ids32, "thesis-timing": _thesis_timing,
+              "phone40mp": _phone, "small-leds": _small_leds, "jpeg": _jpeg,
+              "long-exposure": _long_exposure}
+    if name not in makers:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(NAMES)}")
+    scenario = makers[name](quick, full, np.random.default_rng(seed + NAMES.index(name)))
+    scenario.seed = seed
+    return scenario
+
+
+# --- rooms and cameras ----------------------------------------------------------------------
+
+def thesis_room() -> Room:
+    return Room.load()
+
+
+def thesis_camera() -> CameraModel:
+    return CameraModel.load()
+
+
+def ids32_room(spacing_m: float = 0.6) -> Room:
+    """32 LEDs on an 8 x 4 grid, 1000 + 250 k Hz, neighbours in space far apart in frequency."""
+    order = np.random.default_rng(32).permutation(32)
+    leds = []
+    for n in range(32):
+        col, row = n % 8, n // 8
+        freq = 1000.0 + 250.0 * int(order[n])
+        leds.append(Led(f"L{n + 1:02d}", freq, (0.4 + col * spacing_m, 0.4 + row * spacing_m, 2.71), 0.150))
+    return Room(tuple(leds), "<generated: 32 IDs 250 Hz apart>")
+
+
+def small_led_room() -> Room:
+    """The thesis layout with 40 mm point-like LEDs at 3.0-6.5 kHz (a small spot needs short stripes)."""
+    base = thesis_room()
+    freqs = [3000.0 + 500.0 * i for i in range(len(base.leds))]
+    return Room(tuple(Led(led.id, f, led.position_m, 0.040) for led, f in zip(base.leds, freqs)),
+                "<generated: small LEDs>")
+
+
+def phone_camera() -> CameraModel:
+    """A 40 MP phone main camera: 7296x5472, ~69° horizontal field, 22 ms readout, 1/16000 s."""
+    w, h = 7296, 5472
+    matrix = np.array([[5300.0, 0, (w - 1) / 2 + 3.0], [0, 5300.0, (h - 1) / 2 - 2.0], [0, 0, 1]])
+    return CameraModel(matrix, np.array([0.03, -0.05, 0.0, 0.0, 0.0]), w, h, row_time_us=22000 / h,
+                       exposure_us=62.5, source="<generated: 40 MP phone camera>")
+
+
+# --- poses ----------------------------------------------------------------------------------
+
+def _grid_span():
+    pts = np.array(list(THESIS_POINTS.values()))
+    return pts[:, 0].min(), pts[:, 0].max(), pts[:, 1].min(), pts[:, 1].max()
+
+
+def random_shots(rng, count: int, x_range, y_range, height_range=(CAMERA_HEIGHT_M, CAMERA_HEIGHT_M),
+                 tilt_deg: float = 0.0, point: str = "R") -> list[ShotSpec]:
+    shots = []
+    for i in range(count):
+        pos = [rng.uniform(*x_range), rng.uniform(*y_range), rng.uniform(*height_range)]
+        roll = float(rng.uniform(0, 320))
+        tilt = rng.uniform(-tilt_deg, tilt_deg, 2) if tilt_deg else (0.0, 0.0)
+        shots.append(ShotSpec(point, i + 1, Pose.upward(pos, roll, float(tilt[0]), float(tilt[1])), roll))
+    return shots
+
+
+def _count(quick: bool, normal: int) -> int:
+    return 3 if quick else normal
+
+
+def _thesis_grid(quick, full, rng) -> Scenario:
+    step = 2.0 if full else 80.0
+    shots = grid_shots(step)
+    if quick:
+        shots = [shots[i] for i in rng.choice(len(shots), 3, replace=False)]
+    return Scenario("thesis-grid", f"12 thesis points, servo step {step:g}°", thesis_room(), thesis_camera(), shots)
+
+
+def _tilted(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    shots = random_shots(rng, _count(quick, 24), (x0, x1), (y0, y1), (0.2, 1.2), tilt_deg=10.0)
+    return Scenario("tilted", "tilt ±10°, height 0.2-1.2 m", thesis_room(), thesis_camera(), shots)
+
+
+def _distractors(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    lamps = (Distractor("lamp", 0.6, position_m=(0.93, 0.49, 2.71), diameter_m=0.2),
+             Distractor("lamp", 0.5, position_m=(2.1, 1.3, 2.71), diameter_m=0.25),
+             Distractor("lamp", 0.7, position_m=(2.1, 2.08, 2.71), diameter_m=0.15))
+    shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
+    return Scenario("distractors", "3 unmodulated lamps + 2 glare blobs per frame", thesis_room(),
+                    thesis_camera(), shots, SceneOptions(distractors=lamps), glare_per_frame=2)
+
+
+def _border(quick, full, rng) -> Scenario:
+    room, camera = thesis_room(), thesis_camera()
+    sim = Simulator(room, camera)
+    x0, x1, y0, y1 = _grid_span()
+    shots = []
+    while len(shots) < _count(quick, 16):
+        shot = random_shots(rng, 1, (x0 - 0.3, x1 + 0.3), (y0 - 0.3, y1 + 0.3))[0]
+        fractions = [t.visible_fraction for t in
+                     (sim._led_truth(led, shot.pose, 0.0) for led in room.leds) if t is not None]
+        if any(0.34 <= f <= 0.85 for f in fractions) and sum(f >= 1 / 3 for f in fractions) >= 4:
+            shots.append(ShotSpec("B", len(shots) + 1, shot.pose, shot.servo_deg))
+    return Scenario("border", "some luminaire 34-85 % inside the frame", room, camera, shots)
+
+
+def _ids32(quick, full, rng) -> Scenario:
+    shots = random_shots(rng, _count(quick, 24), (1.2, 3.6), (0.9, 1.4))
+    return Scenario("ids32", "32 IDs 250 Hz apart (generated room)", ids32_room(), thesis_camera(), shots)
+
+
+def _thesis_timing(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
+    return Scenario("thesis-timing", "18 µs rows, 9 µs exposure", thesis_room(),
+                    thesis_camera().with_timing(18.0, 9.0), shots)
+
+
+def _phone(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    shots = random_shots(rng, 2 if quick else 4, (x0, x1), (y0, y1))
+    return Scenario("phone40mp", "40 MP phone camera, 4.0 µs rows, 62.5 µs exposure", thesis_room(),
+                    phone_camera(), shots)
+
+
+def _small_leds(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
+    return Scenario("small-leds", "40 mm LEDs, bloom (PSF 2.5 px), saturated cores", small_led_room(),
+                    thesis_camera(), shots, SceneOptions(peak_level=1.6, blur_sigma_px=2.5))
+
+
+def _jpeg(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
+    return Scenario("jpeg", "8-bit JPEG, quality 85", thesis_room(), thesis_camera(), shots, delivery="jpeg")
+
+
+def _long_exposure(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    camera = thesis_camera()
+    shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
+    return Scenario("long-exposure", "exposure 8 rows (151 µs)", thesis_room(),
+                    camera.with_timing(exposure_us=8 * camera.row_time_us), shots)

@@ -1,0 +1,216 @@
+"""`vlp-rig bench`: accuracy, ID accuracy and latency of the Locator on frames with ground truth.
+
+Frames come from the scenarios of `rig.sim.scenarios` (rendered in memory) or from a simulated
+folder (`--data DIR`: room.toml, camera.yaml, truth.jsonl and the images). Per scenario it
+reports: fix rate over frames that show >= 3 luminaires (>= 1/3 in the frame), position error
+in 2D and 3D (mean, median, p95), gross errors (> 10 cm), ID accuracy (identified luminaires
+whose ID is right), latency per stage (median, p95, wall clock) and the thread's CPU time, and,
+timed side by side in the same run, the cost of only decoding a TIFF of the frame against
+locating from that TIFF file.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rig.imaging.raw import tiff_bytes
+from rig.vision.frames import load_file
+from rig.vision.locator import LocateResult, Locator
+
+GROSS_M = 0.10
+
+
+@dataclass
+class FrameRecord:
+    image: str
+    ok: bool
+    reason: str
+    shown: int                      # luminaires with >= 1/3 of their disc in the frame
+    err2d_m: float = float("nan")
+    err3d_m: float = float("nan")
+    ids_total: int = 0
+    ids_correct: int = 0
+    timings: dict = field(default_factory=dict)
+    elapsed_ms: float = 0.0
+    cpu_ms: float = 0.0
+
+
+@dataclass
+class TiffTiming:
+    decode_ms: float
+    locate_ms: float
+
+
+def evaluate(name: str, result: LocateResult, truth: dict, cpu_ms: float = 0.0) -> FrameRecord:
+    """Compare one result with its truth (the truth.jsonl object of design's simulator)."""
+    leds = truth["leds"]
+    shown = sum(1 for led in leds if led["visible_fraction"] >= 1 / 3)
+    rec = FrameRecord(name, result.ok, result.reason, shown, timings=dict(result.timings),
+                      elapsed_ms=result.elapsed_ms, cpu_ms=cpu_ms)
+    if result.ok:
+        delta = np.asarray(result.position_m) - np.asarray(truth["position_m"])
+        rec.err3d_m = float(np.linalg.norm(delta))
+        rec.err2d_m = float(np.linalg.norm(delta[:2]))
+    for fix in list(result.leds) + list(result.dropped):
+        rec.ids_total += 1
+        nearest = _nearest(fix, leds)
+        if nearest is not None and nearest["id"] == fix.id:
+            rec.ids_correct += 1
+    return rec
+
+
+def _nearest(fix, leds):
+    best, best_d = None, float("inf")
+    for led in leds:
+        d = float(np.hypot(fix.center_px[0] - led["center_px"][0], fix.center_px[1] - led["center_px"][1]))
+        if d < best_d:
+            best, best_d = led, d
+    x0, y0, x1, y1 = fix.bbox
+    return best if best_d <= max(8.0, 0.5 * max(x1 - x0, y1 - y0)) else None
+
+
+def run_scenario(scenario, *, tiff_frames: int = 2, progress=None) -> tuple[list[FrameRecord], list[TiffTiming]]:
+    """Render and locate every frame of a scenario; TIFF side-by-side on the first few."""
+    locator = Locator(scenario.room, scenario.camera)
+    records, tiffs = [], []
+    with tempfile.TemporaryDirectory(prefix="vlp-bench-") as tmp:
+        for index, (shot, frame) in enumerate(scenario.frames()):
+            name = f"{shot.stem}.{'jpg' if scenario.delivery == 'jpeg' else 'raw'}"
+            truth = frame.truth_json(name)
+            if scenario.delivery == "jpeg":
+                ok, buf = cv2.imencode(".jpg", (frame.demosaic() >> 8).astype(np.uint8)[:, :, ::-1],
+                                       [cv2.IMWRITE_JPEG_QUALITY, scenario.jpeg_quality])
+                image = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+                cpu = time.thread_time()
+                result = locator.locate_image(image)
+            else:
+                cpu = time.thread_time()
+                result = locator.locate_bayer(frame.bayer, frame.sensor.pattern, frame.sensor.black_level)
+            records.append(evaluate(name, result, truth, (time.thread_time() - cpu) * 1e3))
+            if index < tiff_frames:
+                tiffs.append(_time_tiff(locator, frame, Path(tmp) / f"{shot.stem}.tiff"))
+            if progress is not None:
+                progress()
+    return records, tiffs
+
+
+def _time_tiff(locator: Locator, frame, path: Path) -> TiffTiming:
+    path.write_bytes(tiff_bytes(frame.demosaic()))
+    decode, locate = [], []
+    for _ in range(2):                       # interleaved, so both see the same machine load
+        t = time.perf_counter()
+        load_file(path)
+        decode.append((time.perf_counter() - t) * 1e3)
+        locate.append(locator.locate_file(path).elapsed_ms)
+    return TiffTiming(min(decode), min(locate))
+
+
+def run_folder(folder: str | Path, progress=None) -> list[FrameRecord]:
+    """Locate every frame of a simulated folder against its truth.jsonl."""
+    from rig.model.camera import CameraModel
+    from rig.model.room import Room
+    from rig.sim.dataset import read_truth
+
+    folder = Path(folder)
+    locator = Locator(Room.load(folder / "room.toml"), CameraModel.load(folder / "camera.yaml"))
+    records = []
+    for truth in read_truth(folder):
+        cpu = time.thread_time()
+        result = locator.locate_file(folder / truth["image"])
+        records.append(evaluate(truth["image"], result, truth, (time.thread_time() - cpu) * 1e3))
+        if progress is not None:
+            progress()
+    return records
+
+
+def summarize(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = ()) -> dict:
+    """The numbers the bench prints for one scenario."""
+    eligible = [r for r in records if r.shown >= 3]
+    fixes = [r for r in records if r.ok]
+    e2 = np.array([r.err2d_m for r in fixes]) * 100
+    e3 = np.array([r.err3d_m for r in fixes]) * 100
+    ids_total = sum(r.ids_total for r in records)
+    ids_correct = sum(r.ids_correct for r in records)
+    stages = sorted({k for r in records for k in r.timings}, key=_stage_order)
+    out = {
+        "scenario": name, "frames": len(records), "frames_3plus": len(eligible),
+        "fixes": len(fixes),
+        "fix_rate": (sum(r.ok for r in eligible) / len(eligible)) if eligible else float("nan"),
+        "err2d_cm": _stats(e2), "err3d_cm": _stats(e3),
+        "gross": int(np.sum(e3 > GROSS_M * 100)),
+        "id_accuracy": ids_correct / ids_total if ids_total else float("nan"),
+        "ids": ids_total,
+        "latency_ms": {s: _percentiles([r.timings.get(s, 0.0) for r in records]) for s in stages},
+        "total_ms": _percentiles([r.elapsed_ms for r in records]),
+        "cpu_ms": _percentiles([r.cpu_ms for r in records]),
+        "failures": _failure_reasons(eligible),
+    }
+    if tiffs:
+        decode = float(np.median([t.decode_ms for t in tiffs]))
+        locate = float(np.median([t.locate_ms for t in tiffs]))
+        out["tiff"] = {"decode_ms": decode, "locate_ms": locate, "ratio": locate / decode}
+    return out
+
+
+def _stage_order(stage: str) -> int:
+    order = ["load", "detect", "decode", "centre", "pose"]
+    return order.index(stage) if stage in order else len(order)
+
+
+def _stats(values: np.ndarray) -> dict:
+    if values.size == 0:
+        return {"mean": float("nan"), "median": float("nan"), "p95": float("nan"), "max": float("nan")}
+    return {"mean": float(values.mean()), "median": float(np.median(values)),
+            "p95": float(np.percentile(values, 95)), "max": float(values.max())}
+
+
+def _percentiles(values) -> dict:
+    arr = np.asarray(values, dtype=float)
+    if arr.size == 0:
+        return {"median": float("nan"), "p95": float("nan")}
+    return {"median": float(np.median(arr)), "p95": float(np.percentile(arr, 95))}
+
+
+def _failure_reasons(records) -> dict:
+    reasons: dict[str, int] = {}
+    for r in records:
+        if not r.ok:
+            key = r.reason.split(":")[0][:60]
+            reasons[key] = reasons.get(key, 0) + 1
+    return reasons
+
+
+def format_summary(s: dict) -> str:
+    """A short human-readable block for one scenario."""
+    e2, e3 = s["err2d_cm"], s["err3d_cm"]
+    lines = [f"== {s['scenario']}: {s['frames']} frames, {s['frames_3plus']} with >= 3 LEDs shown",
+             f"   fix rate {_pct(s['fix_rate'])} ({s['fixes']} fixes)   gross (> 10 cm) {s['gross']}   "
+             f"ID accuracy {_pct(s['id_accuracy'], 2)} of {s['ids']}",
+             f"   error 2D cm: mean {e2['mean']:.2f}  median {e2['median']:.2f}  p95 {e2['p95']:.2f}  max {e2['max']:.2f}",
+             f"   error 3D cm: mean {e3['mean']:.2f}  median {e3['median']:.2f}  p95 {e3['p95']:.2f}  max {e3['max']:.2f}",
+             "   latency ms (median/p95): " + "  ".join(
+                 f"{k} {v['median']:.1f}/{v['p95']:.1f}" for k, v in s["latency_ms"].items())
+             + f"  | total {s['total_ms']['median']:.1f}/{s['total_ms']['p95']:.1f}"
+             + f"  | cpu {s['cpu_ms']['median']:.1f}/{s['cpu_ms']['p95']:.1f}"]
+    if "tiff" in s:
+        t = s["tiff"]
+        lines.append(f"   TIFF: decode only {t['decode_ms']:.1f} ms, locate from TIFF {t['locate_ms']:.1f} ms "
+                     f"-> ratio {t['ratio']:.2f}")
+    if s["failures"]:
+        lines.append("   no fix: " + "; ".join(f"{k} x{v}" for k, v in s["failures"].items()))
+    return "\n".join(lines)
+
+
+def _pct(value: float, digits: int = 1) -> str:
+    return "n/a" if value != value else f"{100 * value:.{digits}f} %"
+
+
+def to_json_line(summary: dict) -> str:
+    return json.dumps(summary, allow_nan=True)

@@ -1,0 +1,167 @@
+"""`vlp-rig locate` (images -> poses, design.md's JSON lines) and `vlp-rig bench`.
+
+locate: each argument is an image or a folder; a folder expands to its images in natural order
+(VLP_6_2 before VLP_6_10). Where a folder holds a DNG and a TIFF/PNG/JPEG of the same name, the
+TIFF/PNG/JPEG is located (`--raw` prefers the DNG: the fast path). Room and camera come from
+--room/--camera, else --config, else a room.toml/camera.yaml beside the images (a simulated or
+captured folder carries them), else the embedded thesis room and camera. With --json one object
+per image per line goes to stdout; logs and the progress bar go to stderr. A frame without a
+trustworthy pose is a line with "ok": false and a reason; the batch still exits 0.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from rig import config as rigconfig
+
+log = logging.getLogger("rig.vision")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("locate", help="camera pose from images of the luminaires",
+                       description="Locate the camera from each image: luminaires, IDs, centres, pose.")
+    p.add_argument("images", nargs="+", metavar="IMAGE|DIR", help="DNG, TIFF, PNG or JPEG files, or folders")
+    p.add_argument("--room", help="room TOML (default: config, room.toml beside the images, or embedded)")
+    p.add_argument("--camera", help="camera YAML (default: config, camera.yaml beside the images, or embedded)")
+    p.add_argument("--config", help="rig.toml")
+    p.add_argument("--json", action="store_true", help="one JSON object per image per line on stdout")
+    p.add_argument("--raw", action="store_true", help="in folders, prefer the DNG over the TIFF of a frame")
+    p.add_argument("--kalman", action="store_true", help="smooth the positions of the sequence (a stream)")
+    p.set_defaults(func=run_locate)
+
+    b = sub.add_parser("bench", help="accuracy and latency on simulated frames with ground truth",
+                       description="Render each scenario (or read --data DIR) and report fix rate, errors, "
+                                   "ID accuracy and latency per stage, on one core.")
+    b.add_argument("--scenario", action="append", help="scenario name (repeatable; default: all)")
+    b.add_argument("--quick", action="store_true", help="a few frames of three scenarios (< 1 minute)")
+    b.add_argument("--full", action="store_true", help="thesis grid with the thesis's 2° servo step")
+    b.add_argument("--data", help="a simulated folder (room.toml, camera.yaml, truth.jsonl, images)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--tiff-frames", type=int, default=2, help="frames per scenario timed from a TIFF file")
+    b.add_argument("--threads", type=int, default=1, help="OpenCV threads (default 1: one core)")
+    b.add_argument("--json", action="store_true", help="print each scenario's summary as a JSON line")
+    b.set_defaults(func=run_bench)
+
+
+# --- locate --------------------------------------------------------------------------------
+
+def natural_key(path: Path):
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
+
+
+def expand_images(args: list[str], prefer_raw: bool = False) -> list[Path]:
+    from rig.vision.frames import IMAGE_SUFFIXES
+
+    out: list[Path] = []
+    for arg in args:
+        path = Path(arg)
+        if not path.is_dir():
+            out.append(path)
+            continue
+        by_stem: dict[str, list[Path]] = {}
+        for child in path.iterdir():
+            if child.is_file() and child.suffix.lower() in IMAGE_SUFFIXES:
+                by_stem.setdefault(child.stem, []).append(child)
+        for stem in sorted(by_stem, key=lambda s: natural_key(Path(s))):
+            choices = sorted(by_stem[stem], key=lambda p: (p.suffix.lower() == ".dng") != prefer_raw)
+            out.append(choices[0])
+    return out
+
+
+def _room_and_camera(args, images: list[Path]):
+    from rig.model.camera import CameraModel
+    from rig.model.room import Room
+
+    cfg = rigconfig.load(args.config)
+    room, camera = rigconfig.load_room_and_camera(cfg)
+    folders = {p.parent for p in images}
+    beside = next(iter(folders)) if len(folders) == 1 else None
+    if args.room:
+        room = Room.load(args.room)
+    elif not args.config and beside is not None and (beside / "room.toml").is_file():
+        room = Room.load(beside / "room.toml")
+    if args.camera:
+        camera = CameraModel.load(args.camera)
+    elif not args.config and beside is not None and (beside / "camera.yaml").is_file():
+        camera = CameraModel.load(beside / "camera.yaml")
+    log.info("room %s, camera %s", room.source, camera.source)
+    return room, camera
+
+
+def run_locate(args) -> int:
+    from rig.vision.locator import Locator
+
+    images = expand_images(args.images, args.raw)
+    if not images:
+        log.warning("no images found in %s", " ".join(args.images))
+        return 0
+    room, camera = _room_and_camera(args, images)
+    locator = Locator(room, camera, kalman=args.kalman)
+    bar = tqdm(images, unit="image", file=sys.stderr, disable=args.json or len(images) < 2)
+    fixes = 0
+    for n, path in enumerate(bar):
+        result = locator.locate_file(path, timestamp_s=float(n))
+        fixes += result.ok
+        doc = result.to_json(path.name)
+        if args.json:
+            print(json.dumps(doc), flush=True)
+        else:
+            bar.write(_human_line(doc), file=sys.stdout)
+    if not args.json:
+        print(f"{fixes} of {len(images)} images located", file=sys.stderr)
+    return 0
+
+
+def _human_line(doc: dict) -> str:
+    if doc["ok"]:
+        x, y, z = doc["position_m"]
+        ids = ",".join(led["id"] for led in doc["leds"])
+        return (f"{doc['image']}: x {x:.3f} y {y:.3f} z {z:.3f} m  rpy {doc['rpy_deg'][0]:.1f} "
+                f"{doc['rpy_deg'][1]:.1f} {doc['rpy_deg'][2]:.1f}°  {len(doc['leds'])} LEDs ({ids})  "
+                f"rms {doc['reprojection_rms_px']:.2f} px  {doc['elapsed_ms']:.0f} ms")
+    return f"{doc['image']}: no fix: {doc['reason']}"
+
+
+# --- bench ---------------------------------------------------------------------------------
+
+def run_bench(args) -> int:
+    import cv2
+
+    from rig.sim import scenarios as sc
+    from rig.vision import bench
+
+    cv2.setNumThreads(max(1, args.threads))
+    started = time.perf_counter()
+    summaries = []
+    if args.data:
+        records = bench.run_folder(args.data)
+        summaries.append(bench.summarize(Path(args.data).name, records))
+    else:
+        names = args.scenario or list(sc.QUICK_NAMES if args.quick else sc.NAMES)
+        built = [sc.build(n, quick=args.quick, full=args.full, seed=args.seed) for n in names]
+        bar = tqdm(total=sum(len(s.shots) for s in built), unit="frame", file=sys.stderr,
+                   disable=not sys.stderr.isatty())
+        for scenario in built:
+            bar.set_description(scenario.name)
+            records, tiffs = bench.run_scenario(scenario, tiff_frames=args.tiff_frames, progress=lambda: bar.update())
+            summaries.append(bench.summarize(scenario.name, records, tiffs))
+            if not args.json:
+                bar.write(bench.format_summary(summaries[-1]), file=sys.stdout)
+        bar.close()
+    if args.data and not args.json:
+        print(bench.format_summary(summaries[-1]))
+    if args.json:
+        for s in summaries:
+            print(bench.to_json_line(s))
+    print(f"bench finished in {time.perf_counter() - started:.0f} s "
+          f"(cv2 threads {cv2.getNumThreads()}, wall-clock latency; cpu = this thread's CPU time)",
+          file=sys.stderr)
+    return 0
