@@ -17,6 +17,7 @@ from rig.errors import RigError
 COMMANDS = [
     "rig.tools.config_cli",   # config
     "rig.sim.cli",            # simulate
+    "rig.vision.cli",         # locate, bench
     "rig.devices.servo.cli",  # servo
     "rig.devices.camera.cli", # camera
     "rig.learn.cli",          # crops, label, train, eval
