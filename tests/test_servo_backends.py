@@ -61,19 +61,25 @@ def test_a_move_takes_time_and_passes_through_the_angles_between(rig):
     assert twin.position_deg() == pytest.approx(120.0, abs=0.65)
 
 
-@pytest.mark.parametrize("fault", FAULTS)
-def test_each_fault_stops_a_move_with_its_plain_name_and_clears(rig, fault):
+def test_each_fault_stops_a_move_with_its_plain_name_and_clears(rig):
     servo, twin = rig
-    servo.move_to(30.0)
-    twin.inject_fault(fault)
-    assert fault in servo.status().faults
-    with pytest.raises(ServoFault) as caught:
-        servo.move_to(60.0)
-    assert fault in caught.value.faults and fault in str(caught.value)
-    assert twin.position_deg() == pytest.approx(30.0, abs=0.65)
-    servo.clear_faults()
-    assert servo.status().faults == ()
-    assert servo.move_to(60.0) == pytest.approx(60.0, abs=0.65)
+    for fault in twin.FAULTS:
+        servo.move_to(30.0)
+        twin.inject_fault(fault)
+        assert fault in servo.status().faults
+        with pytest.raises(ServoFault) as caught:
+            servo.move_to(60.0)
+        assert fault in caught.value.faults and fault in str(caught.value)
+        assert twin.position_deg() == pytest.approx(30.0, abs=0.65)
+        servo.clear_faults()
+        assert servo.status().faults == ()
+        assert servo.move_to(60.0) == pytest.approx(60.0, abs=0.65)
+
+
+def test_every_herkulex_twin_can_raise_the_four_rig_faults():
+    from rig.devices.servo.sim_drs0101 import SimulatedDRS0101
+
+    assert set(FAULTS) <= set(SimulatedDRS0101.FAULTS)
 
 
 def test_an_angle_outside_the_limits_is_refused_before_anything_moves(rig):

@@ -42,6 +42,7 @@ class SimulatedDRS0101(PtyTwin):
     """The twin. `inject_fault("overload")` raises a fault; `port` is the serial device to open."""
 
     name = "simulated DRS-0101"
+    FAULTS = ("overload", "overheating", "input voltage", "pot limit")
 
     def __init__(self, servo_id: int = hx.DEFAULT_ID, max_speed_dps: float = MAX_SPEED_DPS,
                  start_count: int = hx.COUNT_CENTRE, jitter_counts: int = 1, seed: int = 0,
