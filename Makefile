@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test clean
+.PHONY: setup demo test clean firmware
 
 setup: $(STAMP)
 
@@ -20,8 +20,15 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(BIN)/vlp-rig demo --out demo-out
 
-test: setup
+test: setup firmware
 	$(BIN)/python -m pytest -q
+
+# The Arduino bridge: apt toolchain, protocol tables current, host unit tests (g++), the Uno ELF
+# and the simavr build; a firmware that does not compile fails `make test`.
+firmware:
+	tools/ensure-apt.sh
+	$(MAKE) -C arduino PYTHON=$(PYTHON)
 
 clean:
 	rm -rf $(VENV) demo-out .pytest_cache
+	$(MAKE) -C arduino clean

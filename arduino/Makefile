@@ -43,11 +43,16 @@ $(BUILD)/bridge_sim: simavr/bridge_sim.c
 	@mkdir -p $(BUILD)
 	$(CC) $(SIMAVR_CFLAGS) -o $@ $< $(SIMAVR_LIBS)
 
+# arduino-mk is chatty (the Debian core's own warnings): keep its log, show it on failure.
 herkulex_bridge/build-uno/herkulex_bridge.elf: $(FIRMWARE_SOURCES)
-	$(MAKE) -s -C herkulex_bridge
+	@mkdir -p $(BUILD)
+	@$(MAKE) -s -C herkulex_bridge > $(BUILD)/uno.log 2>&1 || { cat $(BUILD)/uno.log; exit 1; }
+	@echo "uno firmware: $@"; grep -E "^(Program|Data):" $(BUILD)/uno.log
 
 herkulex_bridge/build-sim/herkulex_bridge.elf: $(FIRMWARE_SOURCES)
-	$(MAKE) -s -C herkulex_bridge BRIDGE_BUILD=sim
+	@mkdir -p $(BUILD)
+	@$(MAKE) -s -C herkulex_bridge BRIDGE_BUILD=sim > $(BUILD)/uno-sim.log 2>&1 || { cat $(BUILD)/uno-sim.log; exit 1; }
+	@echo "uno firmware (simulated servo, for simavr): $@"
 
 clean:
 	rm -rf $(BUILD) herkulex_bridge/build-uno herkulex_bridge/build-sim

@@ -20,6 +20,7 @@ COMMANDS = [
     "rig.vision.cli",         # locate, bench
     "rig.devices.servo.cli",  # servo
     "rig.devices.camera.cli", # camera
+    "rig.capture.cli",        # session
     "rig.learn.cli",          # crops, label, train, eval
 ]
 
