@@ -139,9 +139,12 @@ def decode_bytes(data: bytes, name: str = "<image>") -> FrameView:
     if image is None and data[:4] in (b"II*\x00", b"MM\x00*"):
         image = _read_tiff(data, name)
     # OpenCV gives BGR: left as it is, since the pipeline uses the channel mean and green only.
-    if image is None:
+    if image is None or image.size == 0:
         raise ImageError(f"{name}: not a readable DNG, TIFF, PNG or JPEG image")
-    return FrameView(image)
+    try:
+        return FrameView(image)
+    except ImageError as exc:
+        raise ImageError(f"{name}: {exc}") from exc
 
 
 def _read_tiff(data: bytes, name: str) -> np.ndarray:

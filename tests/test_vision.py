@@ -1,0 +1,232 @@
+"""The positioning pipeline on simulated frames with ground truth: IDs, centres, pose, failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.imaging.raw import dng_bytes, tiff_bytes
+from rig.model.pose import Pose
+from rig.model.room import Led, Room
+from rig.sim import Distractor, SceneOptions, Simulator
+from rig.sim.sensor import on_fraction
+from rig.vision import (ConstantVelocityFilter, FrequencyDecoder, Locator, RowProfile, estimate_frequency,
+                        solve_pose)
+from rig.vision.pnp import reprojection
+
+EASY_POSE = Pose.upward([1.623, 1.010, 0.256], 30.0)
+
+
+@pytest.fixture(scope="module")
+def full_frame(room, camera):
+    return Simulator(room, camera).render(EASY_POSE, seed=3)
+
+
+@pytest.fixture(scope="module")
+def half_frame(room, half_camera):
+    return Simulator(room, half_camera).render(Pose.upward([2.123, 1.260, 0.256], 200.0), seed=4)
+
+
+def _truth(frame):
+    return {led.id: led for led in frame.leds}
+
+
+def test_easy_full_frame_gives_right_ids_subpixel_centres_and_centimetre_pose(room, camera, full_frame):
+    res = Locator(room, camera).locate_bayer(full_frame.bayer, "BGGR", 64)
+    assert res.ok, res.reason
+    truth = _truth(full_frame)
+    whole = {i for i, t in truth.items() if t.visible_fraction > 0.99}
+    assert whole <= {led.id for led in res.leds}
+    for led in res.leds:
+        assert led.id in truth
+        assert abs(led.frequency_hz - truth[led.id].frequency_hz) < 0.02 * truth[led.id].frequency_hz
+        err = np.hypot(*(np.array(led.center_px) - truth[led.id].center_px))
+        assert err < 0.4, (led.id, err)
+    assert np.linalg.norm(np.array(res.position_m) - EASY_POSE.position) < 0.01
+    assert np.allclose(res.rpy_deg, EASY_POSE.rpy_deg, atol=0.2)
+    assert np.allclose(res.rotation, EASY_POSE.rotation, atol=3e-3)
+    assert res.reprojection_rms_px < 0.5
+    assert set(res.timings) == {"detect", "decode", "centre", "pose"}
+
+
+def test_binned_frame_uses_the_full_resolution_camera_file(room, camera, half_frame):
+    """A 2x2-binned frame with the 3280x2464 camera file: intrinsics and row time scale."""
+    res = Locator(room, camera).locate_bayer(half_frame.bayer, "BGGR", 64)
+    assert res.ok, res.reason
+    assert np.linalg.norm(np.array(res.position_m) - half_frame.pose.position) < 0.01
+    truth = _truth(half_frame)
+    assert all(led.id in truth for led in res.leds) and len(res.leds) >= 4
+
+
+@pytest.mark.parametrize("kind", ["tiff", "dng", "png8", "jpeg"])
+def test_files_of_every_format_locate(tmp_path, room, half_camera, half_frame, kind):
+    import cv2
+    rgb = half_frame.demosaic()
+    if kind == "tiff":
+        path = tmp_path / "f.tiff"
+        path.write_bytes(tiff_bytes(rgb))
+    elif kind == "dng":
+        path = tmp_path / "f.dng"
+        path.write_bytes(dng_bytes(half_frame.bayer, "BGGR", 64, 1023))
+    else:
+        path = tmp_path / ("f.png" if kind == "png8" else "f.jpg")
+        cv2.imwrite(str(path), (rgb >> 8).astype(np.uint8)[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
+    res = Locator(room, half_camera).locate_file(path)
+    assert res.ok, res.reason
+    assert np.linalg.norm(np.array(res.position_m) - half_frame.pose.position) < 0.01
+    assert "load" in res.timings
+
+
+def test_grey_image_locates(room, half_camera, half_frame):
+    grey = half_frame.demosaic().mean(axis=2).astype(np.uint16)
+    res = Locator(room, half_camera).locate_image(grey)
+    assert res.ok, res.reason
+    assert np.linalg.norm(np.array(res.position_m) - half_frame.pose.position) < 0.01
+
+
+# --- frequency decoding ----------------------------------------------------------------------
+
+def _profile(freq_hz, rows=160, row_time_us=18.904, exposure_us=75.6, duty=0.5, phase=0.3, noise=0.0, seed=0):
+    r = np.arange(500, 500 + rows, dtype=float)
+    chord = 100 * np.sqrt(np.clip(1 - ((r - r.mean()) / (rows / 2)) ** 2, 0.05, 1))
+    values = 600 * on_fraction(r, row_time_us * 1e-6, exposure_us * 1e-6, freq_hz, duty, phase)
+    values *= 1 - 0.2 * ((r - r.mean()) / rows) ** 2           # diffuser falloff, vignetting
+    values += np.random.default_rng(seed).normal(0, noise, rows)
+    return RowProfile(r, values, chord, row_time_us * 1e-6)
+
+
+@pytest.mark.parametrize("freq", [1000.0, 2500.0, 4500.0, 8750.0])
+def test_frequency_is_measured_to_a_fraction_of_a_percent(freq):
+    est = estimate_frequency(_profile(freq, noise=2.0), 700, 11000)
+    assert abs(est.frequency_hz - freq) < 0.006 * freq
+    assert est.sigma_hz < 60
+
+
+def test_decoder_matches_and_rejects(room):
+    decoder = FrequencyDecoder(room)
+    led7 = room.frequencies.tolist().index(1500)
+    got = decoder.decode(_profile(1500, duty=0.3))            # square wave, strong harmonics
+    assert got.best == led7 and got.score > 0.9
+    unmatched = decoder.decode(_profile(1750))                # halfway between two IDs
+    assert unmatched.best == -1 and "matches no LED" in unmatched.reason
+    steady = decoder.decode(_profile(1500, exposure_us=1e6 / 1500 * 3))   # stripes integrate away
+    assert steady.best == -1 and "not modulated" in steady.reason
+
+
+def test_close_frequencies_250_hz_apart_on_a_third_of_a_disc():
+    room = Room(tuple(Led(f"L{i}", 1000.0 + 250 * i, (i, 0, 2.7), 0.15) for i in range(32)), "<test>")
+    decoder = FrequencyDecoder(room)
+    for i in (4, 13, 27):
+        got = decoder.decode(_profile(room.leds[i].frequency_hz, rows=70, noise=2.0, seed=i))
+        assert got.best in (i, -1)                            # rejected is allowed, wrong is not
+    assert decoder.decode(_profile(room.leds[13].frequency_hz, rows=160, noise=2.0)).best == 13
+
+
+# --- pose ---------------------------------------------------------------------------------
+
+def _correspondences(room, camera, pose):
+    obj = room.positions
+    return obj, reprojection(pose, obj, camera.matrix)
+
+
+def test_misidentified_led_is_dropped_and_pose_stays_right(room, camera):
+    pose = Pose.upward([1.9, 1.2, 0.256], 45.0)
+    obj, img = _correspondences(room, camera, pose)
+    img = img + np.random.default_rng(1).normal(0, 0.2, img.shape)
+    wrong = obj.copy()
+    wrong[2] = obj[5]                                          # LED11 labelled as LED8's position
+    sol = solve_pose(wrong, img, camera.matrix, max_residual_px=3.0)
+    assert sol.ok
+    assert not sol.inliers[2] and sol.inliers.sum() == len(obj) - 1
+    assert np.linalg.norm(sol.pose.position - pose.position) < 0.005
+
+
+def test_four_leds_with_one_wrong_give_no_pose(room, camera):
+    pose = Pose.upward([1.9, 1.2, 0.256], 45.0)
+    obj, img = _correspondences(room, camera, pose)
+    obj, img = obj[:4].copy(), img[:4]
+    obj[1] = room.positions[6]
+    sol = solve_pose(obj, img, camera.matrix, max_residual_px=3.0)
+    assert not sol.ok and "consistent" in sol.reason
+
+
+class _SwapOne:
+    """A learned classifier stand-in that mislabels one luminaire (replaces the physics)."""
+    replaces_physics = True
+
+    def __init__(self, room, swap_from, swap_to):
+        self.decoder = FrequencyDecoder(room)
+        self.ids = [led.id for led in room.leds]
+        self.swap = (self.ids.index(swap_from), self.ids.index(swap_to))
+
+    def scores(self, crop, profile):
+        s = self.decoder.scores(crop, profile)
+        if np.argmax(s) == self.swap[0]:
+            s = s[[self.swap[1] if i == self.swap[0] else self.swap[0] if i == self.swap[1] else i
+                   for i in range(len(s))]]
+        return s
+
+
+def test_locator_catches_a_misidentified_led_from_the_classifier(room, camera, full_frame):
+    res = Locator(room, camera, classifier=_SwapOne(room, "LED7", "LED3")).locate_bayer(full_frame.bayer)
+    assert res.ok, res.reason
+    assert "LED3" not in {led.id for led in res.leds}
+    assert any(led.id == "LED3" for led in res.dropped)
+    assert np.linalg.norm(np.array(res.position_m) - EASY_POSE.position) < 0.01
+
+
+# --- failures -----------------------------------------------------------------------------
+
+def test_black_frame_wrong_size_and_too_few_leds_fail_with_reasons(room, half_camera, half_frame):
+    loc = Locator(room, half_camera)
+    black = loc.locate_bayer(np.full((1232, 1640), 64, np.uint16))
+    assert not black.ok and "0 identified" in black.reason
+    wrong = loc.locate_image(np.zeros((480, 500), np.uint8))
+    assert not wrong.ok and "500x480" in wrong.reason
+    two = Locator(room.with_leds(room.leds[:2]), half_camera)
+    frame = Simulator(two.room, half_camera).render(Pose.upward([1.0, 0.6, 0.256], 0.0), seed=1)
+    res = two.locate_bayer(frame.bayer)
+    assert len(frame.leds) == 2 and not res.ok and "2 identified" in res.reason
+    assert len(res.leds) == 2
+
+
+def test_corrupt_and_missing_files_fail_with_reasons(tmp_path, room, half_camera):
+    bad = tmp_path / "bad.tiff"
+    bad.write_bytes(b"II*\x00" + b"\x13" * 100)
+    loc = Locator(room, half_camera)
+    assert not loc.locate_file(bad).ok and "bad.tiff" in loc.locate_file(bad).reason
+    assert not loc.locate_file(tmp_path / "none.png").ok
+
+
+def test_lamps_and_glare_are_not_leds(room, half_camera):
+    lamps = (Distractor("lamp", 0.7, position_m=(2.1, 1.3, 2.71), diameter_m=0.2),
+             Distractor("glare", 0.5, center_px=(300.0, 900.0), sigma_px=40.0))
+    pose = Pose.upward([2.123, 1.260, 0.256], 0.0)
+    frame = Simulator(room, half_camera, scene=SceneOptions(distractors=lamps)).render(pose, seed=2)
+    res = Locator(room, half_camera).locate_bayer(frame.bayer)
+    assert res.ok, res.reason
+    truth = _truth(frame)
+    for led in res.leds + res.dropped:
+        assert np.hypot(*(np.array(led.center_px) - truth[led.id].center_px)) < 1.0
+    assert any("not modulated" in why for why in res.rejected)
+
+
+def test_json_line_schema(room, camera, full_frame):
+    res = Locator(room, camera).locate_bayer(full_frame.bayer)
+    doc = res.to_json("VLP_6_1.tiff")
+    assert list(doc) == ["image", "ok", "position_m", "rpy_deg", "leds", "reprojection_rms_px", "elapsed_ms"]
+    assert set(doc["leds"][0]) == {"id", "center_px", "frequency_hz", "score"}
+    fail = Locator(room, camera).locate_image(np.zeros((10, 10), np.uint8)).to_json("x.png")
+    assert fail["ok"] is False and fail["reason"] and "position_m" not in fail
+
+
+def test_kalman_smooths_and_gates_jumps():
+    rng = np.random.default_rng(0)
+    kf = ConstantVelocityFilter(measurement_sigma_m=0.01)
+    dt = 0.05                                                  # 20 frames per second
+    truth = np.array([[0.2 * dt * t, 1.0, 0.25] for t in range(40)])
+    noisy = truth + rng.normal(0, 0.01, truth.shape)
+    out = np.array([kf.update(p, dt * t)[0] for t, p in enumerate(noisy)])
+    assert np.abs(out[20:] - truth[20:]).mean() < 0.8 * np.abs(noisy[20:] - truth[20:]).mean()
+    _, accepted = kf.update(truth[-1] + [0.5, 0, 0], 40 * dt)
+    assert not accepted
