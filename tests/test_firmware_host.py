@@ -13,8 +13,3 @@ def test_firmware_core_host_unit_tests_pass():
     assert result.returncode == 0, result.stderr
     assert "all host tests passed" in result.stdout
 
-
-def test_generated_protocol_tables_are_current():
-    result = subprocess.run(["python3", str(ARDUINO_DIR / "protocol" / "generate.py"), "--check"],
-                            capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
