@@ -42,7 +42,7 @@ def test_importing_the_servo_package_loads_no_backend():
     import subprocess
     import sys
 
-    code = ("import sys, rig.devices.servo, rig.cli; "
+    code = ("import sys, rig.devices.servo, rig.devices.servo.cli; "
             "print(any(m.startswith(('dynamixel_sdk', 'serial')) for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
