@@ -332,3 +332,17 @@ def test_kill_9_mid_session_then_resume_loses_and_duplicates_nothing(tmp_path, k
     _assert_whole(folder, "6", range(1, 18))
     assert {n: folder.joinpath(n).stat().st_mtime_ns for n in before} == before, "a finished frame was rewritten"
     assert sorted(p.name for p in folder.glob("VLP_6_*.tiff")) == sorted(f"VLP_6_{i}.tiff" for i in range(1, 18))
+
+
+def test_session_command_runs_a_turn_and_reports_the_time_per_image(tmp_path, capsys):
+    from rig.cli import main
+
+    args = ["session", "--sim", "--point", "18", "--step", "160", "--data", str(tmp_path), "--binning", "8"]
+    assert main(args + ["--settle", "0"]) == 0
+    out = capsys.readouterr()
+    assert out.out.startswith("done: 3 of 3 images in ") and "time per image" in out.out
+    assert "3/3 VLP_18_3.tiff" in out.err
+    (folder,) = tmp_path.glob("point_18_*")
+    _assert_whole(folder, "18", [1, 2, 3])
+    assert main(["session", "--sim", "--point", "18", "--step", "0", "--data", str(tmp_path)]) == 2
+    assert "the step must be more than 0°" in capsys.readouterr().err

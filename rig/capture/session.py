@@ -145,6 +145,7 @@ class SessionRunner:
         self.locator = locator
         self.on_update = on_update
         self.move_timeout_s = move_timeout_s
+        self.overlap_writes = True             # False: save each frame before moving on (to compare)
         self.timings: list[dict] = []          # per image: move, settle, capture, write seconds
         self._lock = threading.Lock()
         self._state = SessionState.STANDBY
@@ -232,13 +233,13 @@ class SessionRunner:
         self._stop.set()
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Block until no session runs; True if none does."""
+        """Block until no session runs (its last update delivered); True if none does."""
         return self._idle.wait(timeout)
 
     # --- the two workers -----------------------------------------------------------------------
 
     def _require_idle(self) -> None:
-        if self._state == SessionState.RUNNING or not self._idle.is_set():
+        if self._state == SessionState.RUNNING:
             raise SessionError("a session is already running; stop it first")
 
     def _camera_model(self) -> str:
@@ -253,15 +254,15 @@ class SessionRunner:
         self._done = done
         self._reason = ""
         self._stop.clear()
-        self._idle.clear()
+        self._idle = idle = threading.Event()     # one per session: a late finish cannot free the next
         self._state = SessionState.RUNNING
         self.timings = []
         self._last = SessionUpdate(SessionState.RUNNING, folder.point, 0, len(done), folder.total)
         self._notify(iteration=max(done, default=0))
-        self._thread = threading.Thread(target=self._run, name=f"session-{folder.point}", daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(idle,), name=f"session-{folder.point}", daemon=True)
         self._thread.start()
 
-    def _run(self) -> None:
+    def _run(self, idle: threading.Event) -> None:
         folder = self._folder
         jobs: queue.Queue = queue.Queue(maxsize=1)
         errors: list[str] = []
@@ -282,11 +283,13 @@ class SessionRunner:
                 if failure:
                     break
                 jobs.put(shot)
+                if not self.overlap_writes:
+                    jobs.join()                  # measurement mode: save before the next move
         finally:
             jobs.put(_END)
             writer.join()
         failure = errors[0] if errors else failure
-        self._finish(folder, failure)
+        self._finish(folder, failure, idle)
 
     def _take(self, folder: SessionFolder, iteration: int, angle: float) -> tuple[_Shot | None, str]:
         where = f"image {iteration} of {folder.total}"
@@ -329,8 +332,10 @@ class SessionRunner:
         while True:
             shot = jobs.get()
             if shot is _END:
+                jobs.task_done()
                 return
             if errors:
+                jobs.task_done()
                 continue                     # after a failed write, drop what follows
             try:
                 self._write(folder, shot)
@@ -343,6 +348,8 @@ class SessionRunner:
             except Exception as exc:
                 log.exception("writing a frame failed")
                 errors.append(f"cannot save image {shot.iteration}: {type(exc).__name__}: {exc}")
+            finally:
+                jobs.task_done()
 
     def _write(self, folder: SessionFolder, shot: _Shot) -> None:
         t0 = time.perf_counter()
@@ -386,7 +393,7 @@ class SessionRunner:
             doc["pose"] = pose
         return json_safe(doc)
 
-    def _finish(self, folder: SessionFolder, failure: str) -> None:
+    def _finish(self, folder: SessionFolder, failure: str, idle: threading.Event) -> None:
         complete = len(self._done) == folder.total
         if failure:
             state, disk_state = SessionState.ERROR, "error"
@@ -402,7 +409,7 @@ class SessionRunner:
         self._reason = failure
         self._state = state
         self._notify(iteration=max(self._done, default=0))
-        self._idle.set()
+        idle.set()
 
     def _notify(self, iteration: int, last_file: str = "", pose: dict | None = None) -> None:
         folder = self._folder
