@@ -32,6 +32,8 @@ def normalise(patch: np.ndarray) -> np.ndarray:
     """Background to 0 and the bright stripes to about 1, so exposure and gain do not matter."""
     lo = float(np.percentile(patch, 2))
     hi = float(np.percentile(patch, 99.5))
+    if hi - lo < 0.05 * abs(hi):        # no background inside the box (a saturated disc filling it)
+        lo = 0.0
     return np.clip((patch - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
 
 

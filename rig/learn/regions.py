@@ -1,7 +1,8 @@
 """The positioning pipeline's detector and decoder, as the dataset tools use them.
 
 `find_leds` runs the pipeline's ROI detection (`rig.vision.detect`) and region measurement
-(`rig.vision.centre.measure_region`), then fits a circle to the left and right edges of each
+(`rig.vision.centre.measure_region`; a region holding two neighbouring discs is measured again
+with the first masked out), then fits a circle to the left and right edges of each
 region's support so the box covers the whole disc — also its top and bottom rows, which may fall
 in a dark stripe — clipped to the frame, as a labelled box should. `identify` names each LED with
 the frequency decoder (`rig.vision.decode`) or an ONNX classifier. All coupling to rig.vision
@@ -10,7 +11,7 @@ lives here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -57,16 +58,32 @@ def visible_fraction(circle, width: int, height: int) -> float:
     return float(min(max(area, 0.0) / abs(cv2.contourArea(rim)), 1.0))
 
 
-def _edge_points(support: np.ndarray, origin, scale: int, view: FrameView) -> np.ndarray:
-    """Left and right support edges of each row, full-resolution pixels, frame-border ones dropped."""
+def _overlaps(circle, discs: list[FoundLed]) -> bool:
+    """Luminaires do not overlap: a circle far inside an earlier one is not another disc."""
+    return any(np.hypot(circle[0] - d.circle[0], circle[1] - d.circle[1]) < 1.6 * max(circle[2], d.circle[2])
+               for d in discs)
+
+
+def _leaves_region(circle, bbox, view: FrameView) -> bool:
+    """True when the circle sticks out of the region's box on a side that is not the frame's edge."""
+    cx, cy, r = circle
+    x0, y0, x1, y1 = bbox
+    slack = 0.15 * r
+    return ((cx - r < x0 - slack and x0 > 0) or (cy - r < y0 - slack and y0 > 0)
+            or (cx + r > x1 + slack and x1 < view.width) or (cy + r > y1 + slack and y1 < view.height))
+
+
+def _edge_points(support: np.ndarray, origin, scale: int, frame_width: int, offset=(0, 0)) -> np.ndarray:
+    """Left and right support edges of each row, full-resolution pixels (+ `offset`), those on
+    the frame's left or right border dropped."""
     rows = np.flatnonzero(support.any(axis=1))
     left = np.argmax(support[rows], axis=1)
     right = support.shape[1] - np.argmax(support[rows][:, ::-1], axis=1)
-    ys = origin[1] + (rows + 0.5) * scale - 0.5
-    xl = origin[0] + left * scale - 0.5            # pixel edge left of the first lit pixel
-    xr = origin[0] + right * scale - 0.5
+    ys = offset[1] + origin[1] + (rows + 0.5) * scale - 0.5
+    xl = offset[0] + origin[0] + left * scale - 0.5            # pixel edge left of the first lit pixel
+    xr = offset[0] + origin[0] + right * scale - 0.5
     pts = np.concatenate([np.stack([xl, ys], 1), np.stack([xr, ys], 1)])
-    keep = (pts[:, 0] > 0.5) & (pts[:, 0] < view.width - 1.5)
+    keep = (pts[:, 0] > 0.5) & (pts[:, 0] < frame_width - 1.5)
     return pts[keep]
 
 
@@ -75,22 +92,47 @@ def find_leds(view: FrameView, room: Room, camera: CameraModel, min_visible: flo
     camera = camera.scaled_to(view.width, view.height)
     settings = DetectorSettings.for_room(room, camera)
     regions, background = detect_regions(view, settings)
-    found = []
+    found: list[FoundLed] = []
     for region in regions:
-        m = measure_region(view, region, settings, background, camera.row_time_us * 1e-6)
-        if m is None:
-            continue
-        circle = fit_circle(_edge_points(m.support, m.origin, m.scale, view))
+        for led in _discs_in_region(view, region, settings, background, camera.row_time_us * 1e-6):
+            # overlapping regions can see the same disc twice
+            if led.visible_fraction >= min_visible and not any(_same_disc(led, other) for other in found):
+                found.append(led)
+    return found
+
+
+def _same_disc(a: FoundLed, b: FoundLed) -> bool:
+    return np.hypot(a.circle[0] - b.circle[0], a.circle[1] - b.circle[1]) < 0.5 * max(a.circle[2], b.circle[2])
+
+
+def _discs_in_region(view, region, settings, background, row_time_s, max_discs: int = 4):
+    """The discs of one region. The detector may group two neighbouring luminaires into one
+    region; each disc found is masked out and the region measured again for another."""
+    x0, y0, x1, y1 = region.bbox
+    sub = np.array(view.data[y0:y1, x0:x1])           # a copy: discs get masked in it
+    sub_view = FrameView(sub, pattern=view.pattern, black_level=view.black_level)
+    sub_region = replace(region, bbox=(0, 0, x1 - x0, y1 - y0))
+    min_area = 0.5 * MIN_VISIBLE * np.pi / 4 * settings.nominal_diameter_px ** 2
+    discs = []
+    for _ in range(max_discs):
+        m = measure_region(sub_view, sub_region, settings, background, row_time_s)
+        if m is None or m.support_area_px < min_area:
+            break
+        points = _edge_points(m.support, m.origin, m.scale, view.width, (x0, y0))
+        circle = fit_circle(points)
         if circle is None:
-            continue
+            break
         cx, cy, r = circle
-        fraction = visible_fraction(circle, view.width, view.height)
-        if fraction < min_visible:
-            continue
+        if discs and (_leaves_region(circle, region.bbox, view) or _overlaps(circle, discs)
+                      or m.support_area_px < MIN_VISIBLE * np.pi * r * r):
+            break       # a rim left by the mask, or the rest of a disc another region holds whole
         bbox = (max(cx - r + 0.5, 0.0), max(cy - r + 0.5, 0.0),
                 min(cx + r + 0.5, float(view.width)), min(cy + r + 0.5, float(view.height)))
-        found.append(FoundLed(bbox, circle, fraction, m.profile))
-    return found
+        discs.append(FoundLed(bbox, circle, visible_fraction(circle, view.width, view.height), m.profile))
+        yy, xx = np.ogrid[:sub.shape[0], :sub.shape[1]]
+        inside = (xx + x0 - cx) ** 2 + (yy + y0 - cy) ** 2 <= (1.1 * r + 3) ** 2
+        sub[inside] = np.asarray(background + view.black_level).astype(sub.dtype)
+    return discs
 
 
 def grey_image(view: FrameView) -> np.ndarray:

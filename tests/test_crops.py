@@ -1,0 +1,103 @@
+"""LED crops (thesis §4.3): the letterbox, the 1/3 rule, the balanced split and `vlp-rig crops`."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from rig.cli import main
+from rig.learn.crops import balanced_split, keeps_region, letterbox_crop
+from rig.model.camera import CameraModel
+from rig.model.pose import Pose
+from rig.model.room import Room
+from rig.sim.dataset import DatasetWriter, ShotSpec, read_truth
+from rig.sim.render import Simulator
+
+
+def test_letterbox_keeps_the_aspect_ratio_and_centres_the_region():
+    gray = np.zeros((400, 600), np.float32)
+    gray[100:160, 200:320] = 1000.0                 # a bright 120 x 60 region
+    crop = letterbox_crop(gray, (200, 100, 320, 160))
+    assert crop.shape == (150, 150)
+    rows = np.flatnonzero(crop.max(axis=1) > 0.5)
+    cols = np.flatnonzero(crop.max(axis=0) > 0.5)
+    assert (cols[0], cols[-1] + 1) == (0, 150)       # the long side fills the square
+    assert (rows[0], rows[-1] + 1) == (37, 112)      # 75 rows, centred (37 above, 38 below)
+    assert crop.max() == pytest.approx(1.0) and crop[:30].max() == 0.0
+
+
+def test_one_third_rule_on_the_box():
+    assert keeps_region(50, 150, 150) and keeps_region(150, 50, 150)
+    assert not keeps_region(49, 150, 150) and not keeps_region(150, 49, 150)
+
+
+def test_balanced_split_cuts_every_class_to_the_smallest():
+    labels = [0] * 50 + [1] * 30 + [2] * 41
+    train, test = balanced_split(labels, test_fraction=0.2, seed=1)
+    assert not set(train) & set(test)
+    assert np.bincount(np.asarray(labels)[train]).tolist() == [24, 24, 24]
+    assert np.bincount(np.asarray(labels)[test]).tolist() == [6, 6, 6]
+
+
+def stripe_count(crop: np.ndarray) -> int:
+    """Dark-to-bright transitions down the crop's middle column."""
+    column = crop[:, 70:80].mean(axis=1) > 0.5
+    return int(np.sum(column[1:] & ~column[:-1]))
+
+
+@pytest.fixture(scope="module")
+def single_led_captures(tmp_path_factory):
+    root = tmp_path_factory.mktemp("crops")
+    camera = CameraModel.load()
+    camera = camera.scaled_to(camera.width // 2, camera.height // 2)
+    room = Room.load()
+    folders = []
+    for led_id in ("LED13", "LED8"):                  # 1 kHz and 4 kHz
+        led = room.by_id(led_id)
+        sim = Simulator(room.with_leds([led]), camera)
+        writer = DatasetWriter(root / led_id, sim, write_dng=False, image_format="png")
+        x, y, _ = led.position_m
+        # straight below, turned, and moved until the disc is cut by the right border
+        for n, (dx, servo) in enumerate([(0.0, 0.0), (0.3, 50.0), (0.5, 120.0), (-1.50, 0.0), (-1.54, 0.0), (-1.58, 0.0)]):
+            pose = Pose.upward([x + dx, y, 0.256], servo)
+            writer.write(ShotSpec(led_id, n + 1, pose, servo), sim.render(pose, seed=n))
+        folders.append(root / led_id)
+    return root, folders
+
+
+def test_crops_command_writes_balanced_class_folders(single_led_captures):
+    root, folders = single_led_captures
+    cut = [led for f in folders for t in read_truth(f) for led in t["leds"] if led["visible_fraction"] < 0.99]
+    assert cut, "the capture set must hold LEDs cut by the border"
+    out = root / "out"
+    assert main(["crops", *map(str, folders), "--out", str(out), "--test-fraction", "0.2"]) == 0
+    manifest = json.loads((out / "crops.json").read_text())
+    assert manifest["classes"] == ["LED13", "LED8"] and manifest["frequencies_hz"] == [1000.0, 4000.0]
+    counts = {cls: {split: len(list((out / split / cls).glob("*.png"))) for split in ("train", "test")}
+              for cls in manifest["classes"]}
+    assert counts["LED13"] == counts["LED8"] and counts["LED13"]["train"] >= 3 and counts["LED13"]["test"] >= 1
+    # every visible-enough LED of the captures became a crop, and only those
+    per_class = {f.name: sum(led["visible_fraction"] >= 1 / 3 for t in read_truth(f) for led in t["leds"])
+                 for f in folders}
+    assert len(manifest["crops"]) == sum(per_class.values())
+    stripes = {}
+    for cls in manifest["classes"]:
+        for path in sorted((out / "train" / cls).glob("*.png")):
+            crop = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            assert crop.shape == (150, 150) and crop.dtype == np.uint8
+            if path.stem.rsplit("_", 1)[0] in ("VLP_LED13_1", "VLP_LED8_1"):
+                stripes[cls] = stripe_count(crop / 255.0)
+    # the same disc size: four times the blink frequency shows about four times the stripes
+    assert 3.0 <= stripes["LED8"] / stripes["LED13"] <= 5.0
+
+
+def test_crops_needs_to_know_which_led_was_on(tmp_path, single_led_captures, capsys):
+    root, folders = single_led_captures
+    (tmp_path / "room.toml").write_text(Room.load().dumps())
+    for png in folders[0].glob("*.png"):
+        (tmp_path / png.name).write_bytes(png.read_bytes())
+    assert main(["crops", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert "--led" in capsys.readouterr().err

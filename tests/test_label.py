@@ -1,0 +1,124 @@
+"""`vlp-rig label` on simulated captures: YOLO, VOC and COCO labels that match the simulator's truth."""
+
+from __future__ import annotations
+
+import json
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+import yaml
+
+from rig.cli import main
+from rig.model.camera import CameraModel
+from rig.model.pose import Pose
+from rig.model.room import Room
+from rig.sim.dataset import DatasetWriter, ShotSpec, read_truth
+from rig.sim.render import Simulator
+
+# half resolution (2x2 binning) keeps the test quick; stripes per luminaire do not change with it
+POSES = [("6", 1, [1.623, 1.010, 0.256], 0.0), ("6", 2, [1.623, 1.010, 0.256], 40.0),
+         ("13", 1, [2.123, 1.260, 0.256], 80.0), ("9", 1, [2.373, 1.009, 0.256], 300.0)]
+
+
+def iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+def yolo_boxes(path, w, h):
+    rows = [list(map(float, line.split())) for line in path.read_text().splitlines() if line.strip()]
+    return [(int(c), ((cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h))
+            for c, cx, cy, bw, bh in rows]
+
+
+@pytest.fixture(scope="module")
+def labelled(tmp_path_factory):
+    root = tmp_path_factory.mktemp("label")
+    camera = CameraModel.load()
+    camera = camera.scaled_to(camera.width // 2, camera.height // 2)
+    sim = Simulator(Room.load(), camera)
+    writer = DatasetWriter(root / "captures", sim, write_dng=False, image_format="png")
+    for n, (point, it, pos, servo) in enumerate(POSES):
+        writer.write(ShotSpec(point, it, Pose.upward(pos, servo), servo), sim.render(Pose.upward(pos, servo), seed=n))
+    out = root / "dataset"
+    assert main(["label", str(root / "captures"), "--out", str(out), "--val-fraction", "0.25"]) == 0
+    return root / "captures", out, camera
+
+
+def test_every_visible_led_is_boxed_with_its_class(labelled):
+    captures, out, camera = labelled
+    names = (out / "classes.txt").read_text().split()
+    checked = cut = 0
+    for truth in read_truth(captures):
+        stem = truth["image"].rsplit(".", 1)[0]
+        label = next(out.glob(f"labels/*/{stem}.txt"))
+        boxes = yolo_boxes(label, camera.width, camera.height)
+        for led in truth["leds"]:
+            if led["visible_fraction"] < 0.4:      # the 1/3 rule, with a margin for the estimate
+                continue
+            ref = [v + 0.5 for v in led["bbox"]]   # truth is in pixel-centre coordinates
+            best = max(boxes, key=lambda b: iou(b[1], ref))
+            assert iou(best[1], ref) >= 0.7, (stem, led["id"])
+            assert names[best[0]] == led["id"], (stem, led["id"])
+            checked += 1
+            cut += led["visible_fraction"] < 0.99
+        for cls, box in boxes:                     # and nothing that is not a luminaire
+            assert max(iou(box, [v + 0.5 for v in led["bbox"]]) for led in truth["leds"]) >= 0.5
+    assert checked >= 15 and cut >= 1
+
+
+def test_flips_move_the_boxes_with_the_pixels(labelled):
+    captures, out, camera = labelled
+    w, h = camera.width, camera.height
+    for label in out.glob("labels/*/VLP_*_[0-9].txt"):
+        base = sorted(yolo_boxes(label, w, h))
+        hflip = sorted((c, (w - b[2], b[1], w - b[0], b[3])) for c, b in base)
+        vflip = sorted((c, (b[0], h - b[3], b[2], h - b[1])) for c, b in base)
+        for kind, expected in (("hflip", hflip), ("vflip", vflip)):
+            got = sorted(yolo_boxes(label.with_name(f"{label.stem}_{kind}.txt"), w, h))
+            assert [c for c, _ in got] == [c for c, _ in expected]
+            np.testing.assert_allclose([b for _, b in got], [b for _, b in expected], atol=0.02)
+    import cv2
+    img = cv2.imread(str(next(out.glob("images/*/VLP_6_1.png"))), cv2.IMREAD_GRAYSCALE)
+    flipped = cv2.imread(str(next(out.glob("images/*/VLP_6_1_hflip.png"))), cv2.IMREAD_GRAYSCALE)
+    assert np.array_equal(flipped, img[:, ::-1])
+
+
+def test_voc_and_coco_agree_with_yolo(labelled):
+    captures, out, camera = labelled
+    names = (out / "classes.txt").read_text().split()
+    coco = json.loads((out / "coco.json").read_text())
+    assert [c["name"] for c in coco["categories"]] == names
+    assert len(coco["images"]) == 3 * len(POSES)
+    by_image = {img["id"]: img for img in coco["images"]}
+    for label in out.glob("labels/*/*.txt"):
+        yolo = sorted(yolo_boxes(label, camera.width, camera.height))
+        root = ET.parse(out / "voc" / f"{label.stem}.xml").getroot()
+        assert root.findtext("filename") == f"{label.stem}.png"
+        voc = sorted((names.index(o.findtext("name")),
+                      tuple(float(o.find("bndbox").findtext(k)) for k in ("xmin", "ymin", "xmax", "ymax")))
+                     for o in root.iter("object"))
+        assert [c for c, _ in voc] == [c for c, _ in yolo]
+        for (_, v), (_, y) in zip(voc, yolo):   # VOC: 1-based inclusive integer pixels
+            assert abs(v[0] - 1 - y[0]) <= 1 and abs(v[2] - y[2]) <= 1
+        image = next(i for i in by_image.values() if i["file_name"].endswith(f"/{label.stem}.png"))
+        anns = [a for a in coco["annotations"] if a["image_id"] == image["id"]]
+        assert sorted(a["category_id"] - 1 for a in anns) == [c for c, _ in yolo]
+
+
+def test_data_yaml_is_what_ultralytics_reads(labelled):
+    _, out, _ = labelled
+    data = yaml.safe_load((out / "data.yaml").read_text())
+    assert data["nc"] == len(data["names"]) == 8
+    assert data["names"][0] == "LED13"
+    for split in ("train", "val"):
+        images = sorted((out / data["path"] / data[split]).glob("*.png"))
+        assert images, split
+        for image in images:   # Ultralytics finds labels by swapping /images/ for /labels/
+            assert (out / "labels" / split / f"{image.stem}.txt").is_file()
+    # a capture and its flips share a split
+    for image in (out / "images" / "val").glob("*_hflip.png"):
+        assert (out / "images" / "val" / image.name.replace("_hflip", "")).is_file()
