@@ -8,6 +8,7 @@ Pi's own UART (or any pyserial URL); the bridge backend supplies a link through 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from typing import Protocol
 
@@ -76,6 +77,7 @@ class HerkulexServo(Servo):
         self.poll_s = poll_s
         self._on_close = on_close
         self._closed = False
+        self._link_lock = threading.Lock()   # one request/reply pair on the wire at a time
         self._target_deg: float | None = None
         try:
             self._probe()
@@ -101,7 +103,8 @@ class HerkulexServo(Servo):
     def _query(self, packet: bytes, retries: int = 2) -> hx.Reply:
         for attempt in range(retries + 1):
             try:
-                reply = self.link.exchange(packet, True, self.reply_timeout_s)
+                with self._link_lock:
+                    reply = self.link.exchange(packet, True, self.reply_timeout_s)
                 if reply is not None:
                     return reply
             except (ServoTimeout, ProtocolError) as exc:
@@ -123,7 +126,8 @@ class HerkulexServo(Servo):
         if self._ack_all:
             self._query(packet)
         else:
-            self.link.exchange(packet, False, self.reply_timeout_s)
+            with self._link_lock:
+                self.link.exchange(packet, False, self.reply_timeout_s)
 
     def _read_state(self) -> tuple[int, hx.Reply]:
         packet = hx.ram_read(self.servo_id, hx.Ram.CALIBRATED_POSITION, 2)
