@@ -1,0 +1,366 @@
+"""`vlp-rig calibrate camera|rowtime` and `vlp-rig survey check`: calibrating a rig for a room.
+
+calibrate camera   checkerboard photographs (or views taken by the rig's camera) -> camera file
+calibrate rowtime  a photograph of one LED of known frequency -> row time (and exposure)
+survey check       captures at known floor points -> where each LED really is; a corrected room
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rig import config as rigconfig
+from rig.errors import ConfigError, ImageError
+
+log = logging.getLogger("rig.calib")
+
+IMAGE_SUFFIXES = {".dng", ".tif", ".tiff", ".png", ".jpg", ".jpeg"}
+CAPTURE_NAME = re.compile(r"^VLP_(?P<point>.+)_(?P<iteration>\d+)$")
+
+
+def register(sub) -> None:
+    cal = sub.add_parser("calibrate", help="calibrate the camera (intrinsics, row time)",
+                         description="Calibrate the camera: intrinsics and distortion from checkerboard "
+                                     "photographs, or the sensor's row time from one blinking LED.")
+    what = cal.add_subparsers(dest="what", metavar="WHAT", required=True)
+
+    cam = what.add_parser("camera", help="intrinsics and distortion from checkerboard photographs",
+                          description="Find the checkerboard's inner corners in each image, calibrate, drop "
+                                      "views that disagree with the rest, and write the camera file.")
+    cam.add_argument("images", nargs="*", metavar="IMAGE", help="checkerboard photographs (DNG, TIFF, PNG, JPEG)")
+    cam.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
+    cam.add_argument("--square-mm", type=float, required=True, help="side of one square, mm")
+    cam.add_argument("--out", required=True, help="camera file to write (its row time and exposure are kept)")
+    cam.add_argument("--from-rig", type=int, metavar="N", help="take N views with the rig's camera instead")
+    cam.add_argument("--config", help="rig.toml naming the camera backend (with --from-rig)")
+    cam.add_argument("--no-prompt", action="store_true", help="with --from-rig: do not wait for Enter between views")
+    cam.add_argument("--fix-k3", action="store_true", help="fit k1, k2, p1, p2 only (few or central views)")
+    cam.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    cam.set_defaults(func=run_camera)
+
+    row = what.add_parser("rowtime", help="row time (and exposure) from a photograph of one LED",
+                          description="Fit the rolling-shutter stripe model to the rows of one LED blinking "
+                                      "at a known frequency; the others must be off. A DNG is measured on its "
+                                      "raw green samples (best); other formats after demosaicing.")
+    row.add_argument("image", metavar="IMAGE")
+    row.add_argument("--led-frequency", type=float, required=True, help="the LED's blink frequency, Hz")
+    row.add_argument("--duty", type=float, help="the LED's on fraction, if known (default: fitted)")
+    row.add_argument("--camera", help="camera file to start from (default: the config's / the embedded one)")
+    row.add_argument("--config", help="rig.toml")
+    row.add_argument("--out", help="camera file to write with the measured timing")
+    row.add_argument("--json", action="store_true")
+    row.set_defaults(func=run_rowtime)
+
+    survey = sub.add_parser("survey", help="check the room file's LED positions against captures",
+                            description="Check where the LEDs of a room file really are.")
+    action = survey.add_subparsers(dest="action", metavar="ACTION", required=True)
+    chk = action.add_parser("check", help="estimate each LED's position from captures at known points",
+                            description="Bundle-adjust the LED positions to captures at known floor points "
+                                        "and report where the room file disagrees. Exit status 1 when some "
+                                        "LED disagrees, 0 when none does.")
+    chk.add_argument("room", metavar="ROOM", help="room file to check")
+    chk.add_argument("captures", nargs="+", metavar="CAPTURE", help="VLP_<Point>_<Iteration> images, or folders")
+    source = chk.add_mutually_exclusive_group()
+    source.add_argument("--truth", help="truth.jsonl giving each capture's pose (simulated data)")
+    source.add_argument("--points", default="thesis",
+                        help="floor points: 'thesis' (the thesis grid) or a JSON file {point: [x, y, z]}")
+    chk.add_argument("--height", type=float, default=0.256, help="camera above the floor point, m (default 0.256)")
+    chk.add_argument("--poses", choices=("free", "fixed"), default="free",
+                     help="free: each capture's rotation is fitted (default); fixed: the truth poses are used")
+    chk.add_argument("--position-sigma-mm", type=float, default=3.0,
+                     help="how well each capture's position is known, mm (0: exactly)")
+    chk.add_argument("--centres", choices=("vision", "truth"), default="vision",
+                     help="LED centres from the positioning pipeline (default) or the truth file")
+    chk.add_argument("--camera", help="camera file (default: the config's / the embedded one)")
+    chk.add_argument("--config", help="rig.toml")
+    chk.add_argument("--flag-cm", type=float, default=1.0, help="report LEDs further off than this, cm")
+    chk.add_argument("--write-room", metavar="OUT", help="write the room file with the flagged LEDs moved")
+    chk.add_argument("--replace-all", action="store_true", help="with --write-room: move every LED estimated")
+    chk.add_argument("--json", action="store_true")
+    chk.set_defaults(func=run_survey)
+
+
+def _camera(args):
+    from rig.model.camera import CameraModel
+
+    if getattr(args, "camera", None):
+        return CameraModel.load(args.camera)
+    return rigconfig.load_room_and_camera(rigconfig.load(getattr(args, "config", None)))[1]
+
+
+def _write(path: str | Path, text: str) -> None:
+    from rig.storage import atomic_write
+
+    atomic_write(Path(path), text.encode())
+
+
+# --- calibrate camera ---------------------------------------------------------------------------
+
+def run_camera(args) -> int:
+    from rig.calib.board import Checkerboard
+    from rig.calib.images import load_grey
+    from rig.calib.intrinsics import calibrate, carry_timing, collect_views, view_from_image
+    from rig.model.camera import CameraModel
+
+    board = Checkerboard.parse(args.board, args.square_mm)
+    if args.from_rig:
+        views = _views_from_rig(args, board, collect_views)
+    else:
+        if not args.images:
+            raise ConfigError("give checkerboard images, or --from-rig N")
+        views = [view_from_image(Path(p).name, load_grey(p), board) for p in args.images]
+    result = calibrate(views, board, fix_k3=args.fix_k3)
+    out = Path(args.out)
+    previous = CameraModel.load(out) if out.exists() else None
+    camera = carry_timing(result.camera, previous)
+    _write(out, camera.dumps())
+    if args.json:
+        print(json.dumps(_camera_json(result, camera, str(out))))
+    else:
+        _print_camera(result, camera, out, previous)
+    return 0
+
+
+def _views_from_rig(args, board, collect_views):
+    from rig.devices.camera import open_camera
+
+    cfg = rigconfig.load(args.config)
+    def prompt(n):
+        if not args.no_prompt:
+            print(f"view {n + 1}/{args.from_rig}: place the board, then press Enter", file=sys.stderr)
+            sys.stdin.readline()
+    with open_camera(cfg) as camera:
+        views = collect_views(camera.capture, args.from_rig, board, before_each=prompt)
+    if not views:
+        raise ImageError(f"the rig's camera saw no {board} board in {3 * args.from_rig} frames")
+    return views
+
+
+def _camera_json(result, camera, out: str) -> dict:
+    return {"out": out, "image_size": [camera.width, camera.height], "rms_px": round(result.rms_px, 4),
+            "fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
+            "std_px": {k: round(v, 4) for k, v in result.std.items()},
+            "distortion": [float(v) for v in camera.distortion],
+            "row_time_us": camera.row_time_us, "exposure_us": camera.exposure_us,
+            "views": [{"image": v.name, "used": v.used, "rms_px": None if v.rms_px is None else round(v.rms_px, 4),
+                       "reason": v.reason} for v in result.views]}
+
+
+def _print_camera(result, camera, out: Path, previous) -> None:
+    for v in result.views:
+        err = "-" if v.rms_px is None else f"{v.rms_px:.3f} px"
+        print(f"  {v.name:<32} {err:>10}  {'used' if v.used else 'dropped: ' + v.reason}")
+    std = result.std
+    print(f"{len(result.used)} of {len(result.views)} views used, reprojection RMS {result.rms_px:.3f} px")
+    print(f"fx {camera.fx:.2f} ± {std['fx']:.2f}  fy {camera.fy:.2f} ± {std['fy']:.2f}  "
+          f"cx {camera.cx:.2f} ± {std['cx']:.2f}  cy {camera.cy:.2f} ± {std['cy']:.2f}  ({camera.width}x{camera.height})")
+    print("distortion " + " ".join(f"{v:.5f}" for v in camera.distortion))
+    kept = " (row time and exposure kept from the previous file)" if camera.row_time_us and previous else ""
+    print(f"wrote {out}{kept}")
+
+
+# --- calibrate rowtime --------------------------------------------------------------------------
+
+def run_rowtime(args) -> int:
+    from rig.calib.images import green_rows_from_dng, load_grey
+    from rig.calib.rowtime import measure_row_time
+
+    path = Path(args.image)
+    if path.suffix.lower() == ".dng":
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ImageError(f"{path}: cannot read image: {exc.strerror}") from exc
+        grey, demosaiced = green_rows_from_dng(data, str(path)), False
+    else:
+        grey, demosaiced = load_grey(path), True
+    if args.duty is not None and not 0 < args.duty < 1:
+        raise ConfigError(f"--duty {args.duty}: expected a fraction in (0, 1)")
+    try:
+        fit = measure_row_time(grey, args.led_frequency, args.duty, demosaiced=demosaiced)
+    except ImageError as exc:
+        raise ImageError(f"{path}: {exc}") from exc
+    base = _camera(args)
+    written = None
+    if args.out:
+        camera = _with_measured_timing(base, fit)
+        _write(args.out, camera.dumps())
+        written = camera
+    if args.json:
+        doc = {"image": path.name, **fit.to_json()}
+        if written is not None:
+            doc.update(out=args.out, camera_row_time_us=written.row_time_us, camera_exposure_us=written.exposure_us)
+        print(json.dumps(doc))
+    else:
+        _print_rowtime(path, fit, written, args.out)
+    return 0
+
+
+def _with_measured_timing(base, fit):
+    """The camera file with the row time of its own image size (a uniform scale of the photo's)."""
+    height = base.height
+    if fit.image_height != height:
+        aspect_ok = abs(base.width * fit.image_height / height - round(base.width * fit.image_height / height)) < 1
+        if not aspect_ok:
+            raise ImageError(f"the photograph has {fit.image_height} rows; the camera file {base.source} is "
+                             f"for {base.width}x{base.height}")
+    row_time = fit.row_time_us * fit.image_height / height
+    exposure = fit.exposure_us if fit.exposure_resolved else None
+    return base.with_timing(row_time, exposure)
+
+
+def _print_rowtime(path: Path, fit, written, out) -> None:
+    rel = 100 * fit.row_time_std_us / fit.row_time_us
+    print(f"{path.name}: {fit.periods_seen:.1f} stripe periods of {fit.period_rows:.3f} ± {fit.period_std_rows:.3f} rows "
+          f"at {fit.frequency_hz:g} Hz")
+    print(f"row time {fit.row_time_us:.4f} ± {fit.row_time_std_us:.4f} µs ({rel:.3f} %) for {fit.image_height}-row images")
+    print(f"duty {fit.duty:.3f} ± {fit.duty_std:.3f}, ramp {fit.transition_rows:.2f} ± {fit.transition_std_rows:.2f} rows, "
+          f"fit residual {100 * fit.residual_rms:.2f} % of the level")
+    if fit.exposure_resolved:
+        print(f"exposure {fit.exposure_us:.2f} ± {fit.exposure_std_us:.2f} µs")
+    else:
+        why = "demosaiced image: use the DNG" if fit.demosaiced else "ramps under a row wide"
+        print(f"exposure not measurable from this photograph ({why})")
+    if written is not None:
+        exp = "" if written.exposure_us is None else f", exposure {written.exposure_us:.3f} µs"
+        print(f"wrote {out}: row time {written.row_time_us:.4f} µs for {written.width}x{written.height}{exp}")
+
+
+# --- survey check -------------------------------------------------------------------------------
+
+def run_survey(args) -> int:
+    from rig.calib.survey import check_survey
+    from rig.model.room import Room
+
+    room = Room.load(args.room)
+    camera = _camera(args)
+    images = _capture_files(args.captures)
+    if args.poses == "fixed" and not args.truth:
+        raise ConfigError("--poses fixed needs --truth (each capture's full pose)")
+    if args.centres == "truth" and not args.truth:
+        raise ConfigError("--centres truth needs --truth")
+    stations = _stations(args, room, camera, images)
+    result = check_survey(room, camera, stations, args.poses, args.position_sigma_mm / 1000, args.flag_cm / 100)
+    if args.write_room:
+        _write(args.write_room, result.corrected_room(room, args.replace_all).dumps())
+    if args.json:
+        print(json.dumps({"room": str(args.room), "mode": result.mode, "captures": len(images),
+                          "stations_used": result.stations_used, "rms_px": round(result.rms_px, 4),
+                          "outlier_sightings": result.rejected_sightings,
+                          "leds": [led.to_json() for led in result.leds], "written": args.write_room}))
+    else:
+        _print_survey(args, result, len(images))
+    return 1 if result.flagged else 0
+
+
+def _capture_files(paths: list[str]) -> list[Path]:
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.stem.startswith("VLP_"))
+        elif p.exists():
+            files.append(p)
+        else:
+            raise ImageError(f"{p}: no such capture")
+    # One station per capture: a TIFF and its DNG twin are the same shot.
+    by_stem = {}
+    for f in files:
+        if f.stem not in by_stem or f.suffix.lower() != ".dng":
+            by_stem[f.stem] = f
+    if not by_stem:
+        raise ImageError("no captures given")
+    return list(by_stem.values())
+
+
+def _stations(args, room, camera, images: list[Path]):
+    from rig.calib.survey import Sighting, Station
+
+    truth = _truth_by_image(args.truth) if args.truth else None
+    points = None if truth else _floor_points(args.points)
+    locator = None
+    stations = []
+    for path in images:
+        if truth is not None:
+            doc = truth.get(path.stem)
+            if doc is None:
+                raise ConfigError(f"{path.name}: not in {args.truth}")
+            position = np.asarray(doc["position_m"], float)
+            rotation = np.asarray(doc["rotation"], float)
+        else:
+            position, rotation = _position_from_name(path, points, args.height), None
+        if args.centres == "truth":
+            sightings = [Sighting(led["id"], tuple(led["center_px"])) for led in truth[path.stem]["leds"]]
+            size = None
+        else:
+            if locator is None:
+                from rig.vision.locator import Locator
+                locator = Locator(room, camera)
+            found = locator.locate_file(path)
+            sightings = [Sighting(led.id, tuple(led.center_px)) for led in [*found.leds, *found.dropped]]
+            size = None
+            log.info("%s: %d LED(s) identified%s", path.name, len(sightings), "" if found.ok else f" ({found.reason})")
+        stations.append(Station(path.stem, position, rotation, sightings, size))
+    return stations
+
+
+def _truth_by_image(path: str) -> dict:
+    from rig.sim.dataset import read_truth
+
+    try:
+        docs = read_truth(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: cannot read truth file: {exc}") from exc
+    return {Path(doc["image"]).stem: doc for doc in docs}
+
+
+def _floor_points(spec: str) -> dict:
+    from rig.sim.points import THESIS_POINTS
+
+    if spec == "thesis":
+        return THESIS_POINTS
+    try:
+        doc = json.loads(Path(spec).read_text())
+        return {str(k): tuple(float(v) for v in xyz) for k, xyz in doc.items()}
+    except (OSError, ValueError, TypeError, AttributeError) as exc:
+        raise ConfigError(f"{spec}: expected a JSON object {{point: [x, y, z]}}: {exc}") from exc
+
+
+def _position_from_name(path: Path, points: dict, height: float):
+    match = CAPTURE_NAME.match(path.stem)
+    if not match:
+        raise ConfigError(f"{path.name}: not named VLP_<Point>_<Iteration>; give --truth for other names")
+    point = match["point"]
+    if point not in points:
+        raise ConfigError(f"{path.name}: floor point {point!r} is not among {', '.join(points)}")
+    x, y, z = points[point]
+    return np.array([x, y, z + height])
+
+
+def _print_survey(args, result, n_images: int) -> None:
+    print(f"{result.stations_used} of {n_images} captures used ({result.mode} poses), "
+          f"reprojection RMS {result.rms_px:.2f} px, {result.rejected_sightings} outlying sighting(s)")
+    print(f"  {'LED':<8}{'seen':>5}  {'room file (m)':<24}{'estimate (m)':<24}{'off (cm)':>9}{'± (cm)':>8}")
+    for led in result.leds:
+        room = " ".join(f"{v:.3f}" for v in led.room_m)
+        if led.estimate_m is None:
+            print(f"  {led.id:<8}{led.stations:>5}  {room:<24}{'(seen from < 2 captures)':<24}")
+            continue
+        est = " ".join(f"{v:.3f}" for v in led.estimate_m)
+        mark = "  <-- disagrees" if led.flagged else ""
+        print(f"  {led.id:<8}{led.stations:>5}  {room:<24}{est:<24}{100 * led.distance_m:>9.2f}"
+              f"{100 * float(np.linalg.norm(led.std_m)):>8.2f}{mark}")
+    flagged = result.flagged
+    if flagged:
+        print(f"{len(flagged)} LED(s) more than {args.flag_cm:g} cm off: " + ", ".join(
+            f"{led.id} by {100 * led.distance_m:.1f} cm" for led in flagged))
+    else:
+        print(f"every LED estimated is within {args.flag_cm:g} cm of the room file (or within its uncertainty)")
+    if args.write_room:
+        print(f"wrote {args.write_room}")
+
