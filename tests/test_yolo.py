@@ -121,3 +121,33 @@ def test_missing_or_broken_model_is_a_config_error(tmp_path):
     (tmp_path / "junk.onnx").write_bytes(b"not onnx")
     with pytest.raises(ConfigError, match="not a loadable"):
         YoloDetector(tmp_path / "junk.onnx")
+
+
+def test_yolo_locator_turns_boxes_into_the_pose(tmp_path):
+    """A detector that outputs the simulator's true boxes (v8 layout) must give the true pose."""
+    from rig.learn.yolo_locate import YoloLocator
+    from rig.model.camera import CameraModel
+    from rig.model.pose import Pose
+    from rig.model.room import Room
+    from rig.sim.render import SceneOptions, Simulator
+
+    room, camera = Room.load(), CameraModel.load()
+    camera = camera.scaled_to(camera.width // 4, camera.height // 4)
+    pose = Pose.upward([1.873, 1.260, 0.256], 30.0)
+    frame = Simulator(room, camera, scene=SceneOptions(modulated=False)).render(pose, seed=1)
+    names = [led.id for led in room.leds]
+    size = 640
+    scale = size / max(camera.width, camera.height)
+    top = int(round((size - round(camera.height * scale)) / 2 - 0.1))
+    rows = []
+    for led in frame.leds:
+        x0, y0, x1, y1 = (v + 0.5 for v in led.bbox)         # pixel edges
+        scores = [0.0] * len(names)
+        scores[names.index(led.id)] = 0.9
+        rows.append([(x0 + x1) / 2 * scale, (y0 + y1) / 2 * scale + top, (x1 - x0) * scale, (y1 - y0) * scale, *scores])
+    path = constant_model(tmp_path / "truth.onnx", v8_output(rows), input_hw=(size, size),
+                          metadata={"names": str(dict(enumerate(names)))})
+    result = YoloLocator(YoloDetector(path), room, camera).locate_image(frame.demosaic())
+    assert result.ok, result.reason
+    assert len(result.leds) >= 4
+    assert np.linalg.norm(np.array(result.position_m) - pose.position) < 0.03

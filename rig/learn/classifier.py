@@ -86,6 +86,39 @@ class LedClassifier:
         return self.classify_crops(crops)
 
 
+def lit_box(crop: np.ndarray, level: float = 0.25) -> tuple[int, int, int, int]:
+    """The box (x0, y0, x1, y1) of a crop's pixels brighter than `level` × its near-peak value."""
+    peak = float(np.percentile(crop, 99.5))
+    lit = crop > level * peak if peak > 0 else np.ones(crop.shape, bool)
+    rows, cols = np.flatnonzero(lit.any(axis=1)), np.flatnonzero(lit.any(axis=0))
+    if len(rows) < 2 or len(cols) < 2:
+        return (0, 0, crop.shape[1], crop.shape[0])
+    return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+
+
+class OnnxIdClassifier:
+    """The positioning pipeline's `IdClassifier` (rig.vision.decode) backed by an ONNX model.
+
+    `scores(crop, profile)` letterboxes the lit part of the region's crop and returns the model's
+    probabilities in room order: LEDs of the room the model does not know score 0, and classes of
+    the model that are not in the room count as "none of these". With `replaces_physics` the
+    Locator uses it alone; otherwise it votes with the frequency decoder.
+    """
+
+    def __init__(self, model: "LedClassifier | str | Path", room, replaces_physics: bool = False):
+        self.model = model if isinstance(model, LedClassifier) else LedClassifier(model)
+        self.order = [self.model.classes.index(led.id) if led.id in self.model.classes else -1 for led in room.leds]
+        if all(i < 0 for i in self.order):
+            raise ConfigError(f"{self.model.path}: knows none of the room's LEDs "
+                              f"(model: {', '.join(self.model.classes)})")
+        self.replaces_physics = replaces_physics
+
+    def scores(self, crop: np.ndarray, profile=None) -> np.ndarray:
+        crop = np.asarray(crop, np.float32)
+        probs = self.model.predict(letterbox_crop(crop, lit_box(crop), self.model.input_size)[None])[0]
+        return np.array([probs[i] if i >= 0 else 0.0 for i in self.order], np.float64)
+
+
 def load_default() -> LedClassifier:
     """The small CNN shipped in the repository's models/ folder (for a source checkout)."""
     path = Path(__file__).resolve().parents[2] / "models" / "led_id_small.onnx"

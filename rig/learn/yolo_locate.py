@@ -1,0 +1,69 @@
+"""Positioning the thesis's way: a YOLO detector boxes and names the LEDs, box centres go to PnP.
+
+An alternative to the Locator's ROI + frequency decoder (rig.vision.locator): `YoloLocator`
+takes the detections of a `YoloDetector`, keeps the most confident box per LED id, uses each box
+centre as the luminaire's image (the thesis's choice; it is biased for discs cut by the border,
+so those are left out when enough whole ones remain), undistorts them and solves the pose with
+the pipeline's robust PnP. The result is the pipeline's LocateResult, so `locate --json` output
+and `vlp-rig eval` treat both paths alike.
+"""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+from rig.learn.yolo import Detection, YoloDetector
+from rig.model.camera import CameraModel
+from rig.model.room import Room
+from rig.vision.locator import LedFix, LocateResult
+from rig.vision.pnp import solve_pose
+
+
+class YoloLocator:
+    def __init__(self, detector: YoloDetector, room: Room, camera: CameraModel, max_tilt_deg: float = 60.0):
+        self.detector, self.room, self.camera, self.max_tilt_deg = detector, room, camera, max_tilt_deg
+        self.ids = {led.id: led for led in room.leds}
+
+    def locate_image(self, image: np.ndarray) -> LocateResult:
+        started = time.perf_counter()
+        detections = self.detector.detect(image)
+        detected = time.perf_counter()
+        h, w = image.shape[:2]
+        camera = self.camera.scaled_to(w, h)
+        best: dict[str, Detection] = {}
+        for det in detections:
+            if det.led_id in self.ids and (det.led_id not in best or det.score > best[det.led_id].score):
+                best[det.led_id] = det
+        chosen = _prefer_whole(list(best.values()), w, h)
+        fixes = [LedFix(d.led_id, ((d.bbox[0] + d.bbox[2]) / 2 - 0.5, (d.bbox[1] + d.bbox[3]) / 2 - 0.5),
+                        self.ids[d.led_id].frequency_hz, d.score, tuple(int(round(v)) for v in d.bbox))
+                 for d in chosen]
+        timings = {"detect": (detected - started) * 1e3}
+        if len(fixes) < 3:
+            return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3", leds=fixes,
+                                elapsed_ms=(time.perf_counter() - started) * 1e3, timings=timings)
+        obj = np.array([self.ids[f.id].position for f in fixes])
+        pix = np.array([f.center_px for f in fixes], np.float64).reshape(-1, 1, 2)
+        ideal = cv2.undistortPoints(pix, camera.matrix, camera.distortion, P=camera.matrix).reshape(-1, 2)
+        sol = solve_pose(obj, ideal, camera.matrix, max_residual_px=max(3.0, 2e-3 * camera.fx),
+                         max_tilt_deg=self.max_tilt_deg)
+        timings["pose"] = (time.perf_counter() - detected) * 1e3
+        elapsed = (time.perf_counter() - started) * 1e3
+        if not sol.ok:
+            return LocateResult(False, sol.reason, leds=fixes, elapsed_ms=elapsed, timings=timings)
+        for fix, used, res in zip(fixes, sol.inliers, sol.residuals_px):
+            fix.used, fix.residual_px = bool(used), float(res)
+        rpy = cv2.RQDecomp3x3(sol.pose.rotation)[0]
+        return LocateResult(True, position_m=tuple(float(v) for v in sol.pose.position),
+                            rpy_deg=tuple(float(v) for v in rpy), rotation=sol.pose.rotation, leds=fixes,
+                            reprojection_rms_px=sol.rms_px, elapsed_ms=elapsed, timings=timings)
+
+
+def _prefer_whole(dets: list[Detection], width: int, height: int, margin: float = 1.0) -> list[Detection]:
+    """Boxes that touch the frame's edge have a biased centre: drop them if three others remain."""
+    whole = [d for d in dets if d.bbox[0] > margin and d.bbox[1] > margin
+             and d.bbox[2] < width - margin and d.bbox[3] < height - margin]
+    return whole if len(whole) >= 3 else dets
