@@ -2,7 +2,8 @@
 
 Frames come from the scenarios of `rig.sim.scenarios` (rendered in memory) or from a simulated
 folder (`--data DIR`: room.toml, camera.yaml, truth.jsonl and the images). Per scenario it
-reports: fix rate over frames that show >= 3 luminaires (>= 1/3 in the frame), position error
+reports: fix rate over frames that show >= 3 luminaires (>= 1/3 in the frame), and over those
+of them whose luminaires are not all on one line (a pose is then undetermined), position error
 in 2D and 3D (mean, median, p95), gross errors (> 10 cm), ID accuracy (identified luminaires
 whose ID is right), latency per stage (median, p95, wall clock) and the thread's CPU time, and,
 timed side by side in the same run, the cost of only decoding a TIFF of the frame against
@@ -23,6 +24,7 @@ import numpy as np
 from rig.imaging.raw import tiff_bytes
 from rig.vision.frames import load_file
 from rig.vision.locator import LocateResult, Locator
+from rig.vision.pnp import collinear
 
 GROSS_M = 0.10
 
@@ -33,6 +35,7 @@ class FrameRecord:
     ok: bool
     reason: str
     shown: int                      # luminaires with >= 1/3 of their disc in the frame
+    solvable: bool = True           # >= 3 shown and not all on one line (a determined pose)
     err2d_m: float = float("nan")
     err3d_m: float = float("nan")
     ids_total: int = 0
@@ -48,11 +51,13 @@ class TiffTiming:
     locate_ms: float
 
 
-def evaluate(name: str, result: LocateResult, truth: dict, cpu_ms: float = 0.0) -> FrameRecord:
-    """Compare one result with its truth (the truth.jsonl object of design's simulator)."""
+def evaluate(name: str, result: LocateResult, truth: dict, cpu_ms: float = 0.0, room=None) -> FrameRecord:
+    """Compare one result with its truth (a truth.jsonl object of the simulator)."""
     leds = truth["leds"]
-    shown = sum(1 for led in leds if led["visible_fraction"] >= 1 / 3)
-    rec = FrameRecord(name, result.ok, result.reason, shown, timings=dict(result.timings),
+    shown = [led for led in leds if led["visible_fraction"] >= 1 / 3]
+    solvable = len(shown) >= 3 and (room is None or not collinear(
+        np.array([room.by_id(led["id"]).position_m for led in shown])))
+    rec = FrameRecord(name, result.ok, result.reason, len(shown), solvable, timings=dict(result.timings),
                       elapsed_ms=result.elapsed_ms, cpu_ms=cpu_ms)
     if result.ok:
         delta = np.asarray(result.position_m) - np.asarray(truth["position_m"])
@@ -93,7 +98,7 @@ def run_scenario(scenario, *, tiff_frames: int = 2, progress=None) -> tuple[list
             else:
                 cpu = time.thread_time()
                 result = locator.locate_bayer(frame.bayer, frame.sensor.pattern, frame.sensor.black_level)
-            records.append(evaluate(name, result, truth, (time.thread_time() - cpu) * 1e3))
+            records.append(evaluate(name, result, truth, (time.thread_time() - cpu) * 1e3, scenario.room))
             if index < tiff_frames:
                 tiffs.append(_time_tiff(locator, frame, Path(tmp) / f"{shot.stem}.tiff"))
             if progress is not None:
@@ -119,12 +124,13 @@ def run_folder(folder: str | Path, progress=None) -> list[FrameRecord]:
     from rig.sim.dataset import read_truth
 
     folder = Path(folder)
-    locator = Locator(Room.load(folder / "room.toml"), CameraModel.load(folder / "camera.yaml"))
+    room = Room.load(folder / "room.toml")
+    locator = Locator(room, CameraModel.load(folder / "camera.yaml"))
     records = []
     for truth in read_truth(folder):
         cpu = time.thread_time()
         result = locator.locate_file(folder / truth["image"])
-        records.append(evaluate(truth["image"], result, truth, (time.thread_time() - cpu) * 1e3))
+        records.append(evaluate(truth["image"], result, truth, (time.thread_time() - cpu) * 1e3, room))
         if progress is not None:
             progress()
     return records
@@ -133,6 +139,7 @@ def run_folder(folder: str | Path, progress=None) -> list[FrameRecord]:
 def summarize(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = ()) -> dict:
     """The numbers the bench prints for one scenario."""
     eligible = [r for r in records if r.shown >= 3]
+    solvable = [r for r in eligible if r.solvable]
     fixes = [r for r in records if r.ok]
     e2 = np.array([r.err2d_m for r in fixes]) * 100
     e3 = np.array([r.err3d_m for r in fixes]) * 100
@@ -142,7 +149,9 @@ def summarize(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = (
     out = {
         "scenario": name, "frames": len(records), "frames_3plus": len(eligible),
         "fixes": len(fixes),
+        "frames_solvable": len(solvable),
         "fix_rate": (sum(r.ok for r in eligible) / len(eligible)) if eligible else float("nan"),
+        "fix_rate_solvable": (sum(r.ok for r in solvable) / len(solvable)) if solvable else float("nan"),
         "err2d_cm": _stats(e2), "err3d_cm": _stats(e3),
         "gross": int(np.sum(e3 > GROSS_M * 100)),
         "id_accuracy": ids_correct / ids_total if ids_total else float("nan"),
@@ -190,8 +199,10 @@ def _failure_reasons(records) -> dict:
 def format_summary(s: dict) -> str:
     """A short human-readable block for one scenario."""
     e2, e3 = s["err2d_cm"], s["err3d_cm"]
-    lines = [f"== {s['scenario']}: {s['frames']} frames, {s['frames_3plus']} with >= 3 LEDs shown",
-             f"   fix rate {_pct(s['fix_rate'])} ({s['fixes']} fixes)   gross (> 10 cm) {s['gross']}   "
+    lines = [f"== {s['scenario']}: {s['frames']} frames, {s['frames_3plus']} with >= 3 LEDs shown, "
+             f"{s['frames_solvable']} of them not all on one line",
+             f"   fix rate {_pct(s['fix_rate'])} of >= 3 shown, {_pct(s['fix_rate_solvable'])} of not-collinear "
+             f"({s['fixes']} fixes)   gross (> 10 cm) {s['gross']}   "
              f"ID accuracy {_pct(s['id_accuracy'], 2)} of {s['ids']}",
              f"   error 2D cm: mean {e2['mean']:.2f}  median {e2['median']:.2f}  p95 {e2['p95']:.2f}  max {e2['max']:.2f}",
              f"   error 3D cm: mean {e3['mean']:.2f}  median {e3['median']:.2f}  p95 {e3['p95']:.2f}  max {e3['max']:.2f}",

@@ -90,16 +90,20 @@ class Locator:
     classifier: an IdClassifier (e.g. a learned ONNX model) that votes with the physics decoder,
     or replaces it when its `replaces_physics` is true. max_tilt_deg: how far from straight up
     the camera may look (used to choose among P3P's solutions and reject absurd poses).
+    max_outline_cost: how far the outlines, back-projected under the pose onto each luminaire's
+    plane, may be from circles of the room's diameters (relative): the last check on a pose.
     """
 
     def __init__(self, room: Room, camera: CameraModel, *, classifier: IdClassifier | None = None,
-                 kalman: bool = False, max_tilt_deg: float = 60.0, min_visible_fraction: float = 1 / 3):
+                 kalman: bool = False, max_tilt_deg: float = 60.0, min_visible_fraction: float = 1 / 3,
+                 max_outline_cost: float = 0.05):
         self.room = room
         self.camera = camera
         self.classifier = classifier
         self.decoder = FrequencyDecoder(room)
         self.max_tilt_deg = max_tilt_deg
         self.min_visible_fraction = min_visible_fraction
+        self.max_outline_cost = max_outline_cost
         self.filter = ConstantVelocityFilter() if kalman else None
         self._scaled: dict[tuple[int, int], tuple[CameraModel, DetectorSettings]] = {}
 
@@ -228,24 +232,32 @@ class Locator:
                 rejected.append(f"{led.id}: only {fraction:.0%} of the luminaire in the frame")
                 continue
             freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
-            fixes.append(_Fix(led, best, score, freq, m, ideal, np.array([cx, cy]), r, fraction))
+            cut = m.region.touches_border or fraction < 0.9
+            fixes.append(_Fix(led, best, score, freq, m, ideal, np.array([cx, cy]), r, fraction, cut))
         return fixes
 
     def _solve(self, fixes, camera, rejected) -> LocateResult:
-        leds_out = []
         if len(fixes) < 3:
-            for f in fixes:
-                leds_out.append(f.to_led_fix(camera))
-            return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3", leds=leds_out)
-        threshold = max(2.5, 1.2e-3 * camera.fx)
-        obj = np.array([f.led.position for f in fixes])
-        # Solve, re-fit the outlines on their planes with that pose, solve again.
-        sol = solve_pose(obj, np.array([f.centre for f in fixes]), camera.matrix,
-                         max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
-        if sol.ok:
+            return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3",
+                                leds=[f.to_led_fix(camera) for f in fixes])
+        threshold = max(1.5, 6e-4 * camera.fx)
+
+        def solve(subset, loose=False):
+            obj = np.array([f.led.position for f in subset])
+            img = np.array([f.centre for f in subset])
+            limit = [max(threshold, 0.12 * f.radius_px) if loose and f.cut else threshold for f in subset]
+            return solve_pose(obj, img, camera.matrix, max_residual_px=limit, max_tilt_deg=self.max_tilt_deg,
+                              verify=lambda pose: _outline_cost(subset, pose, camera), max_cost=self.max_outline_cost)
+
+        # A circle fitted to part of an outline is biased: discs cut by the border count with a
+        # loose limit until a first pose has let their outlines be fitted on their own planes.
+        sol = solve(fixes, loose=True)
+        for _ in range(2):
+            if not sol.ok:
+                break
             self._refine_centres(fixes, sol, camera)
-            sol = solve_pose(obj, np.array([f.centre for f in fixes]), camera.matrix,
-                             max_residual_px=threshold, max_tilt_deg=self.max_tilt_deg)
+            sol = solve(fixes)
+        leds_out = []
         for i, f in enumerate(fixes):
             fix = f.to_led_fix(camera)
             if sol.ok:
@@ -257,17 +269,21 @@ class Locator:
             leds_out.append(fix)
         if not sol.ok:
             return LocateResult(False, sol.reason, leds=leds_out)
+        used = [f for f, ok in zip(fixes, sol.inliers) if ok]
+        cost = _outline_cost(used, sol.pose, camera)
+        if cost > self.max_outline_cost:
+            return LocateResult(False, f"the luminaires' outlines do not fit the pose (cost {cost:.3f})",
+                                leds=leds_out)
         pose = sol.pose
-        used = [fix for fix in leds_out if fix.used]
         return LocateResult(True, "", tuple(float(v) for v in pose.position), pose.rpy_deg,
-                            pose.rotation.copy(), used, sol.rms_px,
-                            dropped=[fix for fix in leds_out if not fix.used])
+                            pose.rotation.copy(), [x for x in leds_out if x.used], sol.rms_px,
+                            dropped=[x for x in leds_out if not x.used])
 
     def _refine_centres(self, fixes, sol, camera) -> None:
         """Re-fit every outline on its luminaire's plane under the current pose."""
         free = {}
         for i, (f, ok) in enumerate(zip(fixes, sol.inliers)):
-            if f.fraction > 0.9:
+            if not f.cut:
                 free[i] = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
         ratios = [free[i][1] / (0.5 * fixes[i].led.diameter_m) for i in free
                   if free[i] is not None and sol.inliers[i]]
@@ -283,6 +299,23 @@ class Locator:
             f.centre = ctr.project_ideal(np.array([x, y, f.led.position_m[2]]), camera.matrix, sol.pose)
 
 
+def _outline_cost(fixes, pose, camera) -> float:
+    """How far the outlines, back-projected under `pose`, are from circles of one common scale
+    of the room's diameters: relative circle-fit error plus spread of the relative radii."""
+    errors, ratios = [], []
+    for f in fixes:
+        fit = ctr.refine_on_plane(f.ideal, camera.matrix, pose, f.led.position_m[2])
+        if fit is None:
+            return float("inf")
+        _, radius, rms = fit
+        nominal = 0.5 * f.led.diameter_m
+        errors.append(rms / nominal)
+        if not f.cut:
+            ratios.append(radius / nominal)
+    spread = float(np.std(ratios) / np.mean(ratios)) if len(ratios) >= 2 else 0.0
+    return float(np.mean(errors)) + spread
+
+
 @dataclass
 class _Fix:
     led: object
@@ -294,6 +327,7 @@ class _Fix:
     centre: np.ndarray         # ideal pixels
     radius_px: float
     fraction: float
+    cut: bool                  # part of the disc is outside the frame
 
     def to_led_fix(self, camera: CameraModel) -> LedFix:
         c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0]

@@ -3,9 +3,11 @@
 Points are ideal pinhole pixels (distortion already removed), so every solve is distortion-free.
 With 4 or more LEDs the largest subset whose every reprojection error is below the threshold
 wins, searched exhaustively from the full set down (a room shows few LEDs); a misidentified or
-badly centred LED falls out that way. With exactly 3 LEDs P3P has up to four exact solutions and
-none can be checked: the one physically plausible solution (LEDs in front, camera below them,
-camera axis within `max_tilt_deg` of straight up) is taken, or none. Whenever the result is not
+badly centred LED falls out that way. With exactly 3 LEDs P3P has up to four exact solutions that reprojection cannot tell apart: the
+physically plausible ones (LEDs in front, camera below them, camera axis within `max_tilt_deg`
+of straight up) are ranked by `verify(pose) -> cost` when given (the Locator checks that each
+luminaire's outline, back-projected onto its plane, is a circle of the room's size), and one is
+taken only when it alone passes. Whenever the result is not
 unique or not consistent, the answer is a reason, never a pose.
 """
 
@@ -42,26 +44,36 @@ def reprojection(pose: Pose, object_points: np.ndarray, matrix: np.ndarray) -> n
 
 
 def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, *,
-               max_residual_px: float, max_tilt_deg: float = 60.0, agree_m: float = 0.02) -> PoseSolution:
-    """Camera pose from 2-D/3-D correspondences (ideal pixels), robust to one bad LED in five."""
+               max_residual_px: float, max_tilt_deg: float = 60.0, agree_m: float = 0.02,
+               verify=None, max_cost: float = 0.05) -> PoseSolution:
+    """Camera pose from 2-D/3-D correspondences (ideal pixels), robust to one bad LED in five.
+
+    max_residual_px: the consistency limit, one for all points or one per point.
+    """
     obj = np.asarray(object_points, np.float64).reshape(-1, 3)
     img = np.asarray(image_points, np.float64).reshape(-1, 2)
     n = len(obj)
+    limit = np.broadcast_to(np.asarray(max_residual_px, np.float64), (n,))
     none = np.zeros(n, bool)
     nan = np.full(n, np.nan)
     if n < 3:
         return PoseSolution(None, none, nan, float("nan"), f"{n} identified LED(s); a pose needs 3")
+    if collinear(obj):
+        return PoseSolution(None, none, nan, float("nan"),
+                            f"the {n} identified LEDs lie nearly on one line; the pose is not determined")
     if n == 3:
-        return _three_points(obj, img, matrix, max_tilt_deg)
+        return _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost)
     for size in range(n, 3, -1):
         found = []
         for subset in itertools.combinations(range(n), size):
             idx = np.array(subset)
-            pose = _sqpnp(obj[idx], img[idx], matrix)
-            if pose is None or not _plausible(pose, obj[idx], max_tilt_deg):
+            if collinear(obj[idx]):
+                continue
+            pose = _sqpnp(obj[idx], img[idx], matrix, max_tilt_deg)
+            if pose is None:
                 continue
             res = np.linalg.norm(reprojection(pose, obj, matrix) - img, axis=1)
-            if res[idx].max() <= max_residual_px:
+            if np.all(res[idx] <= limit[idx]):
                 found.append((float(np.sqrt(np.mean(res[idx] ** 2))), idx, pose, res))
         if found:
             found.sort(key=lambda f: f[0])
@@ -71,27 +83,54 @@ def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.n
                     return PoseSolution(None, none, nan, float("nan"),
                                         f"ambiguous: two different consistent poses from {size} of {n} LEDs")
             res = found[0][3]
-            inliers = res <= max_residual_px
-            pose = _sqpnp(obj[inliers], img[inliers], matrix) or best_pose
+            inliers = res <= limit
+            pose = _sqpnp(obj[inliers], img[inliers], matrix, max_tilt_deg) or best_pose
             res = np.linalg.norm(reprojection(pose, obj, matrix) - img, axis=1)
-            inliers = res <= max_residual_px
+            inliers = res <= limit
             return PoseSolution(pose, inliers, res, float(np.sqrt(np.mean(res[inliers] ** 2))))
     return PoseSolution(None, none, nan, float("nan"),
-                        f"no consistent pose: no 4 of the {n} identified LEDs agree within {max_residual_px:.1f} px")
+                        f"no consistent pose: no 4 of the {n} identified LEDs agree within {limit.min():.1f} px")
 
 
-def _sqpnp(obj: np.ndarray, img: np.ndarray, matrix: np.ndarray) -> Pose | None:
+def collinear(obj: np.ndarray, min_ratio: float = 0.08) -> bool:
+    """True when the points' second principal extent is under `min_ratio` of the first."""
+    centred = obj - obj.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    return sv[1] < min_ratio * sv[0]
+
+
+def _sqpnp(obj: np.ndarray, img: np.ndarray, matrix: np.ndarray, max_tilt_deg: float = 90.0) -> Pose | None:
+    """Best refined pose among SQPnP's and, for coplanar LEDs, IPPE's two solutions.
+
+    SQPnP alone can settle in a wrong minimum when most LEDs are nearly collinear; a ceiling is
+    a plane, and IPPE gives both planar solutions, so taking the best of all is cheap insurance.
+    """
+    candidates = []
     try:
         ok, rvec, tvec = cv2.solvePnP(obj, img, matrix, None, flags=cv2.SOLVEPNP_SQPNP)
-        if not ok:
-            return None
-        rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec, tvec, criteria=_LM)
+        if ok:
+            candidates.append((rvec, tvec))
+        if np.ptp(obj[:, 2]) < 1e-3 * max(np.ptp(obj[:, 0]), np.ptp(obj[:, 1]), 1e-6):
+            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, matrix, None, flags=cv2.SOLVEPNP_IPPE)
+            candidates += list(zip(rvecs[:count], tvecs[:count]))
     except cv2.error:
-        return None
-    return Pose.from_opencv(rvec, tvec)
+        pass
+    best, best_err = None, float("inf")
+    for rvec, tvec in candidates:
+        try:
+            rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec.copy(), tvec.copy(), criteria=_LM)
+        except cv2.error:
+            continue
+        pose = Pose.from_opencv(rvec, tvec)
+        if not _plausible(pose, obj, max_tilt_deg):
+            continue
+        err = float(np.sum((reprojection(pose, obj, matrix) - img) ** 2))
+        if err < best_err:
+            best, best_err = pose, err
+    return best
 
 
-def _three_points(obj, img, matrix, max_tilt_deg) -> PoseSolution:
+def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost) -> PoseSolution:
     n = len(obj)
     try:
         count, rvecs, tvecs = cv2.solveP3P(obj, img, matrix, None, flags=cv2.SOLVEPNP_P3P)
@@ -103,6 +142,11 @@ def _three_points(obj, img, matrix, max_tilt_deg) -> PoseSolution:
         if _plausible(pose, obj, max_tilt_deg):
             if all(np.linalg.norm(pose.position - p.position) > 0.02 for p in poses):
                 poses.append(pose)
+    if len(poses) > 1 and verify is not None:
+        ranked = sorted((verify(p), k) for k, p in enumerate(poses))
+        passing = [k for cost, k in ranked if cost <= max_cost]
+        if len(passing) == 1 and ranked[1][0] >= 3 * ranked[0][0]:
+            poses = [poses[passing[0]]]
     if len(poses) != 1:
         why = "no plausible pose" if not poses else f"{len(poses)} plausible poses"
         return PoseSolution(None, np.zeros(n, bool), np.full(n, np.nan), float("nan"),
