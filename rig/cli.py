@@ -23,6 +23,8 @@ COMMANDS = [
     "rig.devices.camera.cli", # camera
     "rig.capture.cli",        # session
     "rig.learn.cli",          # crops, label, train, eval
+    "rig.daemon.run",         # run
+    "rig.daemon.ctl",         # ctl
 ]
 
 log = logging.getLogger("rig")

@@ -124,7 +124,7 @@ def test_type_check_of_assignments():
     assert GUI.check_instruction("main.j_progress.val=5") is None
     assert "takes text" in GUI.check_instruction("main.t_status.txt=5")
     assert "takes a number" in GUI.check_instruction('main.n_image.val="5"')
-    assert "txt_maxl" in GUI.check_instruction('main.t_msg.txt="%s"' % ("x" * 60))
+    assert "txt_maxl" in GUI.check_instruction('main.t_msg.txt="%s"' % ("x" * 100))
 
 
 def test_a_spec_that_does_not_hold_together_is_refused():

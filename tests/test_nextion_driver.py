@@ -194,3 +194,41 @@ def test_a_silent_port_is_not_a_display():
     finally:
         driver.close()
         listener.close()
+
+
+def test_a_touch_in_the_same_read_as_an_answer_is_not_lost():
+    """A scripted display that sends its answer to bkcmd=3 and a touch in one write."""
+    port = free_port()
+    server = socket.create_server(("127.0.0.1", port))
+    touch = nx.encode_frame(nx.Touch(0, GUI.component("main.b_start").id, False))
+
+    def display():
+        conn, _ = server.accept()
+        buf = b""
+        while True:
+            data = conn.recv(4096)
+            if not data:
+                return
+            buf += data
+            while nx.TERMINATOR in buf:
+                line, buf = buf.split(nx.TERMINATOR, 1)
+                if line == b"connect":
+                    conn.sendall(nx.encode_frame(nx.Comok("comok 1,30601-0,NX3224T028_011R,163,61488,0,4194304")))
+                elif line == b"bkcmd=3":
+                    conn.sendall(nx.encode_frame(nx.Success()) + touch)
+                elif line.startswith(b"get "):
+                    conn.sendall(nx.encode_frame(nx.Number(6 if b"n_point" in line else 40)))
+                elif line:
+                    conn.sendall(nx.encode_frame(nx.Success()))
+
+    import threading
+    threading.Thread(target=display, daemon=True).start()
+    commands = queue.Queue()
+    driver = NextionDisplay(f"socket://127.0.0.1:{port}", reconnect_s=0.1)
+    try:
+        driver.start(commands.put)
+        command = commands.get(timeout=5)
+        assert command.command == "start" and command.values == {"n_point": "6", "n_step": "40"}
+    finally:
+        driver.close()
+        server.close()

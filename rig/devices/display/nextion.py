@@ -49,6 +49,7 @@ class NextionDisplay(Display):
         self.reconnect_s = reconnect_s
         self._port: serial.SerialBase | None = None
         self._decoder = nx.Decoder(self.spec.encoding)
+        self._inbox: collections.deque = collections.deque()     # decoded, not yet looked at
         self._pending: collections.deque = collections.deque()   # unsolicited frames met mid-reply
         self._on_command: OnCommand = lambda command: None
         self._view = ScreenView()
@@ -117,13 +118,15 @@ class NextionDisplay(Display):
         if self._wake.is_set():
             self._wake.clear()
             self._push()
-        for frame in self._read_frames(0.05):
+        frame = self._next_frame(0.05)
+        if frame is not None:
             self._handle(frame)
 
     def _connect(self) -> None:
         self._port = serial.serial_for_url(self.port_url, baudrate=self.baudrate, timeout=0.05,
                                            write_timeout=2)
         self._decoder = nx.Decoder(self.spec.encoding)
+        self._inbox.clear()
         self._pending.clear()
         self._misses = 0
         # End whatever half instruction the display holds; its answer (a failure) is dropped.
@@ -165,7 +168,7 @@ class NextionDisplay(Display):
         for key, value in wanted.items():
             if self._shown.get(key) != value:
                 comp = self.spec.component(key.rsplit(".", 1)[0])
-                text = (nx.assign_text(key, value, comp.txt_maxl) if isinstance(value, str)
+                text = (nx.assign_text(key, _for_font(value), comp.txt_maxl) if isinstance(value, str)
                         else nx.assign_number(key, value))
                 if self._expect_success(text):
                     self._shown[key] = value
@@ -224,18 +227,26 @@ class NextionDisplay(Display):
         port.write(nx.encode(instruction, self.spec.encoding))
         deadline = time.monotonic() + self.reply_timeout_s
         while time.monotonic() < deadline:
-            for frame in self._read_frames(0.02):
-                if isinstance(frame, want) or isinstance(frame, nx.Failure):
-                    self._misses = 0
-                    return frame
-                if isinstance(frame, (nx.Touch, nx.TouchXY, nx.Notice, nx.CurrentPage, nx.Garbled)):
-                    self._pending.append(frame)
-                else:
-                    log.debug("stray answer %s while waiting for %s", frame, want)
+            frame = self._next_frame(0.02)
+            if frame is None:
+                continue
+            if isinstance(frame, want) or isinstance(frame, nx.Failure):
+                self._misses = 0
+                return frame
+            if isinstance(frame, (nx.Touch, nx.TouchXY, nx.Notice, nx.CurrentPage, nx.Garbled)):
+                self._pending.append(frame)
+            else:
+                log.debug("stray answer %s while waiting for %s", frame, want)
         self._misses += 1
         if self._misses >= MAX_MISSES:
             raise DisplayLost(f"no answer to {instruction!r} within {self.reply_timeout_s} s")
         return None
+
+    def _next_frame(self, timeout_s: float):
+        """One frame: from what was already decoded, else from the port within `timeout_s`."""
+        if not self._inbox:
+            self._inbox.extend(self._read_frames(timeout_s))
+        return self._inbox.popleft() if self._inbox else None
 
     def _read_frames(self, timeout_s: float) -> list:
         port = self._port
@@ -251,9 +262,9 @@ class NextionDisplay(Display):
     def _drain(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            for frame in self._read_frames(0.02):
-                if not isinstance(frame, (nx.Failure, nx.Success, nx.Garbled)):
-                    self._pending.append(frame)
+            frame = self._next_frame(0.02)
+            if frame is not None and not isinstance(frame, (nx.Failure, nx.Success, nx.Garbled)):
+                self._pending.append(frame)
 
     def _read_entry(self, name: str) -> str | None:
         comp = self.spec.page("main").component(name)
@@ -297,6 +308,11 @@ class NextionDisplay(Display):
         if what == "wake":
             self._resend_all()
         log.info("display: %s", what)
+
+
+def _for_font(text: str) -> str:
+    """The GUI's fonts are ASCII: spell out the one non-ASCII sign the rig's messages use."""
+    return text.replace("°", " deg")
 
 
 def _percent(done: int, total: int) -> int:

@@ -1,0 +1,459 @@
+"""The rig daemon, `vlp-rig run`: config, devices, touchscreen, control socket and sessions wired together.
+
+One loop owns every piece of state. Everything else only hands it events through one queue:
+the display's thread (a button released), the control socket's threads (a request), the
+session's workers (an image written, an end), the device worker (devices opened or not), and
+signal handlers. Blocking work (opening devices, capturing, writing, serial I/O) happens in
+those workers, so the loop stays free to answer, to keep the screen current and to ping the
+systemd watchdog; a loop that hangs stops pinging and systemd restarts it.
+
+Faults put the daemon in a named error state with the reason, on the screen (its fault page,
+then the status line) and in `ctl status`, instead of ending it: a device that cannot be opened
+is retried every `[daemon] device_retry_s`; a session that fails (servo fault, camera error,
+full disk) keeps what it wrote, and the devices are opened afresh for the next one. SIGTERM or
+SIGINT finishes the image in progress, records that the session was interrupted, and exits; the
+next start resumes it where it stopped (as it does after a power cut or kill -9).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+from rig import __version__
+from rig.config import Config, load
+from rig.daemon.ctl import CtlServer
+from rig.daemon.notify import Notifier
+from rig.devices.display import Display, DisplayCommand, ScreenView, open_display
+from rig.errors import RigError
+from rig.storage import atomic_write
+
+log = logging.getLogger("rig.daemon")
+
+RESUME_MARKER = ".vlp-rig-resume.json"   # names the session a stop signal interrupted
+TICK_S = 0.5
+
+
+def open_rig_devices(cfg: Config):
+    """The servo, camera and (when [positioning] is on) locator a config names."""
+    from rig.capture.session import locator_from_config
+    from rig.devices.camera import open_camera
+    from rig.devices.servo import open_servo
+
+    servo = open_servo(cfg)
+    try:
+        camera = open_camera(cfg, servo)
+        locator = locator_from_config(cfg)
+    except BaseException:
+        servo.close()
+        raise
+    return servo, camera, locator
+
+
+class Daemon:
+    def __init__(self, cfg: Config, *, display: Display | None = None, notifier: Notifier | None = None,
+                 open_devices: Callable[[Config], tuple] | None = None):
+        self.cfg = cfg
+        self.data_dir = cfg.path_of("capture", "data_dir") or Path("captures")
+        self.socket_path = Path(cfg.daemon.socket)
+        self.display = display if display is not None else open_display(
+            cfg.display.backend, cfg.display.port, cfg.display.baudrate)
+        self.notifier = notifier if notifier is not None else Notifier.from_env()
+        self._open_devices = open_devices or open_rig_devices
+        self.events: queue.Queue = queue.Queue()
+        self.devices: tuple | None = None       # (servo, camera, locator)
+        self.runner = None
+        self.device_error = ""
+        self.session_error = ""
+        self.fault: str | None = None
+        self.message = ""
+        self.update = None                      # the last SessionUpdate
+        self.step_deg: float | None = None
+        self.stopping = False
+        self.ctl: CtlServer | None = None
+        self.started = threading.Event()
+        self.finished = threading.Event()
+        self._devices_busy = False
+        self._retry_at: float | None = None
+        self._first_open = True
+        self._view: ScreenView | None = None
+        self._status_line = ""
+        self._next_ping = 0.0
+
+    # ---- what other threads may call ------------------------------------------------------------
+
+    def call(self, request: dict, timeout_s: float = 30.0) -> dict:
+        """Hand a control request to the loop and wait for its answer (any thread)."""
+        if self.finished.is_set():
+            return {"ok": False, "error": "the daemon has stopped"}
+        answer: queue.Queue = queue.Queue(maxsize=1)
+        self.events.put(("ctl", (request, answer)))
+        try:
+            return answer.get(timeout=timeout_s)
+        except queue.Empty:
+            return {"ok": False, "error": "the daemon did not answer in time"}
+
+    def request_stop(self) -> None:
+        self.events.put(("signal", signal.SIGTERM))
+
+    # ---- the loop -------------------------------------------------------------------------------
+
+    def run(self, install_signals: bool = True) -> int:
+        if install_signals:
+            for signum in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(signum, lambda n, _f: self.events.put(("signal", n)))
+        try:
+            self.display.start(lambda command: self.events.put(("display", command)))
+            self.ctl = CtlServer(self.socket_path, self.call, self.cfg.daemon.socket_group)
+            self.ctl.start()
+            self._open_devices_in_worker()
+            self._status_line = self.view().status_line
+            self.notifier.ready(self._status_line)
+            self._refresh()
+            log.info("vlp-rig %s running: data in %s, control socket %s", __version__, self.data_dir, self.socket_path)
+            self.started.set()
+            while not (self.stopping and self._idle()):
+                try:
+                    kind, payload = self.events.get(timeout=self._tick_s())
+                except queue.Empty:
+                    kind, payload = "tick", None
+                self._dispatch(kind, payload)
+                self._housekeeping()
+            return 0
+        finally:
+            self._shutdown()
+
+    def _dispatch(self, kind: str, payload) -> None:
+        try:
+            if kind == "display":
+                self._on_display(payload)
+            elif kind == "ctl":
+                request, answer = payload
+                answer.put(self._on_request(request))
+            elif kind == "session":
+                self._on_session(payload)
+            elif kind == "devices":
+                self._on_devices(*payload)
+            elif kind == "signal":
+                self._on_signal(payload)
+        except Exception as exc:   # a bug in one handler must not take the rig down
+            log.exception("handling %s failed", kind)
+            self.fault = f"internal error: {type(exc).__name__}: {exc}"
+            if kind == "ctl":
+                payload[1].put({"ok": False, "error": self.fault})
+
+    def _tick_s(self) -> float:
+        interval = self.notifier.watchdog_interval_s
+        return min(TICK_S, interval) if interval else TICK_S
+
+    def _housekeeping(self) -> None:
+        now = time.monotonic()
+        if self.notifier.watchdog_interval_s and now >= self._next_ping:
+            self.notifier.watchdog()
+            self._next_ping = now + self.notifier.watchdog_interval_s
+        if self._retry_at is not None and now >= self._retry_at and not self.stopping:
+            self._retry_at = None
+            self._open_devices_in_worker()
+        self._refresh()
+
+    def _idle(self) -> bool:
+        from rig.capture.session import SessionState
+        running = self.runner is not None and (self.runner.state == SessionState.RUNNING or not self.runner.wait(0))
+        return not running and not self._devices_busy
+
+    # ---- events ------------------------------------------------------------------------------
+
+    def _on_display(self, command: DisplayCommand) -> None:
+        if command.command == "start":
+            ok, self.message = self._start(command.values.get("n_point"), command.values.get("n_step"))
+        elif command.command == "stop":
+            self.message = self._stop()
+        elif command.command == "ack":
+            self.fault = None
+            self.session_error = ""
+            self.message = ""
+
+    def _on_request(self, request: dict) -> dict:
+        cmd = request.get("cmd")
+        if cmd == "start":
+            ok, text = self._start(request.get("point"), request.get("step"))
+            self.message = text
+            self._refresh()
+            return {"ok": ok, **({} if ok else {"error": text}), "status": self.status()}
+        if cmd == "stop":
+            self.message = self._stop()
+            self._refresh()
+        return {"ok": True, "status": self.status()}
+
+    def _start(self, point_text, step_text) -> tuple[bool, str]:
+        """Validate like the touchscreen does; on a bad entry nothing changes but the message."""
+        from rig.capture.session import SessionError, SessionState, validate_request
+
+        try:
+            point, step = validate_request(point_text, step_text)
+        except ValueError as exc:
+            return False, str(exc)
+        if self.stopping:
+            return False, "the rig is shutting down"
+        if self.runner is None:
+            return False, f"the rig is not ready: {self.device_error or 'opening the devices'}"
+        if self.runner.state == SessionState.RUNNING:
+            return False, "a session is running; stop it first"
+        try:
+            pending = self.runner.pending()
+            if pending is not None and pending.point == point and abs(pending.step_deg - step) < 1e-9:
+                self.runner.resume(pending.folder)
+                verb = f"resumed point {point} at image {pending.done + 1} of {pending.total}"
+            else:
+                self.runner.start(point, step)
+                verb = f"started point {point}, step {step:g} deg"
+        except (SessionError, RigError, OSError) as exc:
+            return False, str(exc)
+        self.step_deg = step
+        self.session_error = ""
+        self.fault = None
+        _forget_marker(self.data_dir)
+        log.info("%s", verb)
+        return True, verb
+
+    def _stop(self) -> str:
+        from rig.capture.session import SessionState
+        if self.runner is not None and self.runner.state == SessionState.RUNNING:
+            self.runner.stop()
+            return "stopping after this image"
+        return "nothing to stop"
+
+    def _on_session(self, update) -> None:
+        from rig.capture.session import SessionState
+        self.update = update
+        if update.state == SessionState.ERROR and update.reason:
+            self.session_error = self.fault = update.reason
+            self.message = ""
+            self._open_devices_in_worker()      # the next session gets freshly opened devices
+        elif update.state == SessionState.DONE:
+            self.message = f"done: {update.done} images"
+            log.info("session point %s done: %d images in %s", update.point, update.done, update.folder)
+        elif update.state == SessionState.STANDBY and update.total:
+            self.message = f"stopped after image {update.iteration}"
+
+    def _on_signal(self, signum: int) -> None:
+        from rig.capture.session import SessionState
+        name = signal.Signals(signum).name
+        if self.stopping:
+            return
+        self.stopping = True
+        log.info("%s: finishing the image in progress, then stopping", name)
+        self.notifier.stopping("stopping")
+        if self.runner is not None and self.runner.state == SessionState.RUNNING:
+            folder = self.runner.folder
+            if folder is not None:
+                atomic_write(self.data_dir / RESUME_MARKER, json.dumps({"folder": str(folder)}).encode())
+            self.runner.stop()
+        self.message = "shutting down"
+
+    # ---- devices ---------------------------------------------------------------------------
+
+    def _open_devices_in_worker(self) -> None:
+        if self._devices_busy:
+            return
+        self._devices_busy = True
+        old, self.devices, self.runner = self.devices, None, None
+
+        def work():
+            _close_devices(old)
+            try:
+                opened = self._open_devices(self.cfg)
+                self.events.put(("devices", (opened, "")))
+            except Exception as exc:   # every failure to open is a state to show, not a crash
+                log.debug("opening devices failed", exc_info=True)
+                self.events.put(("devices", (None, _device_reason(exc))))
+
+        threading.Thread(target=work, name="devices", daemon=True).start()
+
+    def _on_devices(self, opened, error: str) -> None:
+        from rig.capture.session import SessionRunner
+        self._devices_busy = False
+        if opened is None:
+            if error != self.device_error:
+                log.error("%s (retrying every %g s)", error, self.cfg.daemon.device_retry_s)
+                self.fault = error
+            self.device_error = error
+            self._retry_at = time.monotonic() + self.cfg.daemon.device_retry_s
+            return
+        if self.stopping:
+            _close_devices(opened)
+            return
+        if self.device_error:
+            log.info("devices are back")
+            if self.fault == self.device_error:
+                self.fault = None
+        self.device_error = ""
+        self.devices = opened
+        servo, camera, locator = opened
+        self.runner = SessionRunner(
+            self.data_dir, camera, servo, settle_s=self.cfg.servo.settle_s,
+            min_free_mb=self.cfg.capture.min_free_mb, write_dng=self.cfg.capture.write_dng,
+            locator=locator, on_update=lambda update: self.events.put(("session", update)),
+            move_timeout_s=self.cfg.servo.timeout_s)
+        if self._first_open:
+            self._first_open = False
+            self._resume_interrupted()
+
+    def _resume_interrupted(self) -> None:
+        """After a crash, a power cut or a stop signal, carry on with the session it cut short."""
+        pending = self.runner.pending()
+        if pending is None:
+            return
+        marked = _read_marker(self.data_dir)
+        if pending.state != "running" and str(pending.folder) != marked:
+            log.info("unfinished session in %s (%s); Start with point %s, step %g resumes it",
+                     pending.folder, pending.state, pending.point, pending.step_deg)
+            return
+        self.runner.resume(pending.folder)
+        self.step_deg = pending.step_deg
+        _forget_marker(self.data_dir)
+        self.message = f"resumed point {pending.point} at image {pending.done + 1} of {pending.total}"
+        log.info("%s", self.message)
+
+    # ---- what is shown ---------------------------------------------------------------------------
+
+    def state(self) -> tuple[str, str]:
+        """(state, why or what), the daemon's named state."""
+        if self.device_error:
+            return "error", self.device_error
+        if self.session_error:
+            return "error", self.session_error
+        if self.runner is None:
+            return "standby", "opening the devices"
+        state = str(self.runner.state)
+        if state == "running" and self.update is not None:
+            return state, f"point {self.update.point}, step {self.step_deg:g} deg"
+        return state, ""
+
+    def status(self) -> dict:
+        state, reason = self.state()
+        u = self.update
+        pending = None
+        if self.runner is not None and state != "running":
+            p = self.runner.pending()
+            if p is not None:
+                pending = {"folder": str(p.folder), "point": p.point, "step_deg": p.step_deg,
+                           "done": p.done, "total": p.total, "state": p.state}
+        return {
+            "state": state, "reason": reason, "stopping": self.stopping, "message": self.message,
+            "point": u.point if u else "", "step_deg": self.step_deg,
+            "done": u.done if u else 0, "total": u.total if u else 0,
+            "image": u.iteration if u else 0, "last_file": u.last_file if u else "",
+            "folder": u.folder if u else "", "pose": _pose_text(u.pose if u else None),
+            "pending": pending, "fault": self.fault, "data_dir": str(self.data_dir),
+            "display": self.display.status(), "version": __version__,
+        }
+
+    def view(self) -> ScreenView:
+        state, reason = self.state()
+        u = self.update
+        entries = (u.point, f"{self.step_deg:g}") if u and self.step_deg else None
+        return ScreenView(state=state, detail=reason, done=u.done if u else 0, total=u.total if u else 0,
+                          pose=_pose_text(u.pose if u else None), message=self.message,
+                          fault=self.fault, entries=entries)
+
+    def _refresh(self) -> None:
+        view = self.view()
+        if view != self._view:
+            self._view = view
+            self.display.show(view)
+        if view.status_line != self._status_line:
+            self._status_line = view.status_line
+            self.notifier.status(view.status_line)
+
+    def _shutdown(self) -> None:
+        if self.ctl is not None:
+            self.ctl.close()
+        if self.runner is not None:
+            self.runner.stop()
+            self.runner.wait(60)
+        _close_devices(self.devices)
+        self.devices = None
+        self.display.show(ScreenView(state="standby", detail="rig service stopped"))
+        time.sleep(0.2)   # let the display's thread write it
+        self.display.close()
+        self.notifier.close()
+        self.finished.set()
+        log.info("stopped")
+
+
+def _close_devices(devices) -> None:
+    if not devices:
+        return
+    for device in devices[:2]:
+        try:
+            device.close()
+        except Exception as exc:
+            log.warning("closing %s: %s", type(device).__name__, exc)
+
+
+def _device_reason(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    return text if isinstance(exc, RigError) else f"{type(exc).__name__}: {text}"
+
+
+def _pose_text(pose: dict | None) -> str:
+    """The last pose as the screen's one line: position in metres and roll/pitch/yaw in degrees."""
+    if not pose:
+        return ""
+    if not pose.get("ok"):
+        return f"no pose: {pose.get('reason', 'unknown')}"
+    x, y, z = pose["position_m"]
+    r, p, w = pose.get("rpy_deg", (0, 0, 0))
+    return f"x {x:.2f} y {y:.2f} z {z:.2f} m rpy {r:.0f} {p:.0f} {w:.0f}"
+
+
+def _read_marker(data_dir: Path) -> str:
+    try:
+        return json.loads((data_dir / RESUME_MARKER).read_text()).get("folder", "")
+    except (OSError, ValueError):
+        return ""
+
+
+def _forget_marker(data_dir: Path) -> None:
+    try:
+        (data_dir / RESUME_MARKER).unlink()
+    except FileNotFoundError:
+        pass
+
+
+# ---- the command ---------------------------------------------------------------------------------
+
+def config_for_run(config: str | None, sim: bool = False, data: str | None = None, socket: str | None = None) -> Config:
+    """The config file with the command line's flags on top."""
+    cfg = load(config)
+    overrides: dict[str, dict] = {}
+    if sim:
+        overrides.update(servo={"backend": "sim"}, camera={"backend": "sim"}, display={"backend": "sim"})
+    if data:
+        overrides.setdefault("capture", {})["data_dir"] = str(Path(data).resolve())
+    if socket:
+        overrides.setdefault("daemon", {})["socket"] = str(Path(socket).resolve())
+    return cfg.with_overrides(overrides)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run the rig daemon (touchscreen, control socket, capture sessions)")
+    p.add_argument("--config", help="rig.toml (default: the embedded simulated rig)")
+    p.add_argument("--sim", action="store_true", help="every device on its simulated backend")
+    p.add_argument("--data", help="where sessions are written (overrides [capture] data_dir)")
+    p.add_argument("--socket", help="control socket path (overrides [daemon] socket)")
+    p.set_defaults(func=run_daemon)
+
+
+def run_daemon(args) -> int:
+    if not args.verbose:
+        logging.getLogger("rig").setLevel(logging.INFO)   # journald keeps what the daemon says
+    cfg = config_for_run(args.config, args.sim, args.data, args.socket)
+    return Daemon(cfg).run()

@@ -1,0 +1,377 @@
+"""The daemon in-process, with simulated servo and camera and the emulated touchscreen.
+
+Each test acts as a person does (types on the screen, presses buttons, or uses `vlp-rig ctl`)
+and checks what they would see: the screen's components, the ctl answer, the files on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rig.cli import main as cli_main
+from rig.config import defaults
+from rig.daemon import ctl
+from rig.daemon.notify import Notifier
+from rig.daemon.run import Daemon, open_rig_devices
+from rig.devices.base import CameraError
+from rig.errors import DeviceError
+
+
+def rig_config(tmp_path: Path, **extra):
+    overrides = {
+        "capture": {"data_dir": str(tmp_path / "data"), "write_dng": False},
+        "daemon": {"socket": str(tmp_path / "run" / "ctl.sock"), "device_retry_s": 0.2},
+        "display": {"backend": "sim"},
+        "servo": {"settle_s": 0.0},
+        "sim": {"binning": 8},      # 410x308 frames: the session logic, not the pixels, is under test
+    }
+    for section, keys in extra.items():
+        overrides.setdefault(section, {}).update(keys)
+    return defaults().with_overrides(overrides)
+
+
+class Rig:
+    """A running daemon and the emulated screen in front of it."""
+
+    def __init__(self, cfg, open_devices=None, notifier=None, ready=True):
+        self.daemon = Daemon(cfg, open_devices=open_devices, notifier=notifier or Notifier(None))
+        self.screen = self.daemon.display
+        self.thread = threading.Thread(target=self.daemon.run, kwargs={"install_signals": False}, daemon=True)
+        self.thread.start()
+        assert self.daemon.started.wait(20), "daemon did not start"
+        self.socket = cfg.daemon.socket
+        if ready:   # the devices open in a worker; a person waits for "standby" on the screen
+            self.wait_for(lambda s: s["reason"] != "opening the devices", timeout=30)
+
+    def status(self) -> dict:
+        return ctl.request(self.socket, {"cmd": "status"})["status"]
+
+    def wait_for(self, predicate, timeout=60.0, what="condition") -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            status = self.status()
+            if predicate(status):
+                return status
+            time.sleep(0.05)
+        raise AssertionError(f"{what} not reached; status: {self.status()}")
+
+    def shows(self, name, attr="txt"):
+        return self.screen.shows(name, attr)
+
+    def wait_screen(self, name, expected, attr="txt", timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.shows(name, attr) == expected:
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"{name}.{attr} shows {self.shows(name, attr)!r}, not {expected!r}")
+
+    def wait_page(self, page, timeout=10.0):
+        self.screen.emulator.wait_for_page(page, timeout)
+
+    def type_and_start(self, point, step):
+        self.screen.enter("n_point", point)
+        self.screen.enter("n_step", step)
+        self.screen.press("b_start")
+
+    def stop(self):
+        self.daemon.request_stop()
+        self.thread.join(60)
+        assert not self.thread.is_alive()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(rig_config(tmp_path))
+    yield r
+    r.stop()
+
+
+def manifest_iterations(data_dir: Path) -> list[int]:
+    lines = []
+    for manifest in data_dir.glob("point_*/manifest.jsonl"):
+        lines += [json.loads(line)["iteration"] for line in manifest.read_text().splitlines() if line.strip()]
+    return sorted(lines)
+
+
+def on_screen(text: str, name: str) -> str:
+    """`text` as component `name` shows it: degree signs spelled out, cut to its txt_maxl."""
+    from rig.protocols.nextion import quote
+    from rig.protocols.nextion_spec import GUI
+    literal = quote(text.replace("°", " deg"), GUI.component(name).txt_maxl)
+    return literal[1:-1].replace('\\"', '"')
+
+
+def assert_screen_accepted_everything(screen):
+    emu = screen.emulator
+    assert [e for e in emu.errors if e[0]] == []
+    assert [p for p in (screen.spec.check_instruction(c) for c in emu.commands) if p] == []
+
+
+def test_touches_drive_a_whole_session(rig, tmp_path):
+    rig.wait_screen("main.t_status", "standby")
+    rig.type_and_start(6, 40)
+    status = rig.wait_for(lambda s: s["state"] == "done", what="session done")
+    assert (status["done"], status["total"], status["point"]) == (9, 9, "6")
+    rig.wait_screen("main.t_status", "done")
+    assert rig.shows("main.n_image", "val") == 9 and rig.shows("main.n_total", "val") == 9
+    assert rig.shows("main.j_progress", "val") == 100
+    assert rig.shows("main.t_msg") == "done: 9 images"
+    folder = Path(status["folder"])
+    assert sorted(p.name for p in folder.glob("*.tiff")) == sorted(f"VLP_6_{i}.tiff" for i in range(1, 10))
+    assert manifest_iterations(tmp_path / "data") == list(range(1, 10))
+    assert_screen_accepted_everything(rig.screen)
+
+
+@pytest.mark.parametrize("point, step, message", [
+    (0, 40, "enter the point number"),
+    (6, 0, "the step must be more than 0° and at most 320°, not 0°"),
+    (6, 400, "the step must be more than 0° and at most 320°, not 400°"),
+    (6, "fast", "the step must be a number of degrees, not 'fast'"),
+])
+def test_bad_entries_give_a_message_and_change_nothing(rig, tmp_path, point, step, message):
+    rig.type_and_start(point, step)
+    rig.wait_screen("main.t_msg", on_screen(message, "main.t_msg"))
+    status = rig.status()
+    assert status["state"] == "standby" and status["message"] == message
+    assert rig.shows("main.t_status") == "standby"
+    assert not list((tmp_path / "data").glob("point_*"))
+
+
+def test_ctl_requests_are_validated_like_the_screen(rig, tmp_path, capsys):
+    code = cli_main(["ctl", "--socket", rig.socket, "start", "--point", "six", "--step", "40"])
+    assert code == 1
+    assert "the point must be a whole number, not 'six'" in capsys.readouterr().err
+    assert rig.status()["state"] == "standby" and not list((tmp_path / "data").glob("point_*"))
+    assert cli_main(["ctl", "--socket", rig.socket, "start", "--point", "3", "--step", "160"]) == 0
+    rig.wait_for(lambda s: s["state"] == "done" and s["total"] == 3)
+    capsys.readouterr()
+    assert cli_main(["ctl", "--socket", rig.socket, "status"]) == 0
+    assert "state: done" in capsys.readouterr().out
+    answer = ctl.request(rig.socket, {"cmd": "reboot"})
+    assert not answer["ok"] and "unknown request" in answer["error"]
+
+
+def test_stop_keeps_what_was_written_and_start_again_resumes(rig, tmp_path):
+    rig.type_and_start(7, 20)        # 17 images
+    rig.wait_for(lambda s: s["done"] >= 2)
+    rig.screen.press("b_stop")
+    status = rig.wait_for(lambda s: s["state"] == "standby" and s["total"] == 17)
+    written = manifest_iterations(tmp_path / "data")
+    assert written == list(range(1, len(written) + 1)) and len(written) < 17
+    assert status["pending"]["done"] == len(written)
+    rig.wait_screen("main.t_msg", f"stopped after image {len(written)}")
+    rig.type_and_start(7, 20)        # the same point and step: carry on, not from scratch
+    rig.wait_screen("main.t_msg", f"resumed point 7 at image {len(written) + 1} of 17")
+    rig.wait_for(lambda s: s["state"] == "done")
+    assert manifest_iterations(tmp_path / "data") == list(range(1, 18))
+    assert len(list((tmp_path / "data").glob("point_*"))) == 1
+
+
+class FlakyCamera:
+    """Wraps a camera; from capture `fail_at` on, fails as an unplugged camera does, and calls
+    `on_capture(n)` after the n-th frame."""
+
+    def __init__(self, camera, fail_at: int, on_capture=None):
+        self.camera, self.fail_at, self.count, self.on_capture = camera, fail_at, 0, on_capture
+
+    def capture(self):
+        self.count += 1
+        if self.count >= self.fail_at:
+            raise CameraError("camera not found (unplugged?)")
+        frame = self.camera.capture()
+        if self.on_capture:
+            self.on_capture(self.count)   # after the frame: what happens next hits the next image
+        return frame
+
+    def __getattr__(self, name):
+        return getattr(self.camera, name)
+
+
+def test_camera_unplugged_mid_session_is_an_error_on_screen_and_in_ctl(tmp_path):
+    opened = []
+
+    def devices(cfg):
+        servo, camera, locator = open_rig_devices(cfg)
+        opened.append(servo)
+        return servo, FlakyCamera(camera, fail_at=3) if len(opened) == 1 else camera, locator
+
+    rig = Rig(rig_config(tmp_path), open_devices=devices)
+    try:
+        rig.type_and_start(6, 40)
+        status = rig.wait_for(lambda s: s["state"] == "error")
+        assert status["reason"] == "camera error at image 3 of 9: camera not found (unplugged?)"
+        rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
+        assert rig.screen.emulator.page == "fault"
+        assert rig.shows("main.t_status") == on_screen("error: " + status["reason"], "main.t_status")
+        assert manifest_iterations(tmp_path / "data") == [1, 2]   # everything written stays
+        rig.screen.press("b_ok", page="fault")
+        rig.wait_for(lambda s: s["state"] == "standby")
+        rig.wait_page("main")
+        rig.type_and_start(6, 40)    # freshly opened devices: the session carries on
+        rig.wait_for(lambda s: s["state"] == "done")
+        assert manifest_iterations(tmp_path / "data") == list(range(1, 10))
+    finally:
+        rig.stop()
+
+
+def test_servo_fault_mid_session_is_an_error_with_its_name(tmp_path):
+    def devices(cfg):
+        servo, camera, locator = open_rig_devices(cfg)
+        inject = lambda n: servo.twin.inject_fault("overload") if n == 2 else None  # noqa: E731
+        return servo, FlakyCamera(camera, fail_at=10**6, on_capture=inject), locator
+
+    rig = Rig(rig_config(tmp_path), open_devices=devices)
+    try:
+        rig.type_and_start(6, 40)
+        status = rig.wait_for(lambda s: s["state"] == "error")
+        assert "servo fault" in status["reason"] and "overload" in status["reason"]
+        assert "for image 3 of 9" in status["reason"]
+        rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
+        assert manifest_iterations(tmp_path / "data") == [1, 2]
+    finally:
+        rig.stop()
+
+
+def test_servo_that_stops_answering_is_an_error(tmp_path):
+    def devices(cfg):
+        servo, camera, locator = open_rig_devices(cfg)
+
+        def cut_wire(n):
+            if n == 1:
+                servo.twin.muted = True
+        return servo, FlakyCamera(camera, fail_at=10**6, on_capture=cut_wire), locator
+
+    rig = Rig(rig_config(tmp_path, servo={"timeout_s": 2.0}), open_devices=devices)
+    try:
+        rig.type_and_start(6, 40)
+        status = rig.wait_for(lambda s: s["state"] == "error", timeout=60)
+        assert "servo" in status["reason"] and "image 2 of 9" in status["reason"]
+        rig.wait_screen("main.t_status", on_screen("error: " + status["reason"], "main.t_status"))
+        rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
+    finally:
+        rig.stop()
+
+
+def test_a_missing_device_at_start_is_a_named_error_until_it_appears(tmp_path):
+    attempts = []
+
+    def devices(cfg):
+        attempts.append(time.monotonic())
+        if len(attempts) < 3:
+            raise DeviceError("servo: cannot open /dev/ttyACM0: No such file or directory")
+        return open_rig_devices(cfg)
+
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    try:
+        status = rig.wait_for(lambda s: s["state"] == "error")
+        assert status["reason"] == "servo: cannot open /dev/ttyACM0: No such file or directory"
+        rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
+        answer = ctl.request(rig.socket, {"cmd": "start", "point": "6", "step": "40"})
+        assert not answer["ok"] and answer["error"] == f"the rig is not ready: {status['reason']}"
+        rig.wait_for(lambda s: s["state"] == "standby")          # retried, and it is back
+        rig.wait_page("main")
+        assert len(attempts) == 3
+    finally:
+        rig.stop()
+
+
+def test_a_full_disk_stops_the_session_with_the_reason(tmp_path):
+    rig = Rig(rig_config(tmp_path, capture={"min_free_mb": 9e6}))
+    try:
+        rig.type_and_start(6, 40)
+        status = rig.wait_for(lambda s: s["state"] == "error")
+        assert status["reason"].startswith("disk full:") and "needed for image 1 of 9" in status["reason"]
+        rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
+    finally:
+        rig.stop()
+
+
+def test_stop_signal_finishes_the_image_and_the_restart_resumes(tmp_path):
+    cfg = rig_config(tmp_path)
+    first = Rig(cfg)
+    first.type_and_start(6, 40)
+    first.wait_for(lambda s: s["done"] >= 2)
+    first.stop()                                   # as SIGTERM does
+    written = manifest_iterations(tmp_path / "data")
+    assert 2 <= len(written) < 9 and written == list(range(1, len(written) + 1))
+    folder = next((tmp_path / "data").glob("point_*"))
+    assert {p.stem for p in folder.glob("VLP_*.tiff")} == {f"VLP_6_{i}" for i in written}
+    second = Rig(cfg)                              # systemd starts it again
+    try:
+        second.wait_for(lambda s: s["state"] == "done")
+        assert manifest_iterations(tmp_path / "data") == list(range(1, 10))
+        assert len(list(folder.glob("VLP_*.tiff"))) == 9
+    finally:
+        second.stop()
+
+
+def test_socket_keeps_other_users_out(rig, tmp_path):
+    path = Path(rig.socket)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
+    if os.geteuid() != 0:
+        pytest.skip("checking another user's access needs root to become that user")
+    pid = os.fork()
+    if pid == 0:   # the child becomes nobody and tries to connect
+        code = 1
+        try:
+            os.setgid(65534)
+            os.setuid(65534)
+            s = socket.socket(socket.AF_UNIX)
+            try:
+                s.connect(str(path))
+                code = 3
+            except PermissionError:
+                code = 0
+        finally:
+            os._exit(code)
+    _, result = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(result) == 0, "another user could connect"
+
+
+def test_socket_group_mode(tmp_path):
+    import grp
+    group = grp.getgrgid(os.getgid()).gr_name
+    rig = Rig(rig_config(tmp_path, daemon={"socket_group": group}))
+    try:
+        path = Path(rig.socket)
+        assert stat.S_IMODE(path.stat().st_mode) == 0o660 and path.stat().st_gid == os.getgid()
+        assert stat.S_IMODE(path.parent.stat().st_mode) == 0o750
+    finally:
+        rig.stop()
+
+
+def test_a_second_daemon_on_the_same_socket_is_refused(rig, tmp_path):
+    from rig.errors import ConfigError
+    with pytest.raises(ConfigError, match="another vlp-rig daemon is listening"):
+        ctl.CtlServer(rig.socket, lambda r: {}).start()
+
+
+def test_watchdog_ready_status_and_stopping_are_notified(tmp_path):
+    path = tmp_path / "notify"
+    sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sink.bind(str(path))
+    sink.settimeout(10)
+    try:
+        notifier = Notifier.from_env({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "200000"})
+        rig = Rig(rig_config(tmp_path), notifier=notifier)
+        got = []
+        while sum(m == "WATCHDOG=1" for m in got) < 3:
+            got.append(sink.recv(4096).decode())
+        rig.stop()
+        while "STOPPING=1" not in " ".join(got):
+            got.append(sink.recv(4096).decode())
+        assert got[0].startswith("READY=1\nSTATUS=")
+        assert any(m.startswith("STATUS=standby") for m in got)
+        assert got.index("WATCHDOG=1") > 0
+    finally:
+        sink.close()
