@@ -69,6 +69,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "step_deg": Key(float, 2.0, "°", 0.1, 320),
         "min_free_mb": Key(float, 200.0, "MB", 0, 1e7),
         "write_dng": Key(bool, True),
+        "save_workers": Key(int, 1, "", 1, 8, help="frames saved in parallel while the rig moves on"),
     },
     "positioning": {
         "enabled": Key(bool, False),

@@ -346,3 +346,26 @@ def test_session_command_runs_a_turn_and_reports_the_time_per_image(tmp_path, ca
     _assert_whole(folder, "18", [1, 2, 3])
     assert main(["session", "--sim", "--point", "18", "--step", "0", "--data", str(tmp_path)]) == 2
     assert "the step must be more than 0°" in capsys.readouterr().err
+
+
+def test_parallel_savers_record_frames_in_capture_order(tmp_path, rig, monkeypatch):
+    import rig.capture.session as session
+
+    real, finished, second_saved = session.encode_frame, [], threading.Event()
+
+    def encode_frame(frame, description=""):
+        if description.endswith("VLP_19_1"):
+            second_saved.wait(30)             # the first frame is the slowest to save
+        encoded = real(frame, description)
+        finished.append(description.rsplit("_", 1)[1])
+        if description.endswith("VLP_19_2"):
+            second_saved.set()
+        return encoded
+
+    monkeypatch.setattr(session, "encode_frame", encode_frame)
+    runner = _runner(tmp_path, rig, save_workers=3)
+    folder = runner.start("19", 160)
+    assert runner.wait(60) and runner.state == SessionState.DONE
+    assert finished[0] != "1", "the test needs a later frame to finish saving first"
+    assert [e["iteration"] for e in _manifest(folder)] == [1, 2, 3]
+    _assert_whole(folder, "19", [1, 2, 3])

@@ -31,6 +31,7 @@ def register(sub) -> None:
     p.add_argument("--sim", action="store_true", help="simulated servo and camera whatever the config says")
     p.add_argument("--binning", type=int, help="override [sim] binning (smaller simulated frames)")
     p.add_argument("--settle", type=float, help="override [servo] settle_s, seconds")
+    p.add_argument("--save-workers", type=int, help="override [capture] save_workers")
     p.add_argument("--no-overlap", action="store_true",
                    help="save each image before the next move (to measure what overlapping saves)")
     p.set_defaults(func=run)
@@ -46,6 +47,8 @@ def _config(args):
         overrides.setdefault("capture", {})["data_dir"] = args.data
     if args.binning:
         overrides["sim"] = {"binning": args.binning}
+    if args.save_workers:
+        overrides.setdefault("capture", {})["save_workers"] = args.save_workers
     if args.settle is not None:
         overrides.setdefault("servo", {})["settle_s"] = args.settle
     return cfg.with_overrides(overrides)
@@ -68,7 +71,7 @@ def run(args) -> int:
         runner = SessionRunner(data_dir, camera, servo, settle_s=cfg.servo.settle_s,
                                min_free_mb=cfg.capture.min_free_mb, write_dng=cfg.capture.write_dng,
                                locator=locator_from_config(cfg), on_update=_print_update,
-                               move_timeout_s=cfg.servo.timeout_s)
+                               move_timeout_s=cfg.servo.timeout_s, save_workers=cfg.capture.save_workers)
         runner.overlap_writes = not args.no_overlap
         started = time.perf_counter()
         folder = runner.resume() if args.resume else runner.start(point, step)

@@ -4,10 +4,12 @@ States: standby -> running -> done; `stop()` at any time finishes the current fr
 to standby; a full disk, a camera error or a servo fault ends in `error` with a reason a person
 can read. Everything already written stays, and an unfinished session resumes where it stopped.
 
-Two threads do the work. The *rig* thread moves the servo, waits for it to settle, checks the
-free disk and captures; the *writer* thread demosaics, optionally locates, and writes each frame
-(DNG, TIFF, sidecar, then its manifest line). The queue between them holds one frame, so saving
-frame i overlaps moving to and capturing frame i+1 while memory stays bounded.
+The *rig* thread moves the servo, waits for it to settle, checks the free disk and captures;
+`save_workers` saver threads (one by default) each demosaic, optionally locate, and write a
+frame's DNG, TIFF and sidecar, then append its manifest line, strictly in capture order. The
+queue to the savers holds one frame, so saving overlaps the next moves and captures while
+memory stays bounded (workers + 1 frames in hand). More savers help only where cores are idle:
+rawpy's demosaic may already use several.
 
 Servo mapping: image i (1..N) is taken at `lower_limit + (i - 1) * step`, N = floor(320 / step) + 1
 (161 images for 2°), the few degrees past the upper limit clamped to it (see plan_angles).
@@ -22,6 +24,7 @@ import queue
 import shutil
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -124,6 +127,26 @@ class _Shot:
     measured_deg: float
     frame: RawFrame
     timings: dict = field(default_factory=dict)
+    seq: int = 0                 # capture order within this run
+
+
+class _InOrder:
+    """Lets parallel savers record their frames in capture order, and collects their errors."""
+
+    def __init__(self):
+        self.errors: list[str] = []
+        self._next = 0
+        self._cond = threading.Condition()
+
+    @contextmanager
+    def turn(self, seq: int):
+        with self._cond:
+            self._cond.wait_for(lambda: self._next == seq)
+            try:
+                yield
+            finally:
+                self._next += 1
+                self._cond.notify_all()
 
 
 _END = object()
@@ -135,7 +158,7 @@ class SessionRunner:
     def __init__(self, data_dir: str | Path, camera: Camera, servo: Servo, *, settle_s: float = 0.2,
                  min_free_mb: float = 200.0, write_dng: bool = True, locator=None,
                  on_update: Callable[[SessionUpdate], None] | None = None,
-                 move_timeout_s: float | None = None):
+                 move_timeout_s: float | None = None, save_workers: int = 1):
         self.data_dir = Path(data_dir)
         self.camera = camera
         self.servo = servo
@@ -146,6 +169,7 @@ class SessionRunner:
         self.on_update = on_update
         self.move_timeout_s = move_timeout_s
         self.overlap_writes = True             # False: save each frame before moving on (to compare)
+        self.save_workers = max(1, int(save_workers))
         self.timings: list[dict] = []          # per image: move, settle, capture, write seconds
         self._lock = threading.Lock()
         self._state = SessionState.STANDBY
@@ -265,16 +289,18 @@ class SessionRunner:
     def _run(self, idle: threading.Event) -> None:
         folder = self._folder
         jobs: queue.Queue = queue.Queue(maxsize=1)
-        errors: list[str] = []
-        writer = threading.Thread(target=self._write_loop, args=(folder, jobs, errors),
-                                  name="session-writer", daemon=True)
-        writer.start()
+        order = _InOrder()
+        writers = [threading.Thread(target=self._write_loop, args=(folder, jobs, order),
+                                    name=f"session-writer-{n}", daemon=True) for n in range(self.save_workers)]
+        for writer in writers:
+            writer.start()
         failure = ""
+        seq = 0
         try:
             for iteration, angle in enumerate(folder.angles_deg, start=1):
                 if iteration in self._done:
                     continue
-                if self._stop.is_set() or errors:
+                if self._stop.is_set() or order.errors:
                     break
                 failure = self._check_disk(folder, iteration)
                 if failure:
@@ -282,13 +308,16 @@ class SessionRunner:
                 shot, failure = self._take(folder, iteration, angle)
                 if failure:
                     break
+                shot.seq, seq = seq, seq + 1
                 jobs.put(shot)
                 if not self.overlap_writes:
                     jobs.join()                  # measurement mode: save before the next move
         finally:
-            jobs.put(_END)
-            writer.join()
-        failure = errors[0] if errors else failure
+            for _ in writers:
+                jobs.put(_END)
+            for writer in writers:
+                writer.join()
+        failure = order.errors[0] if order.errors else failure
         self._finish(folder, failure, idle)
 
     def _take(self, folder: SessionFolder, iteration: int, angle: float) -> tuple[_Shot | None, str]:
@@ -328,42 +357,54 @@ class SessionRunner:
                     f"{self.min_free_mb:.0f} MB needed for image {iteration} of {folder.total}")
         return ""
 
-    def _write_loop(self, folder: SessionFolder, jobs: queue.Queue, errors: list[str]) -> None:
+    def _write_loop(self, folder: SessionFolder, jobs: queue.Queue, order: "_InOrder") -> None:
         while True:
             shot = jobs.get()
-            if shot is _END:
-                jobs.task_done()
-                return
-            if errors:
-                jobs.task_done()
-                continue                     # after a failed write, drop what follows
             try:
-                self._write(folder, shot)
-            except OSError as exc:
-                stem = frame_stem(folder.point, shot.iteration)
-                if exc.errno == errno.ENOSPC:
-                    errors.append(f"disk full while writing {stem}: {exc.strerror}")
-                else:
-                    errors.append(f"cannot write {stem} in {folder.path}: {exc.strerror or exc}")
-            except Exception as exc:
-                log.exception("writing a frame failed")
-                errors.append(f"cannot save image {shot.iteration}: {type(exc).__name__}: {exc}")
+                if shot is _END:
+                    return
+                self._save(folder, shot, order)
             finally:
                 jobs.task_done()
 
-    def _write(self, folder: SessionFolder, shot: _Shot) -> None:
-        t0 = time.perf_counter()
+    def _save(self, folder: SessionFolder, shot: _Shot, order: "_InOrder") -> None:
+        """Write one frame's files, then (in capture order) its manifest line."""
         stem = frame_stem(folder.point, shot.iteration)
-        frame = shot.frame
-        encoded = encode_frame(frame, description=f"vlp-rig {__version__} {stem}")
-        pose = self._locate(frame, f"{stem}.tiff")
+        error, written = "", None
+        if not order.errors:                  # after a failed save, drop what follows
+            try:
+                written = self._write_files(folder, shot, stem)
+            except OSError as exc:
+                if exc.errno == errno.ENOSPC:
+                    error = f"disk full while writing {stem}: {exc.strerror}"
+                else:
+                    error = f"cannot write {stem} in {folder.path}: {exc.strerror or exc}"
+            except Exception as exc:
+                log.exception("saving a frame failed")
+                error = f"cannot save image {shot.iteration}: {type(exc).__name__}: {exc}"
+        with order.turn(shot.seq):
+            if error:
+                order.errors.append(error)
+            elif written is not None and not order.errors:
+                try:
+                    self._record(folder, shot, stem, *written)
+                except OSError as exc:
+                    order.errors.append(f"cannot record {stem} in the manifest: {exc.strerror or exc}")
+
+    def _write_files(self, folder: SessionFolder, shot: _Shot, stem: str):
+        t0 = time.perf_counter()
+        encoded = encode_frame(shot.frame, description=f"vlp-rig {__version__} {stem}")
+        pose = self._locate(shot.frame, f"{stem}.tiff")
         sidecar = self._sidecar(folder, shot, stem, pose)
         sizes = write_frame(folder.path, stem, encoded, sidecar, self.write_dng)
+        shot.timings["write_s"] = time.perf_counter() - t0
+        return sizes, sidecar, pose
+
+    def _record(self, folder: SessionFolder, shot: _Shot, stem: str, sizes: dict, sidecar: dict, pose) -> None:
         folder.append({"iteration": shot.iteration, "image": f"{stem}.tiff", "files": sizes,
                        "servo_commanded_deg": shot.commanded_deg, "servo_measured_deg": shot.measured_deg,
-                       "sensor_timestamp_ns": frame.metadata.get("SensorTimestamp"),
+                       "sensor_timestamp_ns": shot.frame.metadata.get("SensorTimestamp"),
                        "written_at": sidecar["captured_at"]})
-        shot.timings["write_s"] = time.perf_counter() - t0
         self.timings.append(shot.timings)
         self._done.add(shot.iteration)
         self._notify(iteration=shot.iteration, last_file=f"{stem}.tiff", pose=pose)
