@@ -35,6 +35,7 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per image per line on stdout")
     p.add_argument("--raw", action="store_true", help="in folders, prefer the DNG over the TIFF of a frame")
     p.add_argument("--kalman", action="store_true", help="smooth the positions of the sequence (a stream)")
+    p.add_argument("--timings", action="store_true", help="add per-stage milliseconds (timings_ms) to each JSON line")
     p.set_defaults(func=run_locate)
 
     b = sub.add_parser("bench", help="accuracy and latency on simulated frames with ground truth",
@@ -111,6 +112,8 @@ def run_locate(args) -> int:
         result = locator.locate_file(path, timestamp_s=float(n))
         fixes += result.ok
         doc = result.to_json(path.name)
+        if args.timings:
+            doc["timings_ms"] = {k: round(v, 2) for k, v in result.timings.items()}
         if args.json:
             print(json.dumps(doc), flush=True)
         else:
