@@ -28,7 +28,7 @@ from rig.errors import ImageError
 log = logging.getLogger("rig.calib")
 
 MIN_PERIODS = 1.5          # fewer stripes than this in the LED's image cannot give a period
-EXPOSURE_MIN_ROWS = 0.8    # below this the ramps are unresolved and the exposure is not reported
+EXPOSURE_MIN_ROWS = 1.5    # shorter ramps show in at most one row per edge: exposure not told
 EXPOSURE_MAX_REL_STD = 0.2
 DEMOSAIC_MIN_ROWS = 3.0    # demosaicing mixes neighbouring rows (~+0.3 row of ramp): demand longer ramps
 
@@ -180,7 +180,14 @@ def _design(rows_norm: np.ndarray, wave: np.ndarray) -> np.ndarray:
 
 
 class _Model:
-    """Variable projection: the residual of the best linear envelope for given (P, phase, D, E)."""
+    """Variable projection: the residual of the best linear envelope for given nonlinear parameters.
+
+    A square wave of on-time D*P box-filtered over E rows has the same shape as one of on-time E
+    filtered over D*P rows (convolution commutes; the envelope absorbs the scale), so with a free
+    duty the ramp is parametrised as E = ratio * D * P with ratio <= 1: the exposure is taken to
+    be shorter than the LED's on-time. With a known duty E is free.
+    theta = (P, phase, D, ratio) with a free duty, (P, phase, E) with a fixed one.
+    """
 
     def __init__(self, profile: RowProfile, duty: float | None):
         self.rows = profile.rows.astype(np.float64)
@@ -189,38 +196,77 @@ class _Model:
         self.values = profile.values / self.scale
         self.fixed_duty = duty
 
-    def unpack(self, theta):
+    def unpack(self, theta) -> tuple[float, float, float, float]:
+        """(period, phase, duty, ramp rows) of a parameter vector."""
         if self.fixed_duty is None:
-            return theta[0], theta[1], theta[2], theta[3]
-        return theta[0], theta[1], self.fixed_duty, theta[2]
+            period, phase, duty, ratio = theta
+            return period, phase, duty, ratio * duty * period
+        period, phase, window = theta
+        return period, phase, self.fixed_duty, window
+
+    def theta(self, period, phase, duty, window) -> np.ndarray:
+        if self.fixed_duty is None:
+            return np.array([period, phase, duty, min(window / (duty * period), 1.0)])
+        return np.array([period, phase, window])
+
+    def bounds(self, period0: float):
+        if self.fixed_duty is None:
+            return [period0 * 0.7, -1.0, 0.03, 0.002], [period0 * 1.4, 2.0, 0.97, 1.0]
+        return [period0 * 0.7, -1.0, 0.05], [period0 * 1.4, 2.0, 3 * period0]
 
     def linear(self, theta):
         period, phase, duty, window = self.unpack(theta)
-        design = _design(self.rows_norm, on_fraction_rows(self.rows, period, phase, duty, window))
+        design = _design(self.rows_norm, on_fraction_rows(self.rows, period, phase, duty, max(window, 1e-3)))
         coef, *_ = np.linalg.lstsq(design, self.values, rcond=None)
+        if coef[0] <= 0:
+            # The LED must be brighter when on: a negative envelope would let a wave of duty
+            # 1 - D pose as one of duty D. Such parameters get the background-only fit.
+            coef = np.array([0.0, 0.0, 0.0, float(np.mean(self.values))])
         return design, coef
 
     def residual(self, theta):
         design, coef = self.linear(theta)
         return design @ coef - self.values
 
+    def cost(self, theta) -> float:
+        return float(np.sum(self.residual(theta) ** 2))
 
-def _coarse_period(model: _Model, period_range: tuple[float, float]) -> float:
-    """The period whose sinusoid (times a quadratic envelope) best fits the profile."""
+
+def _coarse_periods(model: _Model, period_range: tuple[float, float], count: int = 4) -> list[float]:
+    """The periods whose sinusoids (times a quadratic envelope) fit the profile best: the lowest
+    local minima of the residual (with few stripes, or an uneven duty, the best is only roughly
+    right, and not always the first)."""
     lo, hi = period_range
     span = np.ptp(model.rows)
     # Frequency steps a tenth of one cycle over the span: fine enough to start the fit.
     freqs = np.arange(1 / hi, 1 / lo, 0.1 / span)
     base = np.stack([np.ones_like(model.rows_norm), model.rows_norm, model.rows_norm ** 2], axis=1)
-    best, best_cost = None, np.inf
-    for freq in freqs:
+    costs = np.empty(len(freqs))
+    for k, freq in enumerate(freqs):
         arg = 2 * np.pi * freq * model.rows
         design = np.concatenate([base, base * np.cos(arg)[:, None], base * np.sin(arg)[:, None]], axis=1)
         coef, *_ = np.linalg.lstsq(design, model.values, rcond=None)
-        cost = float(np.sum((design @ coef - model.values) ** 2))
-        if cost < best_cost:
-            best, best_cost = 1 / freq, cost
-    return float(best)
+        costs[k] = float(np.sum((design @ coef - model.values) ** 2))
+    inner = np.flatnonzero((costs[1:-1] <= costs[:-2]) & (costs[1:-1] <= costs[2:])) + 1
+    minima = sorted(set(inner.tolist()) | {int(np.argmin(costs))}, key=lambda k: costs[k])
+    return [float(1 / freqs[k]) for k in minima[:count]]
+
+
+def _best_start(model: _Model, periods: list[float]) -> np.ndarray:
+    """Parameters to start from: the best of a grid of period (about each candidate), phase,
+    duty and ramp width."""
+    duties = [model.fixed_duty] if model.fixed_duty is not None else [0.25, 0.5, 0.75]
+    best, best_cost = None, np.inf
+    for candidate in periods:
+        for period in candidate * np.linspace(0.8, 1.2, 25):
+            for phase in np.arange(0, 1, 0.1):
+                for duty in duties:
+                    for window in (1.0, 0.2 * period * min(duty, 1 - duty)):
+                        theta = model.theta(period, phase, duty, window)
+                        cost = model.cost(theta)
+                        if cost < best_cost:
+                            best, best_cost = theta, cost
+    return best
 
 
 def fit_row_time(profile: RowProfile, frequency_hz: float, image_height: int, duty: float | None = None,
@@ -238,23 +284,18 @@ def fit_row_time(profile: RowProfile, frequency_hz: float, image_height: int, du
     if period_range[0] >= period_range[1]:
         raise ImageError(f"the LED spans {span:.0f} rows: too few for stripes of the expected period; "
                          "photograph it closer or choose a faster-blinking LED")
-    period0 = _coarse_period(model, period_range)
-    theta0 = _best_start(model, period0)
-    lower = [period0 * 0.8, -1.0] + ([0.03] if duty is None else []) + [0.05]
-    upper = [period0 * 1.2, 2.0] + ([0.97] if duty is None else []) + [3 * period0]
+    theta0 = _best_start(model, _coarse_periods(model, period_range))
+    lower, upper = model.bounds(theta0[0])
     theta0 = np.clip(theta0, np.array(lower) + 1e-9, np.array(upper) - 1e-9)
     fit = least_squares(model.residual, theta0, bounds=(lower, upper), x_scale="jac", method="trf",
                         diff_step=1e-6, xtol=1e-12, ftol=1e-12)
     period, phase, fitted_duty, window = model.unpack(fit.x)
-    std = np.maximum(_parameter_std(fit, n_linear=4), _jackknife_std(model, fit.x, lower, upper))
+    std = _derived_std(model, fit, lower, upper)
     # Floor: edges sharper than a row are located to no better than ~0.1 row each, and the
     # period comes from about two edges per period over the span seen.
     edge_sigma = 0.1 / max(window, 1.0)
     std[0] = max(std[0], edge_sigma * np.sqrt(12 / max(2 * span / period, 1)) / max(span / period, 1))
-    if duty is None:
-        period_std, duty_std, window_std = std[0], std[2], std[3]
-    else:
-        period_std, duty_std, window_std = std[0], 0.0, std[2]
+    period_std, duty_std, window_std = std[0], std[2], std[3]
     design, coef = model.linear(fit.x)
     envelope = coef[0] + coef[1] * model.rows_norm + coef[2] * model.rows_norm ** 2
     level = max(float(np.mean(np.abs(envelope))), 1e-9)
@@ -268,37 +309,37 @@ def fit_row_time(profile: RowProfile, frequency_hz: float, image_height: int, du
     return result
 
 
-def _best_start(model: _Model, period: float) -> np.ndarray:
-    """Period, phase, duty and ramp width to start from: the best of a grid about `period`
-    (a sinusoid's period is only roughly right when few stripes are seen)."""
-    duty = [] if model.fixed_duty is not None else [0.5]
-    best, best_cost = None, np.inf
-    for trial_period in period * np.linspace(0.85, 1.15, 31):
-        for phase in np.arange(0, 1, 0.05):
-            for window in (0.5, 2.0, 0.25 * trial_period):
-                theta = np.array([trial_period, phase] + duty + [window], dtype=np.float64)
-                cost = float(np.sum(model.residual(theta) ** 2))
-                if cost < best_cost:
-                    best, best_cost = theta, cost
-    return best
+def _derived_std(model: _Model, fit, lower, upper) -> np.ndarray:
+    """1-sigma of (period, phase, duty, ramp rows): the larger of the Jacobian's estimate and a
+    block jackknife's (which also holds where the model is imperfect or the edges are sharp)."""
+    samples = _jackknife(model, fit.x, lower, upper)
+    derived = np.array([model.unpack(t) for t in samples])
+    n = len(samples)
+    jack = np.sqrt((n - 1) / n * np.sum((derived - derived.mean(axis=0)) ** 2, axis=0))
+    # Jacobian: propagate through unpack numerically.
+    cov = _parameter_cov(fit, n_linear=4)
+    base = np.array(model.unpack(fit.x))
+    grad = np.empty((4, len(fit.x)))
+    for j in range(len(fit.x)):
+        step = np.zeros(len(fit.x))
+        step[j] = 1e-7 * max(abs(fit.x[j]), 1.0)
+        grad[:, j] = (np.array(model.unpack(fit.x + step)) - base) / step[j]
+    analytic = np.sqrt(np.maximum(np.diag(grad @ cov @ grad.T), 0))
+    return np.maximum(jack, analytic)
 
 
-def _parameter_std(fit, n_linear: int) -> np.ndarray:
-    """1-sigma of the nonlinear parameters from the Jacobian and the residual variance."""
+def _parameter_cov(fit, n_linear: int) -> np.ndarray:
     jac = fit.jac
     dof = max(len(fit.fun) - jac.shape[1] - n_linear, 1)
     variance = float(np.sum(fit.fun ** 2) / dof)
     try:
-        cov = np.linalg.inv(jac.T @ jac) * variance
+        return np.linalg.inv(jac.T @ jac) * variance
     except np.linalg.LinAlgError:
-        return np.full(jac.shape[1], np.inf)
-    return np.sqrt(np.maximum(np.diag(cov), 0))
+        return np.full((jac.shape[1], jac.shape[1]), np.inf)
 
 
-def _jackknife_std(model: _Model, theta: np.ndarray, lower, upper, blocks: int = 5) -> np.ndarray:
-    """Spread of the parameters refitted with each of `blocks` contiguous row blocks left out:
-    an uncertainty that also holds where the model is imperfect or the edges are sharp (where
-    the Jacobian alone is overconfident)."""
+def _jackknife(model: _Model, theta: np.ndarray, lower, upper, blocks: int = 5) -> np.ndarray:
+    """The parameters refitted with each of `blocks` contiguous row blocks left out."""
     n = len(model.rows)
     edges = np.linspace(0, n, blocks + 1).astype(int)
     estimates = []
@@ -310,8 +351,7 @@ def _jackknife_std(model: _Model, theta: np.ndarray, lower, upper, blocks: int =
         refit = least_squares(residual, theta, bounds=(lower, upper), x_scale="jac", diff_step=1e-6,
                               xtol=1e-10, ftol=1e-10, max_nfev=200)
         estimates.append(refit.x)
-    estimates = np.array(estimates)
-    return np.sqrt((blocks - 1) / blocks * np.sum((estimates - estimates.mean(axis=0)) ** 2, axis=0))
+    return np.array(estimates)
 
 
 def measure_row_time(grey: np.ndarray, frequency_hz: float, duty: float | None = None,
