@@ -369,3 +369,28 @@ def test_parallel_savers_record_frames_in_capture_order(tmp_path, rig, monkeypat
     assert finished[0] != "1", "the test needs a later frame to finish saving first"
     assert [e["iteration"] for e in _manifest(folder)] == [1, 2, 3]
     _assert_whole(folder, "19", [1, 2, 3])
+
+
+def test_positioning_on_locates_every_frame_with_the_real_pipeline(tmp_path, rig):
+    import numpy as np
+    from rig.capture.session import locator_from_config
+
+    servo, _ = rig
+    cfg = defaults().with_overrides({"sim": {"binning": 4}, "positioning": {"enabled": True}})
+    updates = []
+    runner = SessionRunner(tmp_path, open_camera(cfg, servo), servo, settle_s=0.0, min_free_mb=1.0,
+                           locator=locator_from_config(cfg), on_update=updates.append)
+    folder = runner.start("17", 160)
+    assert runner.wait(60) and runner.state == SessionState.DONE
+    for i in (1, 2, 3):
+        side = json.loads((folder / f"VLP_17_{i}.json").read_text())
+        assert side["pose"]["ok"] and side["pose"]["image"] == f"VLP_17_{i}.tiff"
+        error = np.linalg.norm(np.subtract(side["pose"]["position_m"], side["sim_truth"]["pose"]["position_m"]))
+        assert error < 0.03, f"image {i}: {error * 100:.1f} cm off"
+    assert updates[-1].pose["ok"] and len(updates[-1].pose["leds"]) >= 3
+
+
+def test_positioning_off_means_no_locator():
+    from rig.capture.session import locator_from_config
+
+    assert locator_from_config(defaults()) is None
