@@ -148,9 +148,14 @@ def find_unfinished(data_dir: Path, exclude: Path | None = None) -> SessionFolde
             folder = SessionFolder.open(child)
         except (OSError, ValueError):
             continue
-        if folder.state in UNFINISHED_STATES and (best is None or folder.info.get("created", "") >= best.info.get("created", "")):
+        if folder.state in UNFINISHED_STATES and (best is None or _age_key(folder) > _age_key(best)):
             best = folder
     return best
+
+
+def _age_key(folder: SessionFolder) -> tuple[str, str]:
+    """Newer sorts later: creation time, then the folder name (which carries a counter)."""
+    return str(folder.info.get("created", "")), folder.path.name
 
 
 def _has_size(path: Path, size: int) -> bool:

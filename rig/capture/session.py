@@ -171,7 +171,7 @@ class SessionRunner:
         self.overlap_writes = True             # False: save each frame before moving on (to compare)
         self.save_workers = max(1, int(save_workers))
         self.timings: list[dict] = []          # per image: move, settle, capture, write seconds
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._state = SessionState.STANDBY
         self._reason = ""
         self._folder: SessionFolder | None = None
