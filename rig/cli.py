@@ -25,6 +25,7 @@ COMMANDS = [
     "rig.learn.cli",          # crops, label, train, eval
     "rig.daemon.run",         # run
     "rig.daemon.ctl",         # ctl
+    "rig.daemon.demo",        # demo
 ]
 
 log = logging.getLogger("rig")

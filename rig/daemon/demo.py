@@ -1,0 +1,196 @@
+"""`vlp-rig demo`: the whole rig, simulated, as a person meets it (what `make demo` runs).
+
+The daemon runs in-process with the simulated servo and camera and the emulated touchscreen.
+The demo acts as the person at the screen: types point 6 and a 40° step and presses Start. The
+rig captures the full turn (⌊320 / 40⌋ + 1 = 9 images) into the output folder, with
+positioning on, so each frame goes through `rig.vision.Locator` as it is saved and its pose goes
+into the sidecar and onto the screen. At the end the poses are compared with the simulator's
+truth (recorded in each sidecar) and summarised; `summary.json` keeps the numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from rig.config import defaults
+from rig.daemon.run import Daemon
+from rig.errors import RigError
+
+log = logging.getLogger("rig.daemon.demo")
+
+
+def demo_config(out: Path, socket_path: Path, binning: int, write_dng: bool):
+    return defaults().with_overrides({
+        "capture": {"data_dir": str(out), "write_dng": write_dng},
+        "daemon": {"socket": str(socket_path)},
+        "display": {"backend": "sim"}, "servo": {"backend": "sim"}, "camera": {"backend": "sim"},
+        "positioning": {"enabled": True},
+        "sim": {"binning": binning},
+    })
+
+
+def run_demo(out: Path, point: int = 6, step: int = 40, binning: int = 1, write_dng: bool = True,
+             timeout_s: float = 600.0, say=print) -> dict:
+    """Run the story; returns the summary (also written to out/summary.json)."""
+    out.mkdir(parents=True, exist_ok=True)
+    private = Path(tempfile.mkdtemp(prefix="vlp-rig-demo-"))
+    daemon = Daemon(demo_config(out, private / "ctl.sock", binning, write_dng))
+    thread = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, name="daemon", daemon=True)
+    thread.start()
+    try:
+        if not daemon.started.wait(60):
+            raise RigError("the daemon did not start")
+        screen = daemon.display
+        status = _wait(daemon, lambda s: s["reason"] != "opening the devices", 120)
+        _wait_screen(screen, "main.t_status", status["state"])
+        say(f"rig ready; the screen shows {screen.shows('main.t_status')!r}")
+        screen.enter("n_point", point)
+        screen.enter("n_step", step)
+        say(f"screen: typed point {point} and step {step} deg, pressed Start")
+        screen.press("b_start")
+        status = _follow(daemon, screen, timeout_s, say)
+        if status["state"] != "done":
+            raise RigError(f"the session ended in {status['state']}: {status['reason'] or status['message']}")
+        timings = list(daemon.runner.timings) if daemon.runner else []
+        _wait_screen(screen, "main.t_status", "done")
+        say(f"screen: {screen.shows('main.t_status')!r}, image {screen.shows('main.n_image', 'val')} of "
+            f"{screen.shows('main.n_total', 'val')}, progress {screen.shows('main.j_progress', 'val')}%, "
+            f"pose {screen.shows('main.t_pose')!r}")
+    finally:
+        daemon.request_stop()
+        thread.join(120)
+        shutil.rmtree(private, ignore_errors=True)
+    summary = summarise(Path(status["folder"]), timings)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    for line in summary_lines(summary):
+        say(line)
+    say(f"files in {status['folder']}; summary in {out / 'summary.json'}")
+    return summary
+
+
+def _wait(daemon: Daemon, predicate, timeout_s: float) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = daemon.call({"cmd": "status"})["status"]
+        if predicate(status):
+            return status
+        time.sleep(0.1)
+    raise RigError(f"the rig did not get there in {timeout_s:g} s: {daemon.call({'cmd': 'status'})['status']}")
+
+
+def _wait_screen(screen, name: str, text: str, timeout_s: float = 10.0) -> None:
+    """The display's own thread writes the screen; give it the moment it needs."""
+    deadline = time.monotonic() + timeout_s
+    while screen.shows(name) != text and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
+def _follow(daemon: Daemon, screen, timeout_s: float, say) -> dict:
+    """Print each image as the screen counts it, until the session ends."""
+    seen = 0
+    started = time.monotonic()
+    status = _wait(daemon, lambda s: s["state"] != "standby" or s["message"] != "", 30)
+    if status["state"] != "running":
+        return status                       # refused: the message says why
+    while True:
+        status = daemon.call({"cmd": "status"})["status"]
+        if status["done"] > seen:
+            seen = status["done"]
+            say(f"  {time.monotonic() - started:6.1f} s  image {seen}/{status['total']}  {status['last_file']}  "
+                f"{status['pose'] or '(locating)'}")
+        if status["state"] != "running":
+            return status
+        if time.monotonic() - started > timeout_s:
+            raise RigError(f"the session did not finish in {timeout_s:g} s")
+        time.sleep(0.1)
+
+
+def summarise(folder: Path, timings: list[dict]) -> dict:
+    """Pose errors against the simulator's truth, per frame and in all, and the time per image."""
+    frames = []
+    for sidecar in sorted(folder.glob("VLP_*.json"), key=lambda p: int(p.stem.rsplit("_", 1)[1])):
+        doc = json.loads(sidecar.read_text())
+        truth = doc.get("sim_truth", {}).get("pose")
+        pose = doc.get("pose") or {}
+        row = {"image": doc["image"], "servo_deg": doc.get("servo_measured_deg"), "ok": bool(pose.get("ok")),
+               "leds": len(pose.get("leds", []))}
+        if pose.get("ok") and truth:
+            est, true = pose["position_m"], truth["position_m"]
+            row["error_3d_m"] = math.dist(est, true)
+            row["error_2d_m"] = math.dist(est[:2], true[:2])
+            row["rpy_error_deg"] = max(abs(_wrap(a - b)) for a, b in zip(pose["rpy_deg"], truth["rpy_deg"]))
+        elif not pose.get("ok"):
+            row["reason"] = pose.get("reason", "not located")
+        frames.append(row)
+    located = [f for f in frames if "error_3d_m" in f]
+    summary = {"folder": str(folder), "frames": frames, "images": len(frames), "located": len(located)}
+    for key in ("error_3d_m", "error_2d_m", "rpy_error_deg"):
+        values = sorted(f[key] for f in located)
+        if values:
+            summary[key] = {"mean": sum(values) / len(values), "p95": _percentile(values, 95), "max": values[-1]}
+    if timings:
+        per = {k: sum(t.get(k, 0.0) for t in timings) / len(timings) for k in ("move_s", "settle_s", "capture_s", "write_s")}
+        summary["mean_stage_s"] = per
+    return summary
+
+
+def summary_lines(summary: dict) -> list[str]:
+    lines = ["", f"{'image':<16}{'servo deg':>10}{'LEDs':>6}{'3D err cm':>11}{'2D err cm':>11}{'rpy err deg':>13}"]
+    for f in summary["frames"]:
+        if "error_3d_m" in f:
+            lines.append(f"{f['image']:<16}{f['servo_deg']:>10.1f}{f['leds']:>6}{100 * f['error_3d_m']:>11.2f}"
+                         f"{100 * f['error_2d_m']:>11.2f}{f['rpy_error_deg']:>13.2f}")
+        else:
+            lines.append(f"{f['image']:<16}{f['servo_deg']:>10.1f}{f['leds']:>6}   no pose: {f.get('reason', '')}")
+    lines.append(f"located {summary['located']} of {summary['images']} images")
+    for key, label, scale, unit in (("error_3d_m", "3D position error", 100, "cm"),
+                                    ("error_2d_m", "2D position error", 100, "cm"),
+                                    ("rpy_error_deg", "orientation error", 1, "deg")):
+        if key in summary:
+            s = summary[key]
+            lines.append(f"{label}: mean {scale * s['mean']:.2f} {unit}, p95 {scale * s['p95']:.2f} {unit}, "
+                         f"max {scale * s['max']:.2f} {unit}")
+    if "mean_stage_s" in summary:
+        st = summary["mean_stage_s"]
+        lines.append(f"per image (mean): move {st['move_s']:.2f} s, settle {st['settle_s']:.2f} s, capture "
+                     f"{st['capture_s']:.2f} s; saving {st['write_s']:.2f} s overlaps the next move and capture")
+    return lines
+
+
+def _wrap(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def _percentile(sorted_values: list[float], q: float) -> float:
+    if len(sorted_values) == 1:
+        return sorted_values[0]
+    at = (len(sorted_values) - 1) * q / 100
+    lo = math.floor(at)
+    hi = min(lo + 1, len(sorted_values) - 1)
+    return sorted_values[lo] + (sorted_values[hi] - sorted_values[lo]) * (at - lo)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="the whole simulated rig: touchscreen, session, positioning, pose errors")
+    p.add_argument("--out", required=True, help="folder for the captured session and summary.json")
+    p.add_argument("--point", type=int, default=6, help="floor point typed on the screen (default 6)")
+    p.add_argument("--step", type=int, default=40, help="step typed on the screen, degrees (default 40: 9 images)")
+    p.add_argument("--binning", type=int, default=1, help="render the camera at 1/N resolution (default 1: full 3280x2464)")
+    p.add_argument("--no-dng", action="store_true", help="skip the raw DNG files")
+    p.set_defaults(func=_demo_command)
+
+
+def _demo_command(args) -> int:
+    if not args.verbose:
+        logging.getLogger("rig").setLevel(logging.WARNING)
+    summary = run_demo(Path(args.out), args.point, args.step, args.binning, not args.no_dng,
+                       say=lambda line: print(line, flush=True))
+    return 0 if summary["images"] and summary["located"] else 1
+

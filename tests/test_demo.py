@@ -1,0 +1,24 @@
+"""`vlp-rig demo`: the simulated rig end to end, at a quarter of the resolution to keep it quick."""
+
+from __future__ import annotations
+
+import json
+
+from rig.cli import main as cli_main
+
+
+def test_demo_captures_locates_and_summarises(tmp_path, capsys):
+    out = tmp_path / "demo-out"
+    assert cli_main(["demo", "--out", str(out), "--binning", "4", "--no-dng"]) == 0
+    printed = capsys.readouterr().out
+    assert "screen: typed point 6 and step 40 deg, pressed Start" in printed
+    assert "screen: 'done', image 9 of 9, progress 100%" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    folder = out / summary["folder"].rsplit("/", 1)[1]
+    assert sorted(p.name for p in folder.glob("VLP_*.tiff")) == sorted(f"VLP_6_{i}.tiff" for i in range(1, 10))
+    assert summary["images"] == 9 and summary["located"] >= 8
+    # The simulator's truth is known exactly; positioning must land within a few centimetres.
+    assert summary["error_3d_m"]["mean"] < 0.03 and summary["rpy_error_deg"]["max"] < 2.0
+    assert "3D position error: mean" in printed and "per image (mean): move" in printed
+    sidecar = json.loads((folder / "VLP_6_5.json").read_text())
+    assert sidecar["pose"]["ok"] and "sim_truth" in sidecar
