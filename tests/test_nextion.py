@@ -96,6 +96,11 @@ def test_generated_spec_module_matches_gui_toml():
     assert GuiSpec.from_toml(SPEC_TOML.read_text()).doc == GUI.doc
 
 
+def test_build_instructions_hold_the_spec_tables():
+    from rig.protocols.nextion_spec import markdown_tables
+    assert markdown_tables(GUI) in (ROOT / "nextion" / "README.md").read_text()
+
+
 def test_spec_has_what_the_issue_asks_for():
     main = GUI.page("main")
     for name, kind in [("n_point", "number"), ("n_step", "number"), ("b_start", "button"),

@@ -195,10 +195,40 @@ def generated_source(toml_text: str) -> str:
             f"SPEC = {pprint.pformat(doc, sort_dicts=False, width=100)}\n")
 
 
+EDITOR_TYPES = {"text": "Text", "number": "Number", "button": "Button", "progress": "Progress bar"}
+
+
+def markdown_tables(spec: GuiSpec) -> str:
+    """The component tables of nextion/README.md: what to place in the Nextion Editor, page by page."""
+    out = []
+    for page in spec.pages:
+        out += [f"#### Page {page.id}: `{page.name}`", "",
+                "| id | objname | type | x, y, w, h | initial | txt_maxl | other attributes |",
+                "|---|---|---|---|---|---|---|"]
+        for c in page.components:
+            initial = f'txt "{c.values["txt"]}"' if "txt" in c.values else f'val {c.values.get("val", 0)}'
+            other = []
+            if c.extra.get("keyboard"):
+                other.append("key: numeric keyboard (keybdB)")
+            if c.extra.get("wrap"):
+                other.append("isbr: True")
+            if c.send_release:
+                other.append("Touch Release Event: tick *Send Component ID*")
+            x, y, w, h = c.rect
+            out.append(f"| {c.id} | `{c.name}` | {EDITOR_TYPES[c.type]} | {x}, {y}, {w}, {h} | {initial} | "
+                       f"{c.txt_maxl or ''} | {'; '.join(other)} |")
+        out.append("")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Regenerate or check rig/protocols/nextion_gui.py.")
     parser.add_argument("--write", action="store_true", help="write the generated module")
+    parser.add_argument("--table", action="store_true", help="print the component tables for nextion/README.md")
     args = parser.parse_args(argv)
+    if args.table:
+        print(markdown_tables(GuiSpec.from_toml(SPEC_TOML.read_text())))
+        return 0
     source = generated_source(SPEC_TOML.read_text())
     if args.write:
         GENERATED.write_text(source)
