@@ -64,7 +64,7 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     crop = view.crop(x0, y0, x1, y1, scale) - np.float32(background)
     if crop.size == 0 or min(crop.shape) < 3:
         return None
-    peak = float(np.percentile(crop, 99.5))
+    peak = float(cv2.blur(crop, (3, 3)).max())     # robust to a hot pixel
     if peak <= 0:
         return None
     lit = (crop > 0.25 * peak).astype(np.uint8)
@@ -181,39 +181,47 @@ def distort_px(points: np.ndarray, matrix: np.ndarray, distortion: np.ndarray) -
 
 
 def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int = 6):
-    """Geometric least-squares circle (cx, cy, r, rms); radius fixed when given. None if < 5 pts.
+    """Least-squares circle (cx, cy, r, rms); None with fewer than 5 points.
 
-    Algebraic (Kasa) start, then Gauss-Newton on the distances to the circle.
+    Free radius: the algebraic (Kasa) fit, whose bias (~noise^2 / r) is negligible for outlines
+    measured to a fraction of a pixel. Fixed radius (a disc cut by the border): Gauss-Newton on
+    the distances to a circle of that radius, from the algebraic centre.
     """
     pts = np.asarray(points, np.float64)
     if len(pts) < 5:
         return None
     mean = pts.mean(axis=0)
     p = pts - mean
-    a = np.column_stack([2 * p, np.ones(len(p))])
+    sq = (p ** 2).sum(axis=1)
+    # normal equations of [2x 2y 1] . [cx cy k] = x^2 + y^2, written out (3x3, symmetric)
+    sx, sy = p[:, 0], p[:, 1]
+    ata = np.array([[4 * sx @ sx, 4 * sx @ sy, 2 * sx.sum()],
+                    [4 * sx @ sy, 4 * sy @ sy, 2 * sy.sum()],
+                    [2 * sx.sum(), 2 * sy.sum(), len(p)]])
+    atb = np.array([2 * sx @ sq, 2 * sy @ sq, sq.sum()])
     try:
-        sol = np.linalg.solve(a.T @ a, a.T @ (p ** 2).sum(axis=1))
+        sol = np.linalg.solve(ata, atb)
     except np.linalg.LinAlgError:
         return None
-    c = sol[:2]
-    r = math.sqrt(max(sol[2] + c @ c, 1e-12)) if radius is None else float(radius)
-    free = radius is None
-    for _ in range(iterations):
-        d = p - c
-        dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
-        res = dist - r
-        jac = -d / dist[:, None]
-        if free:
-            jac = np.column_stack([jac, -np.ones(len(p))])
-        try:
-            step = np.linalg.solve(jac.T @ jac, -(jac.T @ res))
-        except np.linalg.LinAlgError:
-            return None
-        c = c + step[:2]
-        if free:
-            r = r + step[2]
-        if np.abs(step).max() < 1e-7 * max(r, 1e-9):
-            break
+    c = sol[:2].copy()
+    if radius is None:
+        r = math.sqrt(max(sol[2] + c @ c, 1e-12))
+    else:
+        r = float(radius)
+        for _ in range(iterations):
+            d = p - c
+            dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
+            ux, uy = d[:, 0] / dist, d[:, 1] / dist
+            res = dist - r                      # d res / d c = -u
+            a11, a12, a22 = ux @ ux, ux @ uy, uy @ uy
+            b1, b2 = ux @ res, uy @ res
+            det = a11 * a22 - a12 * a12
+            if det <= 1e-12:
+                break
+            step = np.array([(a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det])
+            c += step
+            if np.abs(step).max() < 1e-7 * r:
+                break
     d = p - c
     res = np.hypot(d[:, 0], d[:, 1]) - r
     return float(c[0] + mean[0]), float(c[1] + mean[1]), float(abs(r)), float(np.sqrt(np.mean(res ** 2)))

@@ -42,8 +42,10 @@ class RowProfile:
             return np.full_like(self.values, max(float(np.mean(self.values)), 1e-9))
         span = max(float(self.rows[-1] - self.rows[0]), 1.0)
         x = (self.rows - self.rows[0]) / span * 2 - 1
-        coeffs = np.polynomial.polynomial.polyfit(x, self.values, degree, w=np.sqrt(self.weights))
-        env = np.polynomial.polynomial.polyval(x, coeffs)
+        basis = np.vander(x, degree + 1)
+        sw = np.sqrt(self.weights)[:, None]
+        coeffs, *_ = np.linalg.lstsq(basis * sw, self.values * sw[:, 0], rcond=None)
+        env = basis @ coeffs
         return np.maximum(env, 1e-6 * max(float(np.max(self.values)), 1e-9))
 
 
@@ -76,17 +78,21 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     w = profile.weights / profile.weights.sum()
     t = (profile.rows - 0.5 * (profile.rows[0] + profile.rows[-1])) * profile.row_time_s
     duration = n * profile.row_time_s
-    # A coarse grid (4 points per Fourier bin) finds the peak, a fine one around it refines it.
-    coarse_step = 1.0 / (duration * 4)
-    grid = np.arange(f_lo, f_hi + coarse_step, coarse_step)
-    fraction, a, b, total = _sinusoid_fit(grid, t, q, w)
-    k = int(np.argmax(fraction))
+    # Coarse search: the FFT of the weighted profile (4x zero padding) over the band; then the
+    # exact weighted fit on a fine grid around its three highest peaks decides.
     step = 1.0 / (duration * oversample)
-    grid = grid[k] + step * np.arange(-oversample // 4 - 1, oversample // 4 + 2)
-    grid = grid[(grid >= f_lo) & (grid <= f_hi)]
-    fraction, a, b, total = _sinusoid_fit(grid, t, q, w)
-    k = int(np.argmax(fraction))
-    f_peak, frac_peak = _parabolic_peak(grid, fraction, k)
+    best = (-1.0, f_lo)
+    for f_c in _fft_peaks(q, w, profile.row_time_s, f_lo, f_hi, count=3, within=0.3):
+        grid = f_c + step * np.arange(-oversample // 2, oversample // 2 + 1)
+        grid = grid[(grid >= f_lo) & (grid <= f_hi)]
+        if grid.size == 0:
+            continue
+        fraction, a, b, total = _sinusoid_fit(grid, t, q, w)
+        k = int(np.argmax(fraction))
+        f_peak, frac = _parabolic_peak(grid, fraction, k)
+        if frac > best[0]:
+            best = (frac, f_peak)
+    f_peak = best[1]
     frac_peak, a, b, total = _sinusoid_fit(np.array([f_peak]), t, q, w)
     amplitude = float(np.hypot(a[0], b[0]))
     explained = float(np.clip(frac_peak[0], 0.0, 1.0))
@@ -95,6 +101,24 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     # Residuals are square-wave harmonics and envelope error, not white noise: inflate.
     sigma_hz = 2.5 * sigma_omega / (2 * math.pi * profile.row_time_s) + 0.05 * step * oversample
     return FrequencyEstimate(float(f_peak), float(sigma_hz), amplitude, explained, n)
+
+
+def _fft_peaks(q: np.ndarray, w: np.ndarray, row_time_s: float, f_lo: float, f_hi: float,
+               count: int, within: float) -> list[float]:
+    """Frequencies of the highest local maxima of the weighted profile's spectrum in the band
+    (at most `count`, and only those with at least `within` of the highest one's power)."""
+    n = len(q)
+    nfft = 1 << int(np.ceil(np.log2(4 * n)))
+    spectrum = np.abs(np.fft.rfft(w * (q - np.dot(w, q)), nfft)) ** 2
+    freqs = np.arange(spectrum.size) / (nfft * row_time_s)
+    inside = np.flatnonzero((freqs >= f_lo) & (freqs <= f_hi))
+    if inside.size == 0:
+        return []
+    sub = spectrum[inside]
+    peaks = [i for i in range(sub.size)
+             if (i == 0 or sub[i] >= sub[i - 1]) and (i == sub.size - 1 or sub[i] >= sub[i + 1])]
+    peaks.sort(key=lambda i: -sub[i])
+    return [float(freqs[inside[i]]) for i in peaks[:count] if sub[i] >= within * sub[peaks[0]]]
 
 
 def _sinusoid_fit(freqs: np.ndarray, t: np.ndarray, q: np.ndarray, w: np.ndarray):

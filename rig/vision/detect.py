@@ -75,8 +75,9 @@ def detect_regions(view: FrameView, settings: DetectorSettings) -> tuple[list[Re
     """Candidate luminaires of a frame, brightest first, and the frame's background level."""
     factor = settings.coarse_factor
     coarse = view.coarse(factor)
-    background = float(np.median(coarse))
-    noise = max(1.4826 * float(np.median(np.abs(coarse - background))), _noise_floor(view))
+    sample = coarse[::2, ::2]                  # a quarter of the pixels is plenty for two medians
+    background = float(np.median(sample))
+    noise = max(1.4826 * float(np.median(np.abs(sample - background))), _noise_floor(view))
     smooth = cv2.medianBlur(coarse, 3)
     peak = float(smooth.max()) - background
     if peak < 20 * noise:

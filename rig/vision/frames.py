@@ -8,8 +8,8 @@
 - `row_means(...)`: mean of each sensor row over a span of columns at full row resolution, from
   the green pixels of a mosaic (one colour, so rows are comparable) or the grey image.
 
-File loading (`load_file`) dispatches on content: DNG via rawpy (kept as a mosaic, the fast path),
-everything else through OpenCV with tifffile as the fallback for TIFFs OpenCV cannot read.
+File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
+(an uncompressed 16-bit TIFF is one read), everything else through OpenCV.
 """
 
 from __future__ import annotations
@@ -77,11 +77,11 @@ class FrameView:
             grey = cv2.cvtColor(np.ascontiguousarray(part), _BAYER_TO_GREY[_shifted(self.pattern, x0, y0)])
             grey = grey.astype(np.float32)
         else:
+            if scale > 1:                          # block means; whole Bayer cells for even scales
+                part = cv2.resize(np.ascontiguousarray(part), (w // scale, h // scale), interpolation=cv2.INTER_AREA)
             grey = part.astype(np.float32)
             if grey.ndim == 3:
                 grey = grey.mean(axis=2)
-            if scale > 1:
-                grey = grey.reshape(h // scale, scale, w // scale, scale).mean(axis=(1, 3))
         return grey - np.float32(self.black_level)
 
     def row_means(self, y0: int, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -122,11 +122,40 @@ def image_to_view(array: np.ndarray) -> FrameView:
 def load_file(path: str | Path) -> FrameView:
     """Read a DNG (kept as its mosaic), TIFF, PNG or JPEG; ImageError when unreadable."""
     path = Path(path)
+    if path.suffix.lower() in (".tif", ".tiff") and path.is_file():
+        image = _read_tiff_path(path)
+        if image is not None:
+            return _view_named(image, path.name)
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise ImageError(f"{path}: cannot read: {exc.strerror}") from exc
     return decode_bytes(data, path.name)
+
+
+def _read_tiff_path(path: Path) -> np.ndarray | None:
+    """A TIFF straight from its file with tifffile (an uncompressed one is one read); None if it
+    cannot, so that the general decoder gets its turn and names the problem."""
+    import logging
+
+    import tifffile
+    tiff_log = logging.getLogger("tifffile")
+    level = tiff_log.level
+    tiff_log.setLevel(logging.ERROR)           # a damaged file is reported by us, once
+    try:
+        image = tifffile.imread(path)
+    except Exception:                          # tifffile raises many kinds for damaged files
+        return None
+    finally:
+        tiff_log.setLevel(level)
+    return image if image.size else None
+
+
+def _view_named(image: np.ndarray, name: str) -> FrameView:
+    try:
+        return FrameView(image)
+    except ImageError as exc:
+        raise ImageError(f"{name}: {exc}") from exc
 
 
 def decode_bytes(data: bytes, name: str = "<image>") -> FrameView:
@@ -141,10 +170,7 @@ def decode_bytes(data: bytes, name: str = "<image>") -> FrameView:
     # OpenCV gives BGR: left as it is, since the pipeline uses the channel mean and green only.
     if image is None or image.size == 0:
         raise ImageError(f"{name}: not a readable DNG, TIFF, PNG or JPEG image")
-    try:
-        return FrameView(image)
-    except ImageError as exc:
-        raise ImageError(f"{name}: {exc}") from exc
+    return _view_named(image, name)
 
 
 def _read_tiff(data: bytes, name: str) -> np.ndarray:

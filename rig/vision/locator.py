@@ -252,10 +252,11 @@ class Locator:
         # A circle fitted to part of an outline is biased: discs cut by the border count with a
         # loose limit until a first pose has let their outlines be fitted on their own planes.
         sol = solve(fixes, loose=True)
-        for _ in range(2):
+        cost = float("inf")
+        for _ in range(2 if any(f.cut for f in fixes) else 1):
             if not sol.ok:
                 break
-            self._refine_centres(fixes, sol, camera)
+            cost = self._refine_centres(fixes, sol, camera)
             sol = solve(fixes)
         leds_out = []
         for i, f in enumerate(fixes):
@@ -269,8 +270,6 @@ class Locator:
             leds_out.append(fix)
         if not sol.ok:
             return LocateResult(False, sol.reason, leds=leds_out)
-        used = [f for f, ok in zip(fixes, sol.inliers) if ok]
-        cost = _outline_cost(used, sol.pose, camera)
         if cost > self.max_outline_cost:
             return LocateResult(False, f"the luminaires' outlines do not fit the pose (cost {cost:.3f})",
                                 leds=leds_out)
@@ -279,8 +278,9 @@ class Locator:
                             pose.rotation.copy(), [x for x in leds_out if x.used], sol.rms_px,
                             dropped=[x for x in leds_out if not x.used])
 
-    def _refine_centres(self, fixes, sol, camera) -> None:
-        """Re-fit every outline on its luminaire's plane under the current pose."""
+    def _refine_centres(self, fixes, sol, camera) -> float:
+        """Re-fit every outline on its luminaire's plane under the current pose; returns how far
+        the inliers' outlines are from circles of the room's diameters (see _outline_cost)."""
         free = {}
         for i, (f, ok) in enumerate(zip(fixes, sol.inliers)):
             if not f.cut:
@@ -288,15 +288,22 @@ class Locator:
         ratios = [free[i][1] / (0.5 * fixes[i].led.diameter_m) for i in free
                   if free[i] is not None and sol.inliers[i]]
         scale = float(np.median(ratios)) if ratios else 1.0
+        errors = []
         for i, f in enumerate(fixes):
             fit = free.get(i)
             if i not in free:
                 fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2],
                                           scale * 0.5 * f.led.diameter_m)
             if fit is None:
+                if sol.inliers[i]:
+                    errors.append(float("inf"))
                 continue
-            (x, y), _, _ = fit
+            (x, y), _, rms = fit
+            if sol.inliers[i]:
+                errors.append(rms / (0.5 * f.led.diameter_m))
             f.centre = ctr.project_ideal(np.array([x, y, f.led.position_m[2]]), camera.matrix, sol.pose)
+        spread = float(np.std(ratios) / np.mean(ratios)) if len(ratios) >= 2 else 0.0
+        return (float(np.mean(errors)) if errors else float("inf")) + spread
 
 
 def _outline_cost(fixes, pose, camera) -> float:

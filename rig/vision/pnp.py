@@ -105,29 +105,40 @@ def _sqpnp(obj: np.ndarray, img: np.ndarray, matrix: np.ndarray, max_tilt_deg: f
     SQPnP alone can settle in a wrong minimum when most LEDs are nearly collinear; a ceiling is
     a plane, and IPPE gives both planar solutions, so taking the best of all is cheap insurance.
     """
-    candidates = []
+    best, best_err = None, float("inf")
+    for solver in (_sqpnp_candidates, _ippe_candidates):
+        for rvec, tvec in solver(obj, img, matrix):
+            try:
+                rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec.copy(), tvec.copy(), criteria=_LM)
+            except cv2.error:
+                continue
+            pose = Pose.from_opencv(rvec, tvec)
+            if not _plausible(pose, obj, max_tilt_deg):
+                continue
+            err = float(np.sum((reprojection(pose, obj, matrix) - img) ** 2))
+            if err < best_err:
+                best, best_err = pose, err
+        if best is not None and best_err <= 0.25 * len(obj):
+            break                              # SQPnP's answer fits to 0.5 px: no need for IPPE
+    return best
+
+
+def _sqpnp_candidates(obj, img, matrix):
     try:
         ok, rvec, tvec = cv2.solvePnP(obj, img, matrix, None, flags=cv2.SOLVEPNP_SQPNP)
-        if ok:
-            candidates.append((rvec, tvec))
-        if np.ptp(obj[:, 2]) < 1e-3 * max(np.ptp(obj[:, 0]), np.ptp(obj[:, 1]), 1e-6):
-            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, matrix, None, flags=cv2.SOLVEPNP_IPPE)
-            candidates += list(zip(rvecs[:count], tvecs[:count]))
     except cv2.error:
-        pass
-    best, best_err = None, float("inf")
-    for rvec, tvec in candidates:
-        try:
-            rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec.copy(), tvec.copy(), criteria=_LM)
-        except cv2.error:
-            continue
-        pose = Pose.from_opencv(rvec, tvec)
-        if not _plausible(pose, obj, max_tilt_deg):
-            continue
-        err = float(np.sum((reprojection(pose, obj, matrix) - img) ** 2))
-        if err < best_err:
-            best, best_err = pose, err
-    return best
+        return []
+    return [(rvec, tvec)] if ok else []
+
+
+def _ippe_candidates(obj, img, matrix):
+    if np.ptp(obj[:, 2]) >= 1e-3 * max(np.ptp(obj[:, 0]), np.ptp(obj[:, 1]), 1e-6):
+        return []                              # IPPE is for coplanar points
+    try:
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, matrix, None, flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        return []
+    return list(zip(rvecs[:count], tvecs[:count]))
 
 
 def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost) -> PoseSolution:
