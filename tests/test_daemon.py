@@ -375,3 +375,31 @@ def test_watchdog_ready_status_and_stopping_are_notified(tmp_path):
         assert got.index("WATCHDOG=1") > 0
     finally:
         sink.close()
+
+
+def test_a_missing_touchscreen_leaves_the_rig_usable_headless(tmp_path):
+    """The display's port is absent: the daemon says so in ctl status and still takes requests."""
+    from rig.daemon.run import Daemon
+    cfg = rig_config(tmp_path, display={"backend": "nextion", "port": str(tmp_path / "ttyNONE")})
+    daemon = Daemon(cfg, notifier=Notifier(None))
+    thread = threading.Thread(target=daemon.run, kwargs={"install_signals": False}, daemon=True)
+    thread.start()
+    try:
+        assert daemon.started.wait(20)
+        deadline = time.monotonic() + 20
+        while True:
+            status = ctl.request(cfg.daemon.socket, {"cmd": "status"})["status"]
+            if status["display"]["last_error"] and status["reason"] != "opening the devices" or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        assert status["display"]["connected"] is False
+        assert f"cannot reach the display at {tmp_path / 'ttyNONE'}" in status["display"]["last_error"]
+        assert "display: nextion, not connected (cannot reach the display" in ctl.describe(status)
+        assert ctl.request(cfg.daemon.socket, {"cmd": "start", "point": "2", "step": "160"})["ok"]
+        deadline = time.monotonic() + 60
+        while ctl.request(cfg.daemon.socket, {"cmd": "status"})["status"]["state"] != "done":
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+    finally:
+        daemon.request_stop()
+        thread.join(60)

@@ -200,8 +200,11 @@ def describe(status: dict) -> str:
         p = status["pending"]
         lines.append(f"unfinished: point {p['point']}, step {p['step_deg']}°, {p['done']}/{p['total']} ({p['state']}) in {p['folder']}")
     display = status.get("display") or {}
-    lines.append(f"display: {display.get('backend')}, " + ("connected" if display.get("connected") else
-                 f"not connected {display.get('last_error', '')}".rstrip()))
+    if display.get("connected"):
+        lines.append(f"display: {display.get('backend')}, connected")
+    else:
+        why = display.get("last_error")
+        lines.append(f"display: {display.get('backend')}, not connected" + (f" ({why})" if why else ""))
     if status.get("message"):
         lines.append(f"message: {status['message']}")
     return "\n".join(lines)
