@@ -92,7 +92,7 @@ def test_unit_file_has_what_the_rig_needs():
     assert s.get("PrivateDevices", ["no"]) == ["no"]
     allowed = " ".join(s.get("DeviceAllow", []))
     if s.get("DevicePolicy") == ["closed"]:
-        for device in ("char-video4linux", "/dev/media", "/dev/dma_heap", "char-ttyS", "char-ttyAMA",
+        for device in ("char-video4linux", "char-media", "char-dma_heap", "char-ttyS", "char-ttyAMA",
                        "char-ttyUSB", "char-ttyACM"):
             assert device in allowed, device
 
