@@ -150,6 +150,10 @@ def test_a_rejected_instruction_is_logged_and_the_rest_still_written():
         assert ('main.t_pose.txt="x 1 y 2"', "invalid variable name or attribute") in display.rejected
         # Rejected twice (the first, empty view and this one), and still connected.
         assert display.status()["rejected"] == 2 and display.status()["connected"]
+        # The same refused value is not sent again; other changes still go through.
+        display.show(ScreenView(state="running", done=6, total=9, pose="x 1 y 2"))
+        assert wait_until(lambda: display.shows("main.n_image", "val") == 6)
+        assert display.status()["rejected"] == 2
     finally:
         display.close()
 

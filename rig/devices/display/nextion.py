@@ -31,6 +31,7 @@ log = logging.getLogger("rig.display.nextion")
 # Colours (RGB565) of the status line.
 STATE_COLOURS = {"standby": 0, "running": 1024, "done": 1024, "error": 63488}
 MAX_MISSES = 2   # unanswered instructions in a row before the link counts as lost
+MAX_REJECTED = 50   # refused instructions kept for status()
 
 
 class DisplayLost(DeviceError):
@@ -62,9 +63,10 @@ class NextionDisplay(Display):
         self._misses = 0
         self.model = ""
         self.connected = False
-        self.rejected: list[tuple[str, str]] = []   # (instruction, meaning)
+        self.rejected: list[tuple[str, str]] = []   # (instruction, meaning), the latest MAX_REJECTED
         self.last_error = ""
         self.connects = 0
+        self._rejected_total = 0
 
     # ---- the interface -------------------------------------------------------------
 
@@ -80,7 +82,7 @@ class NextionDisplay(Display):
 
     def status(self) -> dict:
         return {"backend": "nextion", "port": self.port_url, "connected": self.connected,
-                "model": self.model, "rejected": len(self.rejected), "last_error": self.last_error}
+                "model": self.model, "rejected": self._rejected_total, "last_error": self.last_error}
 
     def wait_connected(self, timeout_s: float = 5.0) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -170,10 +172,11 @@ class NextionDisplay(Display):
                 comp = self.spec.component(key.rsplit(".", 1)[0])
                 text = (nx.assign_text(key, _for_font(value), comp.txt_maxl) if isinstance(value, str)
                         else nx.assign_number(key, value))
-                if self._expect_success(text):
+                # A rejected value is not sent again until it changes: the HMI lacks that name.
+                if self._expect_success(text) is not None:
                     self._shown[key] = value
         page = "fault" if view.fault else "main"
-        if self._page != page and self._expect_success(nx.page(page)):
+        if self._page != page and self._expect_success(nx.page(page)) is not None:
             self._page = page
 
     def _values_for(self, view: ScreenView) -> dict[str, object]:
@@ -197,17 +200,23 @@ class NextionDisplay(Display):
                     pass
         return values
 
-    def _expect_success(self, instruction: str) -> bool:
+    def _expect_success(self, instruction: str) -> bool | None:
+        """True when carried out, False when refused, None when unanswered (tried again later)."""
         answer = self._transact(instruction, nx.Success)
         if isinstance(answer, nx.Success):
             return True
+        if answer is None:
+            log.debug("no answer to %r; trying again", instruction)
+            self._wake.set()
+            return None
         self._rejected(instruction, answer)
         return False
 
     def _rejected(self, instruction: str, answer) -> None:
         meaning = answer.meaning if isinstance(answer, nx.Failure) else f"unexpected answer {answer}"
         log.warning("display rejected %r: %s", instruction, meaning)
-        self.rejected.append((instruction, meaning))
+        self.rejected = self.rejected[-(MAX_REJECTED - 1):] + [(instruction, meaning)]
+        self._rejected_total += 1
         if isinstance(answer, nx.Failure) and answer.code == 0x24:
             self._resend_all()
 
