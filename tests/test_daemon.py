@@ -263,10 +263,11 @@ def test_servo_that_stops_answering_is_an_error(tmp_path):
 
 def test_a_missing_device_at_start_is_a_named_error_until_it_appears(tmp_path):
     attempts = []
+    plugged = threading.Event()
 
     def devices(cfg):
         attempts.append(time.monotonic())
-        if len(attempts) < 3:
+        if not plugged.is_set():
             raise DeviceError("servo: cannot open /dev/ttyACM0: No such file or directory")
         return open_rig_devices(cfg)
 
@@ -277,9 +278,11 @@ def test_a_missing_device_at_start_is_a_named_error_until_it_appears(tmp_path):
         rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
         answer = ctl.request(rig.socket, {"cmd": "start", "point": "6", "step": "40"})
         assert not answer["ok"] and answer["error"] == f"the rig is not ready: {status['reason']}"
-        rig.wait_for(lambda s: s["state"] == "standby")          # retried, and it is back
+        rig.wait_for(lambda s: len(attempts) >= 3 and s["state"] == "error")   # retried, still missing
+        plugged.set()
+        rig.wait_for(lambda s: s["state"] == "standby" and s["reason"] == "")  # and it is back
         rig.wait_page("main")
-        assert len(attempts) == 3
+        assert ctl.request(rig.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
     finally:
         rig.stop()
 
