@@ -38,15 +38,17 @@ class RowProfile:
         return self.values / self.envelope(degree) - 1.0
 
     def envelope(self, degree: int = 2) -> np.ndarray:
+        """The slowly varying level under the stripes: a weighted polynomial of `degree`, never
+        below half the mean (a polynomial fitted to one or two stripes can dip to zero)."""
+        mean = max(float(np.average(self.values, weights=self.weights)), 1e-9)
         if len(self.rows) <= degree + 2:
-            return np.full_like(self.values, max(float(np.mean(self.values)), 1e-9))
+            return np.full_like(self.values, mean)
         span = max(float(self.rows[-1] - self.rows[0]), 1.0)
         x = (self.rows - self.rows[0]) / span * 2 - 1
         basis = np.vander(x, degree + 1)
         sw = np.sqrt(self.weights)[:, None]
         coeffs, *_ = np.linalg.lstsq(basis * sw, self.values * sw[:, 0], rcond=None)
-        env = basis @ coeffs
-        return np.maximum(env, 1e-6 * max(float(np.max(self.values)), 1e-9))
+        return np.maximum(basis @ coeffs, 0.5 * mean)
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,9 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     f_hi = min(f_hi, 0.98 * nyquist)
     if f_hi <= f_lo:
         return None
-    q = profile.normalised()
+    # A polynomial envelope needs several stripes under it, or it follows the stripes.
+    periods = n * profile.row_time_s * f_lo
+    q = profile.normalised(degree=0 if periods < 2 else 1 if periods < 4 else 2)
     w = profile.weights / profile.weights.sum()
     t = (profile.rows - 0.5 * (profile.rows[0] + profile.rows[-1])) * profile.row_time_s
     duration = n * profile.row_time_s

@@ -3,10 +3,11 @@
 Thesis (section 4, Fig. 4.18): grey, median blur, threshold, erosion/dilation, contours, group the
 stripes of one luminaire, keep boxes of at least 1/3 of a full luminaire. Here the same steps run
 on a grey image reduced by a power of two chosen from the geometry (the nominal luminaire stays
->= ~10 px across), the threshold adapts to the frame's background and noise, and stripes are
-grouped explicitly: two blobs belong to one luminaire when their columns overlap and the dark gap
-between them is no longer than the longest off-time of the room's slowest LED. A group is never
-allowed to grow much taller than wide, which keeps two luminaires stacked in the image apart.
+>= ~9 px across), the threshold adapts to the frame's background and noise, and stripes are
+grouped explicitly: two blobs belong to one luminaire when their columns overlap, the dark gap
+between them is no longer than the longest off-time of the room's slowest LED, and their chords
+are centred on one line. A group is never allowed to grow much taller than wide, which keeps two
+luminaires stacked in the image apart.
 
 Everything scale-dependent comes from the room and camera files (`DetectorSettings.for_room`),
 nothing from the simulator. Regions are coarse: `rig.vision.centre` does the fine work inside.
@@ -38,7 +39,7 @@ class DetectorSettings:
         """Scales from geometry: luminaire size in pixels and stripe period in rows."""
         nominal = nominal_diameter_px(room, camera)
         factor = 2
-        while factor * 2 <= 16 and nominal / (factor * 2) >= 10:
+        while factor * 2 <= 16 and nominal / (factor * 2) >= 9:
             factor *= 2
         gap = 0.0
         if camera.row_time_us:
@@ -75,7 +76,8 @@ def detect_regions(view: FrameView, settings: DetectorSettings) -> tuple[list[Re
     """Candidate luminaires of a frame, brightest first, and the frame's background level."""
     factor = settings.coarse_factor
     coarse = view.coarse(factor)
-    sample = coarse[::2, ::2]                  # a quarter of the pixels is plenty for two medians
+    step = max(1, int(math.sqrt(coarse.size / 40_000)))
+    sample = coarse[::step, ::step]            # ~40k pixels are plenty for two medians
     background = float(np.median(sample))
     noise = max(1.4826 * float(np.median(np.abs(sample - background))), _noise_floor(view))
     smooth = cv2.medianBlur(coarse, 3)
@@ -103,9 +105,19 @@ def _noise_floor(view: FrameView) -> float:
 
 
 def _group_stripes(boxes, gap: float, shape) -> list[list[int]]:
-    """Union of stripe boxes into luminaires (x, y, w, h boxes), closest gaps first."""
+    """Union of stripe boxes (x, y, w, h) into luminaires, closest gaps first.
+
+    Two groups join when their columns overlap, the dark gap between them is short enough, the
+    union is not much taller than wide (two luminaires stacked), and their chords share a
+    midpoint: the horizontal chords of one disc (or near-circular ellipse) are centred on one
+    line, a diagonal neighbour's are not. Chords cut by the frame's side are not compared.
+    """
+    height, width = shape
     parent = list(range(len(boxes)))
     extent = [list(b) for b in boxes]          # group box: x, y, w, h
+    # per group: sum of (chord midpoint * weight) and weight, over chords not cut by a side
+    mids = [[(b[0] + b[2] / 2) * b[3], float(b[3])] if b[0] > 0 and b[0] + b[2] < width else [0.0, 0.0]
+            for b in boxes]
 
     def find(i):
         while parent[i] != i:
@@ -122,7 +134,6 @@ def _group_stripes(boxes, gap: float, shape) -> list[list[int]]:
             if overlap > 0 and vgap <= gap:
                 pairs.append((max(vgap, 0), i, j))
     pairs.sort()
-    height, width = shape
     for _, i, j in pairs:
         ri, rj = find(i), find(j)
         if ri == rj:
@@ -136,8 +147,12 @@ def _group_stripes(boxes, gap: float, shape) -> list[list[int]]:
         at_border = x0 == 0 or x1 >= width or y0 == 0 or y1 >= height
         if (y1 - y0) > 1.5 * (x1 - x0) + 2 and not at_border:
             continue                           # two luminaires stacked, not one
+        ma, mb = mids[ri], mids[rj]
+        if ma[1] > 0 and mb[1] > 0 and abs(ma[0] / ma[1] - mb[0] / mb[1]) > 0.3 * max(a[2], b[2]) + 1:
+            continue                           # chords centred apart: two luminaires side by side
         parent[rj] = ri
         extent[ri] = [x0, y0, x1 - x0, y1 - y0]
+        mids[ri] = [ma[0] + mb[0], ma[1] + mb[1]]
     groups: dict[int, list[int]] = {}
     for i in range(len(boxes)):
         groups.setdefault(find(i), []).append(i)
