@@ -20,5 +20,6 @@ def test_demo_captures_locates_and_summarises(tmp_path, capsys):
     # The simulator's truth is known exactly; positioning must land within a few centimetres.
     assert summary["error_3d_m"]["mean"] < 0.03 and summary["rpy_error_deg"]["max"] < 2.0
     assert "3D position error: mean" in printed and "per image (mean): move" in printed
+    assert "time per image:" in printed and summary["seconds_per_image"] > 0
     sidecar = json.loads((folder / "VLP_6_5.json").read_text())
     assert sidecar["pose"]["ok"] and "sim_truth" in sidecar

@@ -55,7 +55,7 @@ def run_demo(out: Path, point: int = 6, step: int = 40, binning: int = 1, write_
         screen.enter("n_step", step)
         say(f"screen: typed point {point} and step {step} deg, pressed Start")
         screen.press("b_start")
-        status = _follow(daemon, screen, timeout_s, say)
+        status, times = _follow(daemon, screen, timeout_s, say)
         if status["state"] != "done":
             raise RigError(f"the session ended in {status['state']}: {status['reason'] or status['message']}")
         timings = list(daemon.runner.timings) if daemon.runner else []
@@ -68,6 +68,8 @@ def run_demo(out: Path, point: int = 6, step: int = 40, binning: int = 1, write_
         thread.join(120)
         shutil.rmtree(private, ignore_errors=True)
     summary = summarise(Path(status["folder"]), timings)
+    if len(times) > 1:   # the steady state: from the first image written to the last
+        summary["seconds_per_image"] = (times[-1] - times[0]) / (len(times) - 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for line in summary_lines(summary):
         say(line)
@@ -92,21 +94,23 @@ def _wait_screen(screen, name: str, text: str, timeout_s: float = 10.0) -> None:
         time.sleep(0.05)
 
 
-def _follow(daemon: Daemon, screen, timeout_s: float, say) -> dict:
-    """Print each image as the screen counts it, until the session ends."""
+def _follow(daemon: Daemon, screen, timeout_s: float, say) -> tuple[dict, list[float]]:
+    """Print each image as it is counted, until the session ends; the final status and the times."""
     seen = 0
     started = time.monotonic()
+    times: list[float] = []                 # when each image was counted
     status = _wait(daemon, lambda s: s["state"] != "standby" or s["message"] != "", 30)
     if status["state"] != "running":
-        return status                       # refused: the message says why
+        return status, times                # refused: the message says why
     while True:
         status = daemon.call({"cmd": "status"})["status"]
         if status["done"] > seen:
             seen = status["done"]
+            times.append(time.monotonic())
             say(f"  {time.monotonic() - started:6.1f} s  image {seen}/{status['total']}  {status['last_file']}  "
                 f"{status['pose'] or '(locating)'}")
         if status["state"] != "running":
-            return status
+            return status, times
         if time.monotonic() - started > timeout_s:
             raise RigError(f"the session did not finish in {timeout_s:g} s")
         time.sleep(0.1)
@@ -157,6 +161,8 @@ def summary_lines(summary: dict) -> list[str]:
             s = summary[key]
             lines.append(f"{label}: mean {scale * s['mean']:.2f} {unit}, p95 {scale * s['p95']:.2f} {unit}, "
                          f"max {scale * s['max']:.2f} {unit}")
+    if "seconds_per_image" in summary:
+        lines.append(f"time per image: {summary['seconds_per_image']:.2f} s (first to last image written)")
     if "mean_stage_s" in summary:
         st = summary["mean_stage_s"]
         lines.append(f"per image (mean): move {st['move_s']:.2f} s, settle {st['settle_s']:.2f} s, capture "
