@@ -12,7 +12,7 @@ def test_demo_captures_locates_and_summarises(tmp_path, capsys):
     assert cli_main(["demo", "--out", str(out), "--binning", "4", "--no-dng"]) == 0
     printed = capsys.readouterr().out
     assert "screen: typed point 6 and step 40 deg, pressed Start" in printed
-    assert "screen: 'done', image 9 of 9, progress 100%" in printed
+    assert "screen: 'done', image 9 of 9, progress 100%, pose 'x 1.6" in printed   # the last pose, on screen
     summary = json.loads((out / "summary.json").read_text())
     folder = out / summary["folder"].rsplit("/", 1)[1]
     assert sorted(p.name for p in folder.glob("VLP_*.tiff")) == sorted(f"VLP_6_{i}.tiff" for i in range(1, 10))
