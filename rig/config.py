@@ -58,6 +58,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "settle_s": Key(float, 0.2, "s", 0, 10),
         "home_deg": Key(float, 0.0, "°", -160, 160),
         "speed_dps": Key(float, 200.0, "°/s", 1, 2000, help="speed the servo is driven (and simulated) at"),
+        "reply_timeout_s": Key(float, 0.1, "s", 0.005, 2.0, help="wait for each servo reply before retrying"),
     },
     "display": {
         "backend": Key(str, "sim", choices=DISPLAY_BACKENDS),

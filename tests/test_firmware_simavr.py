@@ -19,7 +19,8 @@ from rig.errors import DeviceError
 from rig.protocols import bridge as br
 from rig.protocols.bridge_spec import VERSION, Error, Type
 
-FAST = dict(settle_s=0.0, speed_dps=600.0, timeout_s=5.0)
+# reply_timeout_s is generous: a loaded machine can starve the twins for longer than 0.1 s
+FAST = dict(settle_s=0.0, speed_dps=600.0, timeout_s=5.0, reply_timeout_s=0.3)
 
 
 @pytest.fixture(scope="module")

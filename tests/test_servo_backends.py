@@ -14,7 +14,8 @@ import pytest
 from rig.devices.base import ServoFault, ServoTimeout
 from rig.devices.servo.twins import open_twin_rig, twin_backends
 
-FAST = dict(settle_s=0.0, speed_dps=600.0, timeout_s=3.0)
+# reply_timeout_s is generous: a loaded machine can starve the twins for longer than 0.1 s
+FAST = dict(settle_s=0.0, speed_dps=600.0, timeout_s=3.0, reply_timeout_s=0.3)
 FAULTS = ["overload", "overheating", "input voltage", "pot limit"]
 
 
@@ -49,7 +50,8 @@ def test_move_returns_the_measured_angle_within_tolerance(rig):
 def test_a_move_takes_time_and_passes_through_the_angles_between(rig):
     servo, twin = rig
     servo.move_to(-120.0)
-    done = threading.Thread(target=servo.move_to, args=(120.0,))
+    result = {}
+    done = threading.Thread(target=lambda: result.update(measured=servo.move_to(120.0)))
     done.start()
     seen = []
     while done.is_alive():
@@ -58,6 +60,7 @@ def test_a_move_takes_time_and_passes_through_the_angles_between(rig):
         time.sleep(0.01)
     done.join()
     assert any(-100 < angle < 100 for angle in seen), seen
+    assert result["measured"] == pytest.approx(120.0, abs=0.65)
     assert twin.position_deg() == pytest.approx(120.0, abs=0.65)
 
 

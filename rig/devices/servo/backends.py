@@ -13,12 +13,13 @@ DEFAULT_PORTS = {
 }
 
 
-def _herkulex_servo(link, values: dict[str, Any], on_close=None):
+def _herkulex_servo(link, values: dict[str, Any], on_close=None, confirm_reads: bool = False):
     from rig.devices.servo.herkulex import HerkulexServo
 
     return HerkulexServo(link, servo_id=values["id"], tolerance_deg=values["tolerance_deg"],
                          timeout_s=values["timeout_s"], settle_s=values["settle_s"],
-                         speed_dps=values["speed_dps"], on_close=on_close)
+                         speed_dps=values["speed_dps"], reply_timeout_s=values["reply_timeout_s"],
+                         confirm_reads=confirm_reads, on_close=on_close)
 
 
 def open_herkulex(values: dict[str, Any]):
@@ -49,7 +50,8 @@ def open_herkulex_bridge(values: dict[str, Any]):
 
     url = values["port"] or DEFAULT_PORTS["herkulex-bridge"]
     link = BridgeLink(open_port(url, values["baudrate"]), url)
-    return _herkulex_servo(link, values)
+    # SoftwareSerial on the Uno garbles a few servo replies at 115200: confirm every reading.
+    return _herkulex_servo(link, values, confirm_reads=True)
 
 
 def open_dynamixel(values: dict[str, Any]):

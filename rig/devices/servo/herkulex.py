@@ -22,6 +22,10 @@ log = logging.getLogger(__name__)
 MOTION_FAULTS = frozenset(hx.FAULT_NAMES) - {"invalid packet"}
 
 
+CONFIRM_READS = 4     # extra readings before a link that never agrees is given up on
+CONFIRM_COUNTS = 8    # at rest two positions agree within this (a bit-0 flip of the MSB is 256)
+
+
 class AngleOutOfRange(RigError, ValueError):
     """A commanded angle lies outside the servo's position limits."""
 
@@ -66,8 +70,10 @@ class HerkulexServo(Servo):
 
     def __init__(self, link: HerkulexLink, servo_id: int = hx.DEFAULT_ID, tolerance_deg: float = 0.65,
                  timeout_s: float = 5.0, settle_s: float = 0.0, speed_dps: float = 200.0,
-                 reply_timeout_s: float = 0.1, poll_s: float = 0.02, on_close=None):
+                 reply_timeout_s: float = 0.1, poll_s: float = 0.02, confirm_reads: bool = False,
+                 on_close=None):
         self.link = link
+        self.confirm_reads = confirm_reads
         self.servo_id = servo_id
         self.tolerance_deg = tolerance_deg
         self.timeout_s = timeout_s
@@ -90,7 +96,7 @@ class HerkulexServo(Servo):
     def _probe(self) -> None:
         reply = self._query(hx.stat(self.servo_id), retries=3)
         log.info("servo 0x%02X answers, status %s", self.servo_id, reply.faults or "ok")
-        address, value = self._read(hx.eep_read(self.servo_id, hx.Eep.MIN_POSITION, 4))
+        value = self._read_agreed(hx.eep_read(self.servo_id, hx.Eep.MIN_POSITION, 4))
         low, high = hx.position_from_bytes(value[:2]), hx.position_from_bytes(value[2:])
         if low >= high:
             raise ServoFault(f"servo 0x{self.servo_id:02X} reports position limits {low}..{high}", ("EEPROM distorted",))
@@ -100,26 +106,47 @@ class HerkulexServo(Servo):
 
     # ---- link helpers ------------------------------------------------------------------------
 
-    def _query(self, packet: bytes, retries: int = 2) -> hx.Reply:
+    def _query(self, packet: bytes, retries: int = 2, check=None) -> hx.Reply:
+        """Send, await the reply, and retry on silence or on a reply that fails `check`."""
         for attempt in range(retries + 1):
             try:
                 with self._link_lock:
                     reply = self.link.exchange(packet, True, self.reply_timeout_s)
-                if reply is not None:
-                    return reply
+                if reply is None:
+                    raise ServoTimeout(f"no reply from servo 0x{self.servo_id:02X}")
+                if reply.command != packet[4]:
+                    raise ProtocolError(f"servo answered command 0x{reply.command:02x} to 0x{packet[4]:02x}")
+                if check is not None:
+                    check(reply)
+                return reply
             except (ServoTimeout, ProtocolError) as exc:
                 if attempt == retries:
                     raise ServoTimeout(str(exc)) from exc
                 log.debug("retrying after: %s", exc)
-        raise ServoTimeout(f"no reply from servo 0x{self.servo_id:02X}")
+        raise AssertionError("unreachable")
 
-    def _read(self, packet: bytes) -> tuple[int, bytes]:
-        reply = self._query(packet)
-        address, value = reply.register()
-        if address != packet[7] or len(value) != packet[8]:
-            raise ProtocolError(f"servo answered register {address} ({len(value)} bytes) "
-                                f"to a read of {packet[7]} ({packet[8]} bytes)")
-        return address, value
+    def _read(self, packet: bytes) -> tuple[hx.Reply, bytes]:
+        """A register read whose reply must name the register and length asked for.
+
+        The HerkuleX checksum misses a lone bit-0 flip, so this check is what catches a damaged
+        length or address byte (seen when SoftwareSerial drops an edge)."""
+        def matches_request(reply: hx.Reply) -> None:
+            address, value = reply.register()
+            if address != packet[7] or len(value) != packet[8]:
+                raise ProtocolError(f"servo answered register {address} ({len(value)} bytes) "
+                                    f"to a read of {packet[7]} ({packet[8]} bytes)")
+        reply = self._query(packet, check=matches_request)
+        return reply, reply.register()[1]
+
+    def _read_agreed(self, packet: bytes) -> bytes:
+        """A register read repeated until two values in a row agree (for values read once and kept)."""
+        value = self._read(packet)[1]
+        for _ in range(CONFIRM_READS):
+            again = self._read(packet)[1]
+            if again == value:
+                return value
+            value = again
+        raise ServoTimeout(f"servo 0x{self.servo_id:02X}: register {packet[7]} reads differently every time")
 
     def _send(self, packet: bytes) -> None:
         """A write or jog: the factory ACK policy sends no reply to it, so none is awaited."""
@@ -130,9 +157,7 @@ class HerkulexServo(Servo):
                 self.link.exchange(packet, False, self.reply_timeout_s)
 
     def _read_state(self) -> tuple[int, hx.Reply]:
-        packet = hx.ram_read(self.servo_id, hx.Ram.CALIBRATED_POSITION, 2)
-        reply = self._query(packet)
-        _, value = reply.register()
+        reply, value = self._read(hx.ram_read(self.servo_id, hx.Ram.CALIBRATED_POSITION, 2))
         return hx.position_from_bytes(value), reply
 
     # ---- Servo interface ---------------------------------------------------------------------
@@ -144,8 +169,25 @@ class HerkulexServo(Servo):
 
     def status(self) -> ServoStatus:
         count, reply = self._read_state()
+        if self.confirm_reads:
+            count, reply = self._confirmed(count, reply)
         return ServoStatus(angle_deg=hx.count_to_angle(count), moving=reply.moving,
                            in_position=reply.in_position, torque_on=reply.motor_on, faults=reply.faults)
+
+    def _confirmed(self, count: int, reply: hx.Reply) -> tuple[int, hx.Reply]:
+        """Read again until two replies in a row agree (status bytes equal, position close).
+
+        For links that garble a few replies (SoftwareSerial at 115200 loses ~2 % under simavr)
+        in ways the HerkuleX checksum cannot see: a lone bit-0 flip in a status or position byte."""
+        for _ in range(CONFIRM_READS):
+            again, second = self._read_state()
+            same_status = (second.status_error, second.status_detail) == (reply.status_error, reply.status_detail)
+            # while it moves the position changes between reads; at rest it must read the same
+            if same_status and (second.moving or abs(again - count) <= CONFIRM_COUNTS):
+                return again, second
+            count, reply = again, second
+        raise ServoTimeout(f"servo 0x{self.servo_id:02X}: {CONFIRM_READS + 1} readings in a row disagree; "
+                           f"the link is damaging replies")
 
     def set_torque(self, on: bool) -> None:
         self._send(hx.torque(self.servo_id, hx.Torque.ON if on else hx.Torque.FREE))
@@ -184,13 +226,19 @@ class HerkulexServo(Servo):
         return status
 
     def _wait_in_position(self, target_deg: float, timeout_s: float) -> float:
+        """Poll until two readings in a row are in position, within tolerance and agree.
+
+        Two readings because a damaged reply can carry a wrong position the checksum lets
+        through; a servo that has arrived reads the same twice."""
         deadline = time.monotonic() + timeout_s
-        status = self.status()
+        status, previous = self.status(), None
         while True:
             self._raise_on_faults(status)
-            close_enough = abs(status.angle_deg - target_deg) <= self.tolerance_deg
-            if status.in_position and not status.moving and close_enough:
+            arrived = (status.in_position and not status.moving
+                       and abs(status.angle_deg - target_deg) <= self.tolerance_deg)
+            if arrived and previous is not None and abs(previous - status.angle_deg) <= self.tolerance_deg:
                 return status.angle_deg
+            previous = status.angle_deg if arrived else None
             if time.monotonic() >= deadline:
                 raise ServoTimeout(f"servo stopped at {status.angle_deg:.2f}°, not {target_deg:.2f}° "
                                    f"± {self.tolerance_deg}°, after {timeout_s:.1f} s")

@@ -4,9 +4,12 @@
 - `sim`, `herkulex`: the simulated DRS-0101 (sim_drs0101) on a pty;
 - `herkulex-bridge`: the bridge firmware's protocol core built for Linux (arduino/host), between
   the backend's pty and the simulated DRS-0101's;
+- `herkulex-bridge@simavr`: the real Uno firmware (the build you flash, SoftwareSerial and all)
+  in simavr, its USB serial on the backend's pty and its servo pins bit-banged by the harness to
+  the simulated DRS-0101's pty;
 - `dynamixel`: a simulated Protocol 2.0 XL430 (sim_dynamixel) on a pty.
-`open_firmware_rig()` runs the real Uno ELF under simavr instead (arduino/simavr). Both need the
-arduino/ builds, made here with `make -C arduino` when missing. Usable by hand too.
+`open_firmware_rig()` runs the simulated-servo firmware build in simavr on its own. The bridge
+rigs need the arduino/ builds, made here with `make -C arduino` when missing. Usable by hand too.
 """
 
 from __future__ import annotations
@@ -23,10 +26,11 @@ ARDUINO_DIR = Path(__file__).resolve().parents[3] / "arduino"
 BRIDGE_HOST = ARDUINO_DIR / "build" / "bridge_host"
 BRIDGE_SIM = ARDUINO_DIR / "build" / "bridge_sim"
 SIM_FIRMWARE = ARDUINO_DIR / "herkulex_bridge" / "build-sim" / "herkulex_bridge.elf"
+UNO_FIRMWARE = ARDUINO_DIR / "herkulex_bridge" / "build-uno" / "herkulex_bridge.elf"
 
 
 def twin_backends() -> list[str]:
-    return ["sim", "herkulex", "herkulex-bridge", "dynamixel"]
+    return ["sim", "herkulex", "herkulex-bridge", "herkulex-bridge@simavr", "dynamixel"]
 
 
 def ensure_built(artifact: Path, target: str) -> Path:
@@ -68,7 +72,7 @@ def open_twin_rig(backend: str, **settings) -> Iterator[tuple]:
         if backend == "sim":
             servo = open_servo(backend="sim", **settings)
             twin = servo.twin
-        elif backend in ("herkulex", "herkulex-bridge"):
+        elif backend in ("herkulex", "herkulex-bridge", "herkulex-bridge@simavr"):
             from rig.devices.servo.sim_drs0101 import SimulatedDRS0101
 
             twin = stack.enter_context(SimulatedDRS0101())
@@ -76,7 +80,11 @@ def open_twin_rig(backend: str, **settings) -> Iterator[tuple]:
             if backend == "herkulex-bridge":
                 bridge = ensure_built(BRIDGE_HOST, "host")
                 port = stack.enter_context(pty_process([str(bridge), twin.port]))
-            servo = open_servo(backend=backend, port=port, **settings)
+            elif backend == "herkulex-bridge@simavr":
+                firmware = ensure_built(UNO_FIRMWARE, "uno")
+                harness = ensure_built(BRIDGE_SIM, "simavr")
+                port = stack.enter_context(pty_process([str(harness), str(firmware), twin.port], marker="PTY "))
+            servo = open_servo(backend=backend.split("@")[0], port=port, **settings)
         elif backend == "dynamixel":
             from rig.devices.servo.sim_dynamixel import SimulatedXL430
 
