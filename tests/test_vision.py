@@ -230,3 +230,42 @@ def test_kalman_smooths_and_gates_jumps():
     assert np.abs(out[20:] - truth[20:]).mean() < 0.8 * np.abs(noisy[20:] - truth[20:]).mean()
     _, accepted = kf.update(truth[-1] + [0.5, 0, 0], 40 * dt)
     assert not accepted
+
+
+def test_two_luminaires_195_mm_apart_stay_two_regions(room, half_camera):
+    """LED11 and LED4 are 0.195 m apart: stacked in the image by a 90° servo turn."""
+    from rig.vision import DetectorSettings, FrameView, detect_regions
+    pose = Pose.upward([2.81, 0.60, 0.256], 90.0)
+    frame = Simulator(room, half_camera).render(pose, seed=5)
+    truth = _truth(frame)
+    assert {"LED11", "LED4"} <= set(truth)
+    view = FrameView(frame.bayer, pattern="BGGR", black_level=64)
+    regions, _ = detect_regions(view, DetectorSettings.for_room(room, half_camera))
+    for led_id in ("LED11", "LED4"):
+        inside = [r for r in regions if r.bbox[0] <= truth[led_id].center_px[0] < r.bbox[2]
+                  and r.bbox[1] <= truth[led_id].center_px[1] < r.bbox[3]]
+        assert len(inside) == 1
+        other = "LED4" if led_id == "LED11" else "LED11"
+        x0, y0, x1, y1 = inside[0].bbox
+        assert not (x0 <= truth[other].center_px[0] < x1 and y0 <= truth[other].center_px[1] < y1)
+    res = Locator(room, half_camera).locate_bayer(frame.bayer)
+    assert res.ok and {"LED11", "LED4"} <= {led.id for led in res.leds}
+
+
+def test_disc_cut_by_the_border_is_centred_from_its_true_edge(room, camera):
+    sim = Simulator(room, camera)
+    rng = np.random.default_rng(7)
+    while True:                                        # a pose with one LED 45-80 % in the frame
+        pose = Pose.upward([rng.uniform(1.4, 2.6), rng.uniform(0.8, 1.7), 0.256], rng.uniform(0, 320))
+        truths = [sim._led_truth(led, pose, 0.0) for led in room.leds]
+        cut = [t for t in truths if t is not None and 0.45 < t.visible_fraction < 0.8]
+        if cut and sum(t is not None and t.visible_fraction > 0.99 for t in truths) >= 4:
+            break
+    frame = sim.render(pose, seed=8)
+    res = Locator(room, camera).locate_bayer(frame.bayer)
+    assert res.ok, res.reason
+    fixes = {led.id: led for led in res.leds}
+    target = cut[0]
+    assert target.id in fixes
+    assert np.hypot(*(np.array(fixes[target.id].center_px) - target.center_px)) < 1.0
+    assert np.linalg.norm(np.array(res.position_m) - pose.position) < 0.01

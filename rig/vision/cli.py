@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
 import sys
 import time
@@ -114,10 +115,14 @@ def run_locate(args) -> int:
         doc = result.to_json(path.name)
         if args.timings:
             doc["timings_ms"] = {k: round(v, 2) for k, v in result.timings.items()}
-        if args.json:
-            print(json.dumps(doc), flush=True)
-        else:
-            bar.write(_human_line(doc), file=sys.stdout)
+        try:
+            if args.json:
+                print(json.dumps(doc), flush=True)
+            else:
+                bar.write(_human_line(doc), file=sys.stdout)
+        except BrokenPipeError:                # e.g. `vlp-rig locate --json DIR | head`
+            sys.stdout = open(os.devnull, "w")
+            return 0
     if not args.json:
         print(f"{fixes} of {len(images)} images located", file=sys.stderr)
     return 0
