@@ -41,7 +41,7 @@ def test_the_servo_angle_turns_the_rendered_scene(room):
 def test_the_sim_camera_reads_the_real_sim_servo():
     from rig.devices.servo import open_servo
 
-    with open_servo(backend="sim") as servo:
+    with open_servo(backend="sim", reply_timeout_s=1.0) as servo:
         cam = open_camera(defaults().with_overrides(QUICK), servo)
         measured = servo.move_to(40.0)
         frame = cam.capture()

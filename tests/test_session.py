@@ -33,9 +33,14 @@ REPO = Path(__file__).resolve().parents[1]
 QUICK = {"sim": {"binning": 8}}
 
 
+# The session does the settling; a generous reply timeout keeps a loaded CI machine from
+# looking like a dead servo.
+SIM_SERVO = {"backend": "sim", "settle_s": 0.0, "reply_timeout_s": 1.0}
+
+
 @pytest.fixture
 def rig():
-    servo = open_servo(backend="sim")
+    servo = open_servo(**SIM_SERVO)
     camera = open_camera(defaults().with_overrides(QUICK), servo)
     yield servo, camera
     servo.close()
@@ -287,7 +292,7 @@ _CHILD = textwrap.dedent("""
     from rig.config import defaults
     from rig.devices.camera import open_camera
     from rig.devices.servo import open_servo
-    servo = open_servo(backend="sim")
+    servo = open_servo(backend="sim", settle_s=0.0, reply_timeout_s=1.0)
     camera = open_camera(defaults().with_overrides({"sim": {"binning": 8}}), servo)
     runner = SessionRunner(sys.argv[1], camera, servo, settle_s=0.0, min_free_mb=1.0)
     print(runner.start("6", 20), flush=True)
@@ -317,7 +322,7 @@ def test_kill_9_mid_session_then_resume_loses_and_duplicates_nothing(tmp_path, k
     assert kill_after_lines <= len(survivors) < 17, "the kill must land mid-session"
     before = {name: folder.joinpath(name).stat().st_mtime_ns for e in survivors.values() for name in e["files"]}
 
-    servo = open_servo(backend="sim")
+    servo = open_servo(**SIM_SERVO)
     try:
         runner = SessionRunner(data, open_camera(defaults().with_overrides(QUICK), servo), servo,
                                settle_s=0.0, min_free_mb=1.0)

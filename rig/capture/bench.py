@@ -46,7 +46,7 @@ def measure(step: float, settle_s: float, data_dir: str, overlap: bool, camera: 
     from rig.capture.session import SessionRunner, SessionState
     from rig.devices.servo import open_servo
 
-    with open_servo(backend="sim") as servo:
+    with open_servo(backend="sim", settle_s=0.0) as servo:     # the session does the settling
         servo.move_to(servo.limits_deg[0])          # start where the turn starts
         runner = SessionRunner(data_dir, camera, servo, settle_s=settle_s, min_free_mb=100, save_workers=workers)
         runner.overlap_writes = overlap

@@ -67,7 +67,8 @@ def run(args) -> int:
             print(f"vlp-rig session: {exc}", file=sys.stderr)
             return 2
     data_dir = cfg.path_of("capture", "data_dir")
-    with open_servo(cfg) as servo, open_camera(cfg, servo) as camera:
+    # The session waits [servo] settle_s after each move, so the servo itself must not wait too.
+    with open_servo(cfg, settle_s=0.0) as servo, open_camera(cfg, servo) as camera:
         runner = SessionRunner(data_dir, camera, servo, settle_s=cfg.servo.settle_s,
                                min_free_mb=cfg.capture.min_free_mb, write_dng=cfg.capture.write_dng,
                                locator=locator_from_config(cfg), on_update=_print_update,
