@@ -12,6 +12,11 @@
 #include <SoftwareSerial.h>
 #endif
 
+// The servo-side baud comes from bridge.toml; a measurement build may override it.
+#ifndef BRIDGE_SERVO_BAUD
+#define BRIDGE_SERVO_BAUD bridge::SERVO_BAUD
+#endif
+
 namespace {
 
 const uint8_t SERVO_RX_PIN = 10;
@@ -44,7 +49,7 @@ bridge::Bridge bridge_loop(host_link, servo_link);
 void setup() {
   Serial.begin(bridge::HOST_BAUD);
 #ifndef BRIDGE_SIM_SERVO
-  servo_serial.begin(bridge::SERVO_BAUD);
+  servo_serial.begin(BRIDGE_SERVO_BAUD);
 #endif
 }
 
