@@ -2,7 +2,7 @@
 
     python -m rig.capture.bench [--step 20] [--settle 0.2] [--data DIR]
 
-It runs the same turn three times: saving overlapped with two savers, with one, and not
+It runs the same turn three times: saving overlapped with one saver, with two, and not
 overlapped (each frame saved before the next move).
 
 The servo is the simulated DRS-0101 on a pty (driven through the real herkulex backend, at the
@@ -72,8 +72,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     sim = open_camera(defaults())
     camera = ReplayCamera(sim.capture(), sim.info())
-    with tempfile.TemporaryDirectory(dir=args.data) as tmp:
-        for overlap, workers in ((True, 2), (True, 1), (False, 1)):
+    for overlap, workers in ((True, 1), (True, 2), (False, 1)):
+        with tempfile.TemporaryDirectory(dir=args.data) as tmp:     # ≈ 64 MB per image
             r = measure(args.step, args.settle, tmp, overlap, camera, workers)
             label = f"overlapped, {workers} saver{'s' if workers > 1 else ''}" if overlap else "sequential"
             print(f"{label}: {r['per_image_s']:.3f} s per image over "
