@@ -101,3 +101,25 @@ def test_crops_needs_to_know_which_led_was_on(tmp_path, single_led_captures, cap
         (tmp_path / png.name).write_bytes(png.read_bytes())
     assert main(["crops", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "--led" in capsys.readouterr().err
+
+
+def striped_disc(cx, cy, r, shape=(300, 400), period=12):
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    return (((xx - cx) ** 2 + (yy - cy) ** 2 <= r * r) * ((yy // (period // 2)) % 2 == 0) * 800.0).astype(np.float32)
+
+
+def test_disc_crop_keeps_the_whole_disc_scale_when_it_is_cut():
+    from rig.learn.crops import disc_crop
+
+    whole = striped_disc(200.0, 150.0, 80)
+    cut = whole[:, 170:]                             # the image border 30 px left of the centre
+    full_crop = disc_crop(whole, (120, 70, 280, 230))
+    cut_crop = disc_crop(cut, (0, 70, 110, 230))
+    # the visible part sits where it sits in the whole disc, at the same scale; the rest is black
+    assert stripe_count(cut_crop) == stripe_count(full_crop)
+    cols = np.flatnonzero(cut_crop.max(axis=0) > 0.5)
+    assert abs(cols[0] - 75 * (1 - 30 / 80)) <= 2 and cols[-1] >= 147
+    visible = cut_crop[:, cols[0] + 3:] > 0.5
+    assert np.mean(visible != (full_crop[:, cols[0] + 3:] > 0.5)) < 0.03   # edge pixels may differ
+    # the thesis's letterbox instead stretches the cut part to the full width
+    assert np.flatnonzero(letterbox_crop(cut, (0, 70, 110, 230)).max(axis=0) > 0.5)[0] < 40

@@ -58,7 +58,9 @@ def load_crops_folder(folder: Path) -> tuple[CropSet, CropSet]:
     manifest_path = folder / "crops.json"
     if not manifest_path.is_file():
         raise ConfigError(f"{folder}: no crops.json; write the folder with `vlp-rig crops`")
-    classes = json.loads(manifest_path.read_text())["classes"]
+    manifest = json.loads(manifest_path.read_text())
+    classes = manifest["classes"]
+    recipe = manifest.get("preprocess", "gray-letterbox-minmax-v1")
     sets = []
     for split in ("train", "test"):
         crops, labels = [], []
@@ -68,7 +70,10 @@ def load_crops_folder(folder: Path) -> tuple[CropSet, CropSet]:
         n = len(labels)
         if n == 0:
             raise ConfigError(f"{folder / split}: no crops")
-        sets.append(CropSet(np.stack(crops), np.array(labels), classes, np.ones(n), np.zeros(n, bool), np.zeros(n)))
+        stack = np.stack(crops)
+        disc = stack if recipe == "gray-disc-minmax-v1" else None
+        sets.append(CropSet(stack, np.array(labels), classes, np.ones(n), np.zeros(n, bool), np.zeros(n),
+                            disc_crops=disc))
     return sets[0], sets[1]
 
 
@@ -79,7 +84,11 @@ def train_and_export(arch: str, train_set: CropSet, room, path: Path, epochs: in
     except ImportError as exc:
         raise ConfigError("training needs torch: pip install 'vlp-rig[train]'") from exc
     started = time.perf_counter()
-    net = trainer.train(arch, train_set.crops, train_set.labels, len(train_set.classes), epochs, batch, seed,
+    try:
+        crops = train_set.for_recipe(trainer.RECIPE[arch])
+    except ValueError:
+        raise ConfigError(f"--arch {arch} trains on whole-disc crops: write them with `vlp-rig crops --recipe disc`") from None
+    net = trainer.train(arch, crops, train_set.labels, len(train_set.classes), epochs, batch, seed,
                         threads=threads)
     freqs = [room.by_id(c).frequency_hz if c in {l.id for l in room.leds} else 0.0 for c in train_set.classes]
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -104,7 +113,11 @@ def evaluate(model_path: Path, test: CropSet) -> dict:
 
     clf = LedClassifier(model_path, threads=1)
     index = [clf.classes.index(c) if c in clf.classes else -1 for c in test.classes]
-    probs = np.concatenate([clf.predict(test.crops[i:i + 256]) for i in range(0, len(test.crops), 256)])
+    try:
+        crops = test.for_recipe(clf.recipe)
+    except ValueError:
+        raise ConfigError(f"{model_path} needs whole-disc crops; the test crops are letterboxes") from None
+    probs = np.concatenate([clf.predict(crops[i:i + 256]) for i in range(0, len(crops), 256)])
     to_test = {m: t for t, m in enumerate(index) if m >= 0}
     pred = np.array([to_test.get(int(k), -1) for k in probs.argmax(1)])
     text, summary = classification_report(test.labels, np.where(pred < 0, 0, pred), test.classes)
@@ -114,7 +127,7 @@ def evaluate(model_path: Path, test: CropSet) -> dict:
     result = {"model": model_path.name, "size_bytes": model_path.stat().st_size, "classes": test.classes,
               "cnn": _accuracy(cnn_ok, test.cut), "summary": summary,
               "confusion": confusion_matrix(test.labels, np.where(pred < 0, 0, pred), len(test.classes)).tolist(),
-              "latency_ms_per_crop": single_crop_latency_ms(clf, test.crops[0])}
+              "latency_ms_per_crop": single_crop_latency_ms(clf, crops[0])}
     lines.append(_line("CNN", result["cnn"]))
     if test.hooked:
         dec_ok = np.array(test.hooked) == test.labels

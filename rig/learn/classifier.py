@@ -4,7 +4,8 @@ A model file describes itself in its ONNX metadata_props (written by `rig.learn.
 `names` (JSON list of LED ids, one per output), `frequencies_hz` (JSON list), `imgsz` (crop
 side, px), `preprocess` (the crop recipe it was trained with), `version`, `arch`. Loading checks
 them against the graph, so a model that does not match its metadata is refused, not guessed at.
-Input: (N, 1, S, S) float32 crops from `rig.learn.crops.letterbox_crop`; output: (N, C) softmax.
+Input: (N, 1, S, S) float32 crops made by the recipe named in `preprocess` (rig.learn.crops.RECIPES);
+output: (N, C) softmax.
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import ConfigError
-from rig.learn.crops import letterbox_crop, to_gray
+from rig.learn.crops import RECIPES, letterbox_crop, to_gray
 
-PREPROCESS = "gray-letterbox-minmax-v1"   # crops.letterbox_crop: grey, 2/99.5 % percentile stretch, black pad
+# crop recipes (rig.learn.crops.RECIPES): the thesis's letterbox of the box, or the whole-disc crop
+PREPROCESS = "gray-letterbox-minmax-v1"
+DISC_PREPROCESS = "gray-disc-minmax-v1"
 REQUIRED_KEYS = ("names", "imgsz", "preprocess", "version")
 
 
@@ -54,8 +57,11 @@ class LedClassifier:
         self.frequencies_hz: list[float] = json.loads(meta.get("frequencies_hz", "[]"))
         self.input_size = int(meta["imgsz"])
         self.version = meta["version"]
-        if meta["preprocess"] != PREPROCESS:
-            raise ConfigError(f"{self.path}: preprocess {meta['preprocess']!r} is not {PREPROCESS!r}")
+        if meta["preprocess"] not in RECIPES:
+            raise ConfigError(f"{self.path}: unknown preprocess {meta['preprocess']!r}; "
+                              f"this version knows {', '.join(RECIPES)}")
+        self.recipe = meta["preprocess"]
+        self.make_crop = RECIPES[self.recipe]
         self._check_graph()
 
     def _check_graph(self) -> None:
@@ -82,7 +88,7 @@ class LedClassifier:
         if len(bboxes) == 0:
             return []
         gray = to_gray(image)
-        crops = np.stack([letterbox_crop(gray, box, self.input_size) for box in bboxes])
+        crops = np.stack([self.make_crop(gray, box, self.input_size) for box in bboxes])
         return self.classify_crops(crops)
 
 
@@ -99,7 +105,8 @@ def lit_box(crop: np.ndarray, level: float = 0.25) -> tuple[int, int, int, int]:
 class OnnxIdClassifier:
     """The positioning pipeline's `IdClassifier` (rig.vision.decode) backed by an ONNX model.
 
-    `scores(crop, profile)` letterboxes the lit part of the region's crop and returns the model's
+    `scores(crop, profile)` crops the region's grey crop with the model's recipe (the letterbox of
+    its lit part, or the whole-disc crop) and returns the model's
     probabilities in room order: LEDs of the room the model does not know score 0, and classes of
     the model that are not in the room count as "none of these". With `replaces_physics` the
     Locator uses it alone; otherwise it votes with the frequency decoder.
@@ -115,7 +122,11 @@ class OnnxIdClassifier:
 
     def scores(self, crop: np.ndarray, profile=None) -> np.ndarray:
         crop = np.asarray(crop, np.float32)
-        probs = self.model.predict(letterbox_crop(crop, lit_box(crop), self.model.input_size)[None])[0]
+        if self.model.recipe == DISC_PREPROCESS:      # the region's margins leave the rim clear
+            box = (0, 0, crop.shape[1], crop.shape[0])
+        else:
+            box = lit_box(crop)
+        probs = self.model.predict(self.model.make_crop(crop, box, self.model.input_size)[None])[0]
         return np.array([probs[i] if i >= 0 else 0.0 for i in self.order], np.float64)
 
 

@@ -34,6 +34,8 @@ def _register_crops(sub) -> None:
     p.add_argument("captures", nargs="+", help="capture folders (one LED each) or images")
     p.add_argument("--out", required=True, help="output folder: train/<LED>/, test/<LED>/, crops.json")
     p.add_argument("--led", help="the LED id that was on (default: the folder's room.toml if it has one LED)")
+    p.add_argument("--recipe", choices=("letterbox", "disc"), default="letterbox",
+                   help="letterbox: the thesis's (box to 150 px); disc: the whole disc to 150 px (the small model's)")
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
     _add_room_camera(p)
@@ -135,8 +137,10 @@ def run_crops(args) -> int:
     import cv2
     import numpy as np
 
-    from rig.learn.crops import balanced_split, to_uint8
+    from rig.learn.crops import RECIPES, balanced_split, to_uint8
     from rig.learn.regions import crops_of, find_leds
+
+    recipe = {"letterbox": "gray-letterbox-minmax-v1", "disc": "gray-disc-minmax-v1"}[args.recipe]
     from rig.storage import atomic_write
     from rig.vision.frames import load_file
 
@@ -153,7 +157,7 @@ def run_crops(args) -> int:
         for image in _images(source):
             view = load_file(image)
             found = find_leds(view, room, camera)
-            for k, crop in enumerate(crops_of(found, view)):
+            for k, crop in enumerate(crops_of(found, view, RECIPES[recipe])):
                 crops.append(to_uint8(crop)); labels.append(classes.index(led_id))
                 sources.append({"image": str(image), "index": k, "class": led_id,
                                 "bbox": [round(v, 2) for v in found[k].bbox],
@@ -169,7 +173,7 @@ def run_crops(args) -> int:
             path.parent.mkdir(parents=True, exist_ok=True)
             atomic_write(path, cv2.imencode(".png", crops[i])[1].tobytes())
             sources[i]["file"] = str(path.relative_to(out))
-    manifest = {"classes": classes, "frequencies_hz": [freqs[c] for c in classes],
+    manifest = {"classes": classes, "frequencies_hz": [freqs[c] for c in classes], "preprocess": recipe,
                 "train": len(train), "test": len(test), "crops": sources}
     atomic_write(out / "crops.json", json.dumps(manifest, indent=1).encode())
     counts = np.bincount(labels, minlength=len(classes))

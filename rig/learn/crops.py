@@ -56,6 +56,67 @@ def letterbox_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE) -> np.ndarray:
     return out
 
 
+def _row_chords(patch: np.ndarray, peak: float):
+    """Per well-lit row: (row, left edge, right edge) where the row crosses half its own level."""
+    out = []
+    for y in range(patch.shape[0]):
+        row = patch[y]
+        top = float(row.max())
+        if top < 0.3 * peak:
+            continue                       # a dark stripe: no outline here
+        above = np.flatnonzero(row >= 0.5 * top)
+        i, j = int(above[0]), int(above[-1])
+        # sub-pixel crossings by linear interpolation; None at the patch's edge (not an outline)
+        left = None if i == 0 else i - (row[i] - 0.5 * top) / max(row[i] - row[i - 1], 1e-6)
+        right = None if j == len(row) - 1 else j + (row[j] - 0.5 * top) / max(row[j] - row[j + 1], 1e-6)
+        out.append((y, left, right))
+    return out
+
+
+def disc_circle(patch: np.ndarray):
+    """The disc's circle (cx, cy, r) in patch pixel coordinates, from the ends of its lit chords."""
+    peak = float(np.percentile(patch, 99.5))
+    if peak <= 0:
+        return None
+    pts = [(x, y) for y, left, right in _row_chords(patch, peak) for x in (left, right) if x is not None]
+    if len(pts) < 6:
+        return None
+    pts = np.asarray(pts, np.float64)
+    a = np.stack([pts[:, 0], pts[:, 1], np.ones(len(pts))], 1)
+    sol, *_ = np.linalg.lstsq(a, (pts ** 2).sum(1), rcond=None)
+    cx, cy = sol[0] / 2, sol[1] / 2
+    r2 = sol[2] + cx * cx + cy * cy
+    if r2 <= 4:
+        return None
+    return float(cx), float(cy), float(np.sqrt(r2))
+
+
+def disc_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE) -> np.ndarray:
+    """The region as a size×size crop scaled so the *whole disc* spans it, its centre in the middle.
+
+    Unlike the letterbox, a disc cut by the image border keeps the scale of a whole one (the part
+    outside the frame stays black), so the stripe period in crop pixels depends on the LED alone.
+    Falls back to the letterbox when no circle can be fitted.
+    """
+    h, w = gray.shape[:2]
+    x0, y0 = max(int(np.floor(bbox[0])), 0), max(int(np.floor(bbox[1])), 0)
+    x1, y1 = min(int(np.ceil(bbox[2])), w), min(int(np.ceil(bbox[3])), h)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        raise ValueError(f"box {tuple(bbox)} holds no pixels of a {w}x{h} image")
+    patch = normalise(np.asarray(gray[y0:y1, x0:x1], dtype=np.float32))
+    circle = disc_circle(patch)
+    if circle is None or circle[2] > 2 * max(x1 - x0, y1 - y0):
+        return letterbox_crop(gray, bbox, size)
+    cx, cy, r = circle
+    s = size / (2 * r)
+    affine = np.array([[s, 0, size / 2 - 0.5 - s * (cx + 0.5) + 0.5 * s], [0, s, size / 2 - 0.5 - s * (cy + 0.5) + 0.5 * s]])
+    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+    return cv2.warpAffine(patch, affine, (size, size), flags=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+RECIPES = {"gray-letterbox-minmax-v1": letterbox_crop, "gray-disc-minmax-v1": disc_crop}
+
+
 def to_uint8(crop: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(crop * 255.0), 0, 255).astype(np.uint8)
 

@@ -159,6 +159,6 @@ def identify(found: list[FoundLed], view: FrameView, room: Room, classifier=None
     return named
 
 
-def crops_of(found: list[FoundLed], view: FrameView) -> list[np.ndarray]:
+def crops_of(found: list[FoundLed], view: FrameView, recipe=letterbox_crop) -> list[np.ndarray]:
     gray = grey_image(view)
-    return [letterbox_crop(gray, led.bbox) for led in found]
+    return [recipe(gray, led.bbox) for led in found]

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from rig.learn.crops import MIN_VISIBLE, keeps_region, letterbox_crop, to_gray
+from rig.learn.crops import MIN_VISIBLE, disc_crop, keeps_region, letterbox_crop, to_gray
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
@@ -33,13 +33,21 @@ class Geometry:
 
 @dataclass
 class CropSet:
-    crops: np.ndarray            # (N, 150, 150) float32, 0..1
+    crops: np.ndarray            # (N, 150, 150) float32, 0..1: the thesis's letterbox of the box
     labels: np.ndarray           # (N,) class index into `classes`
     classes: list[str]
     visible_fraction: np.ndarray  # (N,)
     cut: np.ndarray              # (N,) bool: the luminaire is cut by the image border
     exposure_us: np.ndarray      # (N,)
     hooked: list = field(default_factory=list)
+    disc_crops: np.ndarray | None = None   # (N, 150, 150): the same LEDs as crops.disc_crop makes them
+
+    def for_recipe(self, recipe: str) -> np.ndarray:
+        if recipe == "gray-disc-minmax-v1":
+            if self.disc_crops is None:
+                raise ValueError("this crop set has no disc crops")
+            return self.disc_crops
+        return self.crops
 
 
 def window_camera(camera: CameraModel, x0: int, y0: int, x1: int, y1: int) -> CameraModel:
@@ -83,7 +91,8 @@ def render_crop(sim: Simulator, pose: Pose, led: Led, bbox, seed: int, jitter: f
     """Render `led` alone in a window around `bbox` and cut the box, each edge moved by a
     normal error of `jitter` × the box's longer side (a detector's boxes are not exact).
     `context` widens the window by that many box sizes of dark ceiling on every side (what a
-    detector needs to see a background). Returns (crop, window RGB image, window camera)."""
+    detector needs to see a background). Returns (letterbox crop, disc crop, window RGB image,
+    window camera)."""
     cam = sim.camera
     side = max(bbox[2] - bbox[0], bbox[3] - bbox[1])
     jitter_px = jitter * side
@@ -97,7 +106,8 @@ def render_crop(sim: Simulator, pose: Pose, led: Led, bbox, seed: int, jitter: f
     rgb = window.render(pose, seed=seed).demosaic()
     box = np.asarray(bbox, float) - [x0, y0, x0, y0] + rng.normal(0, jitter_px, 4)
     box = np.clip(box, 0, [x1 - x0, y1 - y0, x1 - x0, y1 - y0])
-    return letterbox_crop(to_gray(rgb), box), rgb, window.camera
+    gray = to_gray(rgb)
+    return letterbox_crop(gray, box), disc_crop(gray, box), rgb, window.camera
 
 
 def random_scene(rng: np.random.Generator) -> SceneOptions:
@@ -119,7 +129,7 @@ def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 
     """
     rng = np.random.default_rng(seed)
     classes = [led.id for led in room.leds]
-    crops, labels, fractions, cuts, exposures, hooked = [], [], [], [], [], []
+    crops, discs, labels, fractions, cuts, exposures, hooked = [], [], [], [], [], [], []
     context = 1.0 if window_hook else 0.0
     for cls, led in enumerate(room.leds):
         want_cut = int(round(per_class * cut_share))
@@ -141,8 +151,9 @@ def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 
             # the thesis's rule on the box, and its intent (a third of the disc) on the area
             if fraction < MIN_VISIBLE or not keeps_region(bbox[2] - bbox[0], bbox[3] - bbox[1], diameter):
                 continue
-            crop, rgb, window = render_crop(sim, pose, led, bbox, int(rng.integers(2**31)), jitter, rng, context)
+            crop, disc, rgb, window = render_crop(sim, pose, led, bbox, int(rng.integers(2**31)), jitter, rng, context)
             crops.append(crop)
+            discs.append(disc)
             if window_hook:
                 hooked.append(window_hook(rgb, window))
             labels.append(cls); fractions.append(fraction); cuts.append(is_cut)
@@ -152,4 +163,4 @@ def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 
             if progress:
                 progress(1)
     return CropSet(np.stack(crops), np.array(labels), classes, np.array(fractions), np.array(cuts),
-                   np.array(exposures), hooked)
+                   np.array(exposures), hooked, np.stack(discs))

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from rig import __version__
-from rig.learn.classifier import PREPROCESS
+from rig.learn.classifier import DISC_PREPROCESS, PREPROCESS
 from rig.learn.crops import CROP_SIZE
 
 log = logging.getLogger("rig.learn.train")
@@ -61,7 +61,39 @@ class SmallNet(nn.Module):
         return self.head(self.features(x))
 
 
-ARCHITECTURES = {"small": (SmallNet, 1e-3), "thesis": (ThesisNet, 1e-4)}   # name -> (class, Adam lr)
+def _conv1d(cin: int, cout: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv1d(cin, cout, 5, stride=stride, padding=2, bias=False), nn.BatchNorm1d(cout), nn.ReLU())
+
+
+class StripeNet(nn.Module):
+    """The Pi model: the crop's row profile through a small 1-D CNN.
+
+    Stripes are horizontal, so a crop's information is in its rows: per row, the mean level of
+    the lit pixels (the on-fraction of that row) and the share of the row that is lit (the
+    disc's chord). A 1-D CNN with global pooling reads the period from those two signals
+    wherever the disc sits in the letterbox; the period in crop pixels, over a disc scaled to
+    150 px, is what tells the LEDs apart.
+    """
+
+    def __init__(self, n_classes: int, size: int = CROP_SIZE, widths=(16, 32, 48, 64), lit_level: float = 0.1):
+        super().__init__()
+        self.lit_level = lit_level
+        chans = (2, *widths)
+        self.features = nn.Sequential(*[_conv1d(a, b, 1 if i == 0 else 2) for i, (a, b) in enumerate(zip(chans, chans[1:]))])
+        self.head = nn.Sequential(nn.Dropout(0.2), nn.Linear(2 * chans[-1], n_classes))
+
+    def forward(self, x):
+        lit = (x > self.lit_level).to(x.dtype)
+        count = lit.sum(dim=3)                                   # (N, 1, H) lit pixels per row
+        level = (x * lit).sum(dim=3) / (count + 1.0)
+        signal = torch.cat([level, count / x.shape[3]], dim=1)   # (N, 2, H)
+        f = self.features(signal)
+        return self.head(torch.cat([f.mean(dim=2), f.amax(dim=2)], dim=1))
+
+
+ARCHITECTURES = {"small": (SmallNet, 2e-3), "thesis": (ThesisNet, 1e-4), "stripe": (StripeNet, 3e-3)}   # Adam lr
+# the thesis net sees the thesis's letterbox; the small ones the whole-disc crop (crops.disc_crop)
+RECIPE = {"small": DISC_PREPROCESS, "thesis": PREPROCESS, "stripe": DISC_PREPROCESS}
 
 
 class _WithSoftmax(nn.Module):
@@ -95,7 +127,7 @@ def train(arch: str, crops: np.ndarray, labels: np.ndarray, n_classes: int, epoc
     steps = epochs * max(1, len(crops) // batch_size)
     # the thesis trained at a constant rate; the small net converges better with one cycle
     schedule = (torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr or default_lr, total_steps=steps + epochs)
-                if arch == "small" else None)
+                if arch != "thesis" else None)
     loss_fn = nn.CrossEntropyLoss()
     x_all = torch.from_numpy(np.ascontiguousarray(crops, np.float32)).unsqueeze(1)
     y_all = torch.from_numpy(np.asarray(labels, np.int64))
@@ -142,7 +174,7 @@ def export(net: nn.Module, path, classes: list[str], frequencies_hz: list[float]
                       opset_version=17)
     model = onnx.load(str(path))
     meta = {"names": json.dumps(classes), "frequencies_hz": json.dumps(frequencies_hz), "imgsz": str(size),
-            "preprocess": PREPROCESS, "version": __version__, "arch": arch,
+            "preprocess": RECIPE[arch], "version": __version__, "arch": arch,
             "parameters": str(sum(p.numel() for p in net.parameters())), **(extra or {})}
     del model.metadata_props[:]
     for key, value in meta.items():
