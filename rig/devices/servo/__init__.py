@@ -29,7 +29,10 @@ def servo_settings(settings: Any = None, **overrides) -> dict[str, Any]:
     values = {key: spec.default for key, spec in SCHEMA["servo"].items()}
     if settings is not None:
         section = getattr(settings, "servo", settings)
-        given = section if isinstance(section, dict) else {k: v for k, v in vars(section).items() if not k.startswith("_")}
+        if isinstance(section, dict):
+            given = section
+        else:
+            given = {k: v for k, v in vars(section).items() if not k.startswith("_")}
         values.update(given)
     values.update({k: v for k, v in overrides.items() if v is not None})
     return values

@@ -38,7 +38,8 @@ class BridgeLink:
         except BaseException:
             port.close()
             raise
-        log.info("bridge on %s: protocol v%d, firmware %d.%d", self.description, self.info.version, *self.info.firmware)
+        log.info("bridge on %s: protocol v%d, firmware %d.%d",
+                 self.description, self.info.version, *self.info.firmware)
 
     def _next_seq(self) -> int:
         self._seq = (self._seq + 1) & 0xFF
@@ -95,7 +96,8 @@ class BridgeLink:
     def exchange(self, packet: bytes, expect_reply: bool, timeout_s: float) -> hx.Reply | None:
         timeout_ms = min(MAX_SERVO_TIMEOUT_MS, max(1, round(timeout_s * 1000)))
         seq = self._next_seq()
-        reply = self._request(br.servo(seq, packet, expect_reply, timeout_ms), seq, timeout_ms / 1000 + LINK_MARGIN_S)
+        frame = br.servo(seq, packet, expect_reply, timeout_ms)
+        reply = self._request(frame, seq, timeout_ms / 1000 + LINK_MARGIN_S)
         if reply.type == Type.ERROR:
             code, detail = br.error_of(reply)
             if code == Error.SERVO_TIMEOUT:

@@ -84,7 +84,6 @@ class HerkulexServo(Servo):
         self._on_close = on_close
         self._closed = False
         self._link_lock = threading.Lock()   # one request/reply pair on the wire at a time
-        self._target_deg: float | None = None
         try:
             self._probe()
         except BaseException:
@@ -99,7 +98,8 @@ class HerkulexServo(Servo):
         value = self._read_agreed(hx.eep_read(self.servo_id, hx.Eep.MIN_POSITION, 4))
         low, high = hx.position_from_bytes(value[:2]), hx.position_from_bytes(value[2:])
         if low >= high:
-            raise ServoFault(f"servo 0x{self.servo_id:02X} reports position limits {low}..{high}", ("EEPROM distorted",))
+            raise ServoFault(f"servo 0x{self.servo_id:02X} reports position limits {low}..{high}",
+                             ("EEPROM distorted",))
         self._limits_count = (low, high)
         _, ack = self._read(hx.ram_read(self.servo_id, hx.Ram.ACK_POLICY, 1))
         self._ack_all = ack[0] == hx.AckPolicy.ALL
@@ -204,7 +204,6 @@ class HerkulexServo(Servo):
         count = hx.angle_to_count(angle_deg)
         playtime = hx.playtime_for(angle_deg - start.angle_deg, self.speed_dps)
         self._send(hx.s_jog(playtime, [hx.Jog(self.servo_id, count, hx.SET_LED_GREEN)], self.servo_id))
-        self._target_deg = angle_deg
         measured = self._wait_in_position(angle_deg, timeout_s)
         if self.settle_s:
             time.sleep(self.settle_s)
