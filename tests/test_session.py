@@ -399,3 +399,9 @@ def test_positioning_off_means_no_locator():
     from rig.capture.session import locator_from_config
 
     assert locator_from_config(defaults()) is None
+
+
+def test_resuming_a_folder_that_is_not_a_session_says_so(tmp_path, rig):
+    runner = _runner(tmp_path, rig)
+    with pytest.raises(SessionError, match="cannot resume the session in .*nowhere"):
+        runner.resume(tmp_path / "nowhere")

@@ -33,7 +33,7 @@ from typing import Callable
 from rig import __version__
 from rig.capture.files import encode_frame, frame_fields, json_safe, write_frame
 from rig.capture.layout import SessionFolder, find_unfinished, frame_stem
-from rig.devices.base import Camera, CameraError, RawFrame, Servo, ServoFault, ServoTimeout
+from rig.devices.base import Camera, RawFrame, Servo, ServoFault, ServoTimeout
 from rig.errors import DeviceError, RigError
 from rig.sim.points import SERVO_SPAN_DEG, servo_angles
 
@@ -215,11 +215,11 @@ class SessionRunner:
         with self._lock:
             self._require_idle()
             angles = plan_angles(step_deg, tuple(self.servo.limits_deg))
-            old = find_unfinished(self.data_dir)
-            if old is not None:
-                log.warning("abandoning the unfinished session in %s", old.path)
-                old.set_state("abandoned", "a new session was started")
             try:
+                old = find_unfinished(self.data_dir)
+                if old is not None:
+                    log.warning("abandoning the unfinished session in %s", old.path)
+                    old.set_state("abandoned", "a new session was started")
                 folder = SessionFolder.create(self.data_dir, point, step_deg, angles,
                                               {"camera": self._camera_model(), "software": f"vlp-rig {__version__}"})
             except OSError as exc:
@@ -240,15 +240,16 @@ class SessionRunner:
         """Continue the unfinished session (or the one in `folder`) where it stopped."""
         with self._lock:
             self._require_idle()
-            if folder is None:
-                found = find_unfinished(self.data_dir)
+            try:
+                found = find_unfinished(self.data_dir) if folder is None else SessionFolder.open(Path(folder))
                 if found is None:
                     raise SessionError(f"no unfinished session in {self.data_dir}")
-            else:
-                found = SessionFolder.open(Path(folder))
-            found.repair()
-            done = set(found.finished_frames())
-            found.set_state("running")
+                found.repair()
+                done = set(found.finished_frames())
+                found.set_state("running")
+            except (OSError, ValueError) as exc:
+                where = folder or self.data_dir
+                raise SessionError(f"cannot resume the session in {where}: {getattr(exc, 'strerror', None) or exc}") from exc
             self._launch(found, done)
         return found.path
 
@@ -260,7 +261,7 @@ class SessionRunner:
         """Block until no session runs (its last update delivered); True if none does."""
         return self._idle.wait(timeout)
 
-    # --- the two workers -----------------------------------------------------------------------
+    # --- the rig thread and the savers -------------------------------------------------------
 
     def _require_idle(self) -> None:
         if self._state == SessionState.RUNNING:

@@ -24,7 +24,6 @@ Tests steer it through `RIG` (what the camera looks at, faults to inject) and re
 
 from __future__ import annotations
 
-import io
 import math
 import re
 import threading
