@@ -196,3 +196,32 @@ def test_fake_applies_controls_a_few_frames_late_and_packs_csi2p(fake_picamera2)
     assert seen[0] == 30000 and seen[-1] == int(53 * 18.904)
     assert packed.shape[1] >= 1640 * 5 // 4 and packed.dtype == np.uint8
     cam.close()
+
+
+def test_a_frame_whose_exposure_drifted_is_refused(backend, fake_picamera2):
+    with backend(0) as cam:
+        fake_picamera2.RIG.ignore_manual_exposure = True      # the IPA took over again
+        with pytest.raises(CameraError, match=r"the frame's exposure is 30000 µs .* not the 75 µs"):
+            cam.capture()
+
+
+@pytest.mark.slow
+def test_a_session_on_the_picamera2_backend_writes_full_resolution_frames(backend, fake_picamera2, tmp_path):
+    import json
+
+    from rig.capture.session import SessionRunner, SessionState
+    from rig.devices.servo import open_servo
+
+    with open_servo(backend="sim", settle_s=0.0, reply_timeout_s=1.0) as servo:
+        position = defaults().sim.position_m
+        fake_picamera2.RIG.pose = lambda: Pose.upward(position, servo.status().angle_deg)
+        with backend(0) as cam:
+            runner = SessionRunner(tmp_path, cam, servo, settle_s=0.0, min_free_mb=1.0)
+            folder = runner.start("6", 320)
+            assert runner.wait(120) and runner.state == SessionState.DONE, runner.reason
+    for i in (1, 2):
+        side = json.loads((folder / f"VLP_6_{i}.json").read_text())
+        assert side["camera"] == "imx219" and side["exposure_us"] == 75 and side["bayer_pattern"] == "BGGR"
+        assert (side["width"], side["height"]) == (3280, 2464)
+        mosaic, pattern, _, _ = read_dng_bayer((folder / f"VLP_6_{i}.dng").read_bytes())
+        assert mosaic.shape == (2464, 3280) and pattern == "BGGR"

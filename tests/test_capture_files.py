@@ -96,3 +96,9 @@ def test_picamera2_backend_off_the_pi_says_how_to_install_it(capsys):
         pytest.skip("picamera2 is installed here")
     assert main(["camera", "info", "--backend", "picamera2"]) == 2
     assert "sudo apt install python3-picamera2" in capsys.readouterr().err
+
+
+def test_camera_capture_into_a_folder_names_the_frame_by_time(tmp_path, quick_config):
+    assert main(["camera", "capture", str(tmp_path), "--config", quick_config, "--no-dng"]) == 0
+    (tiff,) = tmp_path.glob("capture_*.tiff")
+    assert tiff.with_suffix(".json").exists() and not list(tmp_path.glob("*.dng"))
