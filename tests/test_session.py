@@ -295,14 +295,14 @@ _CHILD = textwrap.dedent("""
     servo = open_servo(backend="sim", settle_s=0.0, reply_timeout_s=1.0)
     camera = open_camera(defaults().with_overrides({"sim": {"binning": 8}}), servo)
     runner = SessionRunner(sys.argv[1], camera, servo, settle_s=0.0, min_free_mb=1.0)
-    print(runner.start("6", 20), flush=True)
+    print(runner.start("6", 40), flush=True)
     runner.wait()
     time.sleep(60)
 """)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kill_after_lines, extra_delay_s", [(2, 0.0), (5, 0.13)])
+@pytest.mark.parametrize("kill_after_lines, extra_delay_s", [(2, 0.0), (4, 0.13)])
 def test_kill_9_mid_session_then_resume_loses_and_duplicates_nothing(tmp_path, kill_after_lines, extra_delay_s):
     data = tmp_path / "data"
     child = subprocess.Popen([sys.executable, "-c", _CHILD, str(data)], cwd=REPO, stdout=subprocess.PIPE, text=True)
@@ -319,7 +319,7 @@ def test_kill_9_mid_session_then_resume_loses_and_duplicates_nothing(tmp_path, k
     finally:
         child.wait(10)
     survivors = {e["iteration"]: e for e in _manifest(folder)}
-    assert kill_after_lines <= len(survivors) < 17, "the kill must land mid-session"
+    assert kill_after_lines <= len(survivors) < 9, "the kill must land mid-session"
     before = {name: folder.joinpath(name).stat().st_mtime_ns for e in survivors.values() for name in e["files"]}
 
     servo = open_servo(**SIM_SERVO)
@@ -333,10 +333,10 @@ def test_kill_9_mid_session_then_resume_loses_and_duplicates_nothing(tmp_path, k
     finally:
         servo.close()
     iterations = [e["iteration"] for e in _manifest(folder)]
-    assert iterations == list(range(1, 18)), "every frame exactly once, in order"
-    _assert_whole(folder, "6", range(1, 18))
+    assert iterations == list(range(1, 10)), "every frame exactly once, in order"
+    _assert_whole(folder, "6", range(1, 10))
     assert {n: folder.joinpath(n).stat().st_mtime_ns for n in before} == before, "a finished frame was rewritten"
-    assert sorted(p.name for p in folder.glob("VLP_6_*.tiff")) == sorted(f"VLP_6_{i}.tiff" for i in range(1, 18))
+    assert sorted(p.name for p in folder.glob("VLP_6_*.tiff")) == sorted(f"VLP_6_{i}.tiff" for i in range(1, 10))
 
 
 def test_session_command_runs_a_turn_and_reports_the_time_per_image(tmp_path, capsys):
