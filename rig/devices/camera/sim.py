@@ -69,7 +69,7 @@ class SimCamera(Camera):
             "sensor_modes": [{"format": f"{fmt}_CSI2P", "unpacked": fmt, "bit_depth": BIT_DEPTH,
                               "size": [cam.width, cam.height], "fps": round(1e6 / FRAME_DURATION_US, 2),
                               "exposure_limits": [round(self.min_exposure_us, 3), 11_766_829]}],
-            "controls": {"ExposureTime": [round(self.min_exposure_us), 11_766_829, None],
+            "controls": {"ExposureTime": [int(self.min_exposure_us), 11_766_829, None],
                          "AnalogueGain": [1.0, 10.666667, None]},
             "raw_format": {"format": fmt, "size": [cam.width, cam.height], "stride": cam.width * 2,
                            "bayer_order": self.sensor.pattern, "bit_depth": BIT_DEPTH},
@@ -94,7 +94,7 @@ class SimCamera(Camera):
         black = self.sensor.black_level
         metadata = {
             "SensorTimestamp": started_ns + int(self.exposure_us * 1000),
-            "ExposureTime": int(round(self.exposure_us)),
+            "ExposureTime": int(self.exposure_us),          # whole µs, truncated like libcamera
             "ExposureTimeExact": self.exposure_us,
             "AnalogueGain": self.analogue_gain,
             "DigitalGain": 1.0,
