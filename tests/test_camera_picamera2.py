@@ -225,3 +225,9 @@ def test_a_session_on_the_picamera2_backend_writes_full_resolution_frames(backen
         assert (side["width"], side["height"]) == (3280, 2464)
         mosaic, pattern, _, _ = read_dng_bayer((folder / f"VLP_6_{i}.dng").read_bytes())
         assert mosaic.shape == (2464, 3280) and pattern == "BGGR"
+
+
+def test_manual_exposure_also_with_libcamera_05_mode_controls(backend, fake_picamera2):
+    fake_picamera2.RIG.mode_controls = True            # AeEnable alone would leave auto-exposure on
+    with backend(0) as cam:
+        assert cam.info()["exposure_us"] == 75

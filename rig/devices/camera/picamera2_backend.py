@@ -4,7 +4,8 @@ Only this module imports picamera2, and only when the backend is opened (picamer
 libcamera and probes devices at import). The camera is configured once:
 - the sensor mode with the most pixels (then the most bits), as an *unpacked* raw stream
   (16 bits per pixel), and a small main stream so the ISP does little work;
-- auto-exposure and auto white balance off, ExposureTime (the mode's minimum unless
+- auto-exposure and auto white balance off (AeEnable, and where libcamera >= 0.5 advertises
+  them ExposureTimeMode/AnalogueGainMode manual), ExposureTime (the mode's minimum unless
   configured) and AnalogueGain set by hand; the values that reach the sensor are read back
   from the frames' metadata, waiting the few frames libcamera takes to apply them;
 - the Bayer order read from the configured raw format, never assumed.
@@ -28,6 +29,7 @@ log = logging.getLogger(__name__)
 
 _BAYER = re.compile(r"^S(RGGB|GRBG|GBRG|BGGR)(\d+)(?:_(\w+))?$")
 MAIN_STREAM_SIZE = (640, 480)     # unused by vlp-rig; kept small to spare the ISP and memory
+MANUAL = 1                        # libcamera's ExposureTimeModeManual / AnalogueGainModeManual
 
 
 def parse_raw_format(fmt: str) -> tuple[str, int, str | None]:
@@ -105,8 +107,10 @@ class Picamera2Camera(Camera):
             raise CameraError(f"exposure {target:g} µs is outside the camera's {exp_min}..{exp_max} µs")
         if not gain_min <= gain <= gain_max:
             raise CameraError(f"analogue gain {gain:g} is outside the camera's {gain_min:g}..{gain_max:g}")
-        cam.set_controls({"AeEnable": False, "AwbEnable": False,
-                          "ExposureTime": int(round(target)), "AnalogueGain": gain})
+        manual = {"AeEnable": False, "AwbEnable": False, "ExposureTime": int(round(target)), "AnalogueGain": gain,
+                  # libcamera >= 0.5 decides auto/manual per control; AeEnable alone may be ignored there
+                  "ExposureTimeMode": MANUAL, "AnalogueGainMode": MANUAL}
+        cam.set_controls({k: v for k, v in manual.items() if k in limits})
         cam.start()
         self.requested_exposure_us, self.requested_gain = target, gain
         seen = {}

@@ -10,7 +10,8 @@ request. Beyond that it models what matters for raw capture:
 - controls reach the sensor two frames after the frame they were submitted for, like
   libcamera's delayed controls; ExposureTime is quantised to whole lines (at least 4) and
   AnalogueGain to the IMX219's gain codes; with AeEnable/AwbEnable on the algorithms override
-  the manual values;
+  the manual values (with `RIG.mode_controls`, as in libcamera >= 0.5, ExposureTimeMode and
+  AnalogueGainMode decide instead and AeEnable does nothing);
 - the raw stream as the driver gives it: unpacked `SBGGR10` is 16 bits per pixel in a stride
   padded to 64 bytes (the padding holds junk), packed `SBGGR10_CSI2P` is 5 bytes per 4 pixels;
 - pictures rendered with vlp-rig's simulator from `RIG.pose()`, and DNGs that rawpy reads.
@@ -88,6 +89,7 @@ class FakeRig:
     awb_gains: tuple = (1.83, 1.62)
     fail_after_frames: int | None = None   # frames delivered before the cable "falls out"
     ignore_manual_exposure: bool = False   # an IPA that keeps auto-exposure running regardless
+    mode_controls: bool = False         # libcamera >= 0.5: ExposureTimeMode/AnalogueGainMode decide, AeEnable is ignored
     opened: list = field(default_factory=list)
 
     def reset(self) -> None:
@@ -168,6 +170,7 @@ class Picamera2:
             "Contrast": (0.0, 32.0, 1.0), "Saturation": (0.0, 32.0, 1.0), "Sharpness": (0.0, 16.0, 1.0),
             "NoiseReductionMode": (0, 4, 0), "ScalerCrop": ((0, 0, 64, 64), (0, 0, 3280, 2464), (0, 0, 3280, 2464)),
             "StatsOutputEnable": (False, True, False), "HdrMode": (0, 4, 0),
+            **({"ExposureTimeMode": (0, 1, 0), "AnalogueGainMode": (0, 1, 0)} if RIG.mode_controls else {}),
         }
 
     def set_controls(self, controls: dict) -> None:
@@ -367,11 +370,15 @@ class Picamera2:
         for first, values in self._schedule:
             if first <= frame:
                 controls.update(values)
-        if controls.get("AeEnable", True) or RIG.ignore_manual_exposure:
-            exposure, gain = RIG.ae_exposure_us, RIG.ae_gain
+        if RIG.mode_controls:            # each of exposure and gain has its own auto/manual mode
+            manual_exposure = controls.get("ExposureTimeMode", 0) == 1
+            manual_gain = controls.get("AnalogueGainMode", 0) == 1
         else:
-            exposure = controls.get("ExposureTime", RIG.ae_exposure_us)
-            gain = controls.get("AnalogueGain", RIG.ae_gain)
+            manual_exposure = manual_gain = not controls.get("AeEnable", True)
+        if RIG.ignore_manual_exposure:
+            manual_exposure = manual_gain = False
+        exposure = controls.get("ExposureTime", RIG.ae_exposure_us) if manual_exposure else RIG.ae_exposure_us
+        gain = controls.get("AnalogueGain", RIG.ae_gain) if manual_gain else RIG.ae_gain
         gains = RIG.awb_gains if controls.get("AwbEnable", True) else controls.get("ColourGains", RIG.awb_gains)
         start_ns = self._t0_ns + int(frame * self._frame_us * 1000)
         exposure = _quantise_exposure(exposure)
