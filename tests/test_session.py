@@ -405,3 +405,18 @@ def test_resuming_a_folder_that_is_not_a_session_says_so(tmp_path, rig):
     runner = _runner(tmp_path, rig)
     with pytest.raises(SessionError, match="cannot resume the session in .*nowhere"):
         runner.resume(tmp_path / "nowhere")
+
+
+def test_an_unexpected_servo_failure_still_ends_in_error(tmp_path, rig):
+    servo, camera = rig
+
+    class BrokenServo:
+        limits_deg = servo.limits_deg
+
+        def move_to(self, angle, timeout_s=None):
+            raise ZeroDivisionError("a bug in a backend")
+
+    runner = SessionRunner(tmp_path, camera, BrokenServo(), settle_s=0.0, min_free_mb=1.0)
+    runner.start("20", 160)
+    assert runner.wait(10) and runner.state == SessionState.ERROR
+    assert runner.reason == "servo error moving to -159.575° for image 1 of 3: ZeroDivisionError: a bug in a backend"

@@ -34,7 +34,7 @@ from rig import __version__
 from rig.capture.files import encode_frame, frame_fields, json_safe, write_frame
 from rig.capture.layout import SessionFolder, find_unfinished, frame_stem
 from rig.devices.base import Camera, RawFrame, Servo, ServoFault, ServoTimeout
-from rig.errors import DeviceError, RigError
+from rig.errors import RigError
 from rig.sim.points import SERVO_SPAN_DEG, servo_angles
 
 log = logging.getLogger("rig.capture")
@@ -313,6 +313,9 @@ class SessionRunner:
                 jobs.put(shot)
                 if not self.overlap_writes:
                     jobs.join()                  # measurement mode: save before the next move
+        except Exception as exc:                 # never leave the session "running" with no worker
+            log.exception("the session's rig thread failed")
+            failure = f"unexpected error: {type(exc).__name__}: {exc}"
         finally:
             for _ in writers:
                 jobs.put(_END)
@@ -331,15 +334,18 @@ class SessionRunner:
             return None, f"servo fault ({faults}) moving to {angle:g}° for {where}: {exc}"
         except ServoTimeout as exc:
             return None, f"the servo did not reach {angle:g}° in time for {where}: {exc}"
-        except DeviceError as exc:
+        except RigError as exc:               # DeviceError, ProtocolError, an angle out of range
             return None, f"servo error moving to {angle:g}° for {where}: {exc}"
+        except Exception as exc:  # a backend bug must still end the session with a reason
+            log.exception("servo failed")
+            return None, f"servo error moving to {angle:g}° for {where}: {type(exc).__name__}: {exc}"
         t1 = time.perf_counter()
         if self.settle_s > 0:
             time.sleep(self.settle_s)
         t2 = time.perf_counter()
         try:
             frame = self.camera.capture()
-        except DeviceError as exc:
+        except RigError as exc:
             return None, f"camera error at {where}: {exc}"
         except Exception as exc:  # a backend bug must still end the session with a reason
             log.exception("camera failed")
