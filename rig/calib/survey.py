@@ -35,6 +35,7 @@ log = logging.getLogger("rig.calib")
 
 PIXEL_SIGMA = 0.5      # px: weight of one centre, relative to the position priors
 ROBUST_SCALE = 3.0     # in sigmas: beyond this a residual counts linearly (Huber)
+_UNDISTORT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)   # OpenCV's default stops short
 OUTLIER_PX = 3.0       # a sighting this far off after adjustment is reported (misidentified?)
 
 
@@ -222,12 +223,18 @@ def check_survey(room: Room, camera: CameraModel, stations: list[Station], mode:
         raise SurveyError(f"{len(usable)} usable capture(s) of {len(stations)}: at least two, at different "
                           "points, each seeing two or more LEDs of the room file, are needed")
     problem = _build(room, camera, usable, mode, position_sigma_m)
-    fit = least_squares(problem.residuals, problem.start(), jac_sparsity=problem.sparsity(), method="trf",
-                        loss="huber", f_scale=ROBUST_SCALE, x_scale="jac", xtol=1e-10, ftol=1e-10)
-    leds, rotations, positions = problem.unpack(fit.x)
-    reproj = problem.residuals(fit.x)[: 2 * len(problem.observed)].reshape(-1, 2) * PIXEL_SIGMA
-    err_px = np.linalg.norm(reproj, axis=1)
+    # Robust pass (Huber), then sightings still off by OUTLIER_PX are dropped and a plain
+    # least-squares pass from there converges fast and gives the covariance.
+    robust = _solve(problem, problem.start(), "huber", max_nfev=150)
+    err_px = _errors_px(problem, robust.x)
     inliers = err_px < OUTLIER_PX
+    if inliers.sum() < len(inliers):
+        log.info("%d sighting(s) off by more than %.1f px left out (misidentified?)", (~inliers).sum(), OUTLIER_PX)
+    problem = replace(problem, station_index=problem.station_index[inliers], led_index=problem.led_index[inliers],
+                      observed=problem.observed[inliers])
+    fit = _solve(problem, robust.x, "linear", max_nfev=100)
+    leds, rotations, positions = problem.unpack(fit.x)
+    kept_err = _errors_px(problem, fit.x)
     cov = _led_covariance(fit, len(ids))
     stations_per_led = np.array([len(set(problem.station_index[problem.led_index == i])) for i in range(len(ids))])
     estimated = stations_per_led >= 2
@@ -244,8 +251,19 @@ def check_survey(room: Room, camera: CameraModel, stations: list[Station], mode:
         checks.append(LedCheck(led.id, led.position, leds[i], std[i], int(stations_per_led[i]),
                                flagged=offset > flag_m and offset > 3 * sigma))
     moved = {st.name: float(np.linalg.norm(positions[k] - st.position_m)) for k, st in enumerate(usable)}
-    rms = float(np.sqrt(np.mean(err_px[inliers] ** 2))) if inliers.any() else float("nan")
+    rms = float(np.sqrt(np.mean(kept_err ** 2))) if kept_err.size else float("nan")
     return SurveyResult(checks, rms, len(usable), mode, int((~inliers).sum()), moved)
+
+
+def _solve(problem: "_Problem", start: np.ndarray, loss: str, max_nfev: int):
+    # x_scale: a centimetre, or a hundredth of a radian, is a typical correction.
+    return least_squares(problem.residuals, start, jac_sparsity=problem.sparsity(), method="trf", loss=loss,
+                         f_scale=ROBUST_SCALE, x_scale=0.01, xtol=1e-10, ftol=1e-10, max_nfev=max_nfev)
+
+
+def _errors_px(problem: "_Problem", x: np.ndarray) -> np.ndarray:
+    reproj = problem.residuals(x)[: 2 * len(problem.observed)].reshape(-1, 2) * PIXEL_SIGMA
+    return np.linalg.norm(reproj, axis=1)
 
 
 def anchor_to_room(estimates: np.ndarray, room_positions: np.ndarray, estimated: np.ndarray,
@@ -306,7 +324,8 @@ def _build(room: Room, camera: CameraModel, stations: list[Station], mode: str, 
     for k, st in enumerate(stations):
         cam = camera if st.image_size in (None, camera.size) else camera.scaled_to(*st.image_size)
         px = np.array([s.center_px for s in st.sightings], np.float64).reshape(-1, 1, 2)
-        norm = cv2.undistortPoints(px, cam.matrix, cam.distortion).reshape(-1, 2)
+        norm = cv2.undistortPoints(px, cam.matrix, cam.distortion, R=np.eye(3), P=np.eye(3),
+                                   criteria=_UNDISTORT).reshape(-1, 2)
         observed.append(norm)
         station_index += [k] * len(norm)
         led_index += [index[s.led_id] for s in st.sightings]
@@ -330,5 +349,7 @@ def _led_covariance(fit, n_leds: int) -> np.ndarray:
     jac = fit.jac.toarray() if hasattr(fit.jac, "toarray") else np.asarray(fit.jac)
     dof = max(len(fit.fun) - jac.shape[1], 1)
     variance = max(float(np.sum(fit.fun ** 2) / dof), 1e-12)
-    cov = np.linalg.pinv(jac.T @ jac) * variance
+    normal = jac.T @ jac
+    normal += np.eye(len(normal)) * 1e-9 * np.trace(normal) / len(normal)   # LEDs seen once stay finite
+    cov = np.linalg.inv(normal) * variance
     return cov[: 3 * n_leds, : 3 * n_leds]

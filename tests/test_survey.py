@@ -1,0 +1,160 @@
+"""`vlp-rig survey check`: an LED taped 3 cm from where the room file says is found and corrected.
+
+The simulator renders the thesis room as it really is; the room file given to the check has
+LED7 moved by 3 cm (2.0 cm in x, -2.24 cm in y). The check must flag LED7 alone and put it back
+within 5 mm, from captures at the thesis grid's known floor points with unknown rotations
+(free poses) or with the truth poses (fixed).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from rig.calib.survey import Sighting, Station, SurveyError, check_survey, rotation_from_bearings
+from rig.cli import main
+from rig.model.pose import Pose, rot_x, rot_z
+from rig.model.room import Room
+from rig.sim.dataset import grid_shots
+from rig.sim.render import Simulator
+
+SHIFT = (0.020, -0.0224, 0.0)       # 3.0 cm
+
+
+def _displaced(room: Room, led_id: str = "LED7") -> Room:
+    return room.with_leds(replace(led, position_m=tuple(np.add(led.position_m, SHIFT))) if led.id == led_id
+                          else led for led in room.leds)
+
+
+def _stations(room, camera, rng, centre_noise_px=0.3, position_noise_m=0.002, tilt_deg=1.0, step=80.0):
+    """Captures at the thesis grid, the rig tilted a little; centres are projections plus noise."""
+    sim = Simulator(room, camera)
+    stations, truths = [], []
+    for shot in grid_shots(step):
+        pose = Pose.upward(shot.pose.position, shot.servo_deg, *rng.normal(0, tilt_deg, 2))
+        sightings = []
+        for led in room.leds:
+            if pose.to_camera(led.position[None])[0, 2] <= 0:
+                continue
+            px = sim.project(pose, led.position[None])[0] + rng.normal(0, centre_noise_px, 2)
+            if 0 <= px[0] < camera.width and 0 <= px[1] < camera.height:
+                sightings.append(Sighting(led.id, (float(px[0]), float(px[1]))))
+        known = shot.pose.position + rng.normal(0, position_noise_m, 3)
+        stations.append(Station(shot.stem, known, None, sightings))
+        truths.append(pose)
+    return stations, truths
+
+
+def test_a_displaced_led_is_found_and_corrected_with_free_poses(room, half_camera, rng):
+    stations, _ = _stations(room, half_camera, rng)
+    result = check_survey(_displaced(room), half_camera, stations, mode="free")
+    assert [led.id for led in result.flagged] == ["LED7"]
+    led7 = next(led for led in result.leds if led.id == "LED7")
+    assert led7.distance_m == pytest.approx(0.03, abs=0.005)
+    corrected = result.corrected_room(_displaced(room))
+    errors = np.linalg.norm(corrected.positions - room.positions, axis=1)
+    assert errors[[led.id for led in room.leds].index("LED7")] < 0.005
+    # Only the flagged LED is moved; the others keep their surveyed values exactly.
+    untouched = [i for i, led in enumerate(room.leds) if led.id != "LED7"]
+    assert np.array_equal(corrected.positions[untouched], _displaced(room).positions[untouched])
+    assert result.rms_px < 1.0
+
+
+def test_fixed_truth_poses_put_every_led_within_millimetres(room, half_camera, rng):
+    stations, truths = _stations(room, half_camera, rng, position_noise_m=0.0)
+    stations = [replace(st, position_m=pose.position, rotation=pose.rotation) for st, pose in zip(stations, truths)]
+    result = check_survey(_displaced(room), half_camera, stations, mode="fixed")
+    assert [led.id for led in result.flagged] == ["LED7"]
+    for led in result.leds:
+        error = np.linalg.norm(led.estimate_m - room.by_id(led.id).position)
+        # LEDs at the grid's edge are seen by few captures, far off-axis: looser, but within 4 sigma.
+        assert error < (0.002 if led.stations >= 20 else 0.005)
+        assert error < 4 * np.linalg.norm(led.std_m) + 0.0005
+
+
+def test_a_correct_room_file_passes(room, half_camera, rng):
+    stations, _ = _stations(room, half_camera, rng)
+    result = check_survey(room, half_camera, stations)
+    assert result.flagged == []
+    assert all(led.distance_m < (0.003 if led.stations >= 20 else 0.006) for led in result.leds)
+
+
+def test_a_misidentified_led_in_one_capture_does_not_move_the_fit(room, half_camera, rng):
+    stations, _ = _stations(room, half_camera, rng)
+    victim = next(st for st in stations if {"LED8", "LED12"} <= {s.led_id for s in st.sightings}
+                  and len(st.sightings) >= 4)
+    for s in victim.sightings:           # swap two IDs in one frame
+        s.led_id = {"LED8": "LED12", "LED12": "LED8"}.get(s.led_id, s.led_id)
+    result = check_survey(room, half_camera, stations)
+    assert result.flagged == []
+    assert result.rejected_sightings >= 2
+
+
+def test_too_few_captures_is_an_error(room, half_camera, rng):
+    stations, _ = _stations(room, half_camera, rng)
+    with pytest.raises(SurveyError, match="usable capture"):
+        check_survey(room, half_camera, stations[:1])
+
+
+def test_rotation_from_bearings_recovers_a_rotation(rng):
+    rotation = rot_x(7.0) @ rot_z(123.0)
+    directions = rng.normal(size=(3, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    assert rotation_from_bearings(directions @ rotation.T, directions) == pytest.approx(rotation, abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def capture_folder(tmp_path_factory, half_camera):
+    """24 rendered captures (12 grid points, servo at 0° and 320°), named as the rig names them."""
+    room = Room.load()
+    folder = tmp_path_factory.mktemp("captures")
+    sim = Simulator(room, half_camera)
+    lines = []
+    for n, shot in enumerate(grid_shots(320.0)):
+        frame = sim.render(shot.pose, seed=n)
+        grey = frame.demosaic().mean(axis=2).astype(np.uint16)
+        cv2.imwrite(str(folder / f"{shot.stem}.png"), grey)
+        lines.append(json.dumps(frame.truth_json(f"{shot.stem}.png")))
+    (folder / "truth.jsonl").write_text("\n".join(lines) + "\n")
+    half_camera.save(folder / "camera.yaml")
+    _displaced(room).save(folder / "room_wrong.toml")
+    return folder
+
+
+def test_cli_finds_the_led_in_rendered_captures_and_writes_a_corrected_room(capture_folder, room, tmp_path, capsys):
+    """The whole path a user runs: images at known grid points -> LED detections -> corrected room."""
+    pytest.importorskip("rig.vision.locator")
+    out = tmp_path / "room_fixed.toml"
+    code = main(["survey", "check", str(capture_folder / "room_wrong.toml"), str(capture_folder),
+                 "--camera", str(capture_folder / "camera.yaml"), "--write-room", str(out)])
+    text = capsys.readouterr().out
+    assert code == 1                       # something disagrees
+    assert "LED7 by 3.0 cm" in text
+    fixed = Room.load(out)
+    assert np.linalg.norm(fixed.by_id("LED7").position - room.by_id("LED7").position) < 0.005
+
+
+def test_cli_with_truth_poses_and_centres_as_json(capture_folder, room, capsys):
+    code = main(["survey", "check", str(capture_folder / "room_wrong.toml"), str(capture_folder),
+                 "--camera", str(capture_folder / "camera.yaml"), "--truth", str(capture_folder / "truth.jsonl"),
+                 "--poses", "fixed", "--centres", "truth", "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 1
+    flagged = [led for led in doc["leds"] if led["flagged"]]
+    assert [led["id"] for led in flagged] == ["LED7"]
+    assert flagged[0]["distance_cm"] == pytest.approx(3.0, abs=0.5)
+    assert doc["captures"] == 24
+
+
+def test_cli_refuses_captures_not_named_after_a_grid_point(tmp_path, capsys):
+    image = tmp_path / "photo.png"
+    cv2.imwrite(str(image), np.zeros((16, 16), np.uint8))
+    assert main(["survey", "check", "--centres", "vision", str(tmp_path / "nothing.toml"), str(image)]) == 2
+    assert "nothing.toml" in capsys.readouterr().err
+    Room.load().save(tmp_path / "room.toml")
+    assert main(["survey", "check", str(tmp_path / "room.toml"), str(image)]) == 2
+    assert "VLP_<Point>_<Iteration>" in capsys.readouterr().err
