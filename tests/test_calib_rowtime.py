@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from rig.calib.images import green_rows, to_grey
+from rig.calib.images import to_grey
 from rig.calib.rowtime import measure_row_time, on_fraction_rows
 from rig.cli import main
 from rig.errors import ImageError
@@ -22,6 +22,7 @@ from rig.model.pose import Pose
 from rig.model.room import Led, Room
 from rig.sim.render import SceneOptions, Simulator
 from rig.sim.sensor import on_fraction
+from rig.vision.frames import FrameView
 
 TRUE_ROW_US = 19.35
 
@@ -31,6 +32,10 @@ def _one_led_frame(camera: CameraModel, frequency_hz: float, row_us: float, expo
     room = Room((Led("ONLY", frequency_hz, (1.0, 1.0, 2.71), 0.15),))
     sim = Simulator(room, camera.with_timing(row_us, exposure_us), scene=SceneOptions(duty=duty))
     return sim.render(Pose.upward([1.03, 0.96, 0.256], 23.0), seed=seed)
+
+
+def _raw(frame) -> FrameView:
+    return FrameView(frame.bayer, pattern=frame.sensor.pattern, black_level=frame.sensor.black_level)
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +53,7 @@ def test_the_model_is_the_rolling_shutter_closed_form():
 
 
 def test_row_time_and_exposure_from_the_raw_green_rows(frame):
-    fit = measure_row_time(green_rows(frame.bayer, "BGGR", 64), 2500)
+    fit = measure_row_time(_raw(frame), 2500)
     assert abs(fit.row_time_us / TRUE_ROW_US - 1) < 0.005
     assert abs(fit.row_time_us - TRUE_ROW_US) < 5 * fit.row_time_std_us + 1e-4
     assert fit.row_time_std_us / fit.row_time_us < 0.005
@@ -59,7 +64,8 @@ def test_row_time_and_exposure_from_the_raw_green_rows(frame):
 
 
 def test_row_time_from_a_demosaiced_image(frame):
-    fit = measure_row_time(to_grey(frame.demosaic()), 2500, demosaiced=True)
+    fit = measure_row_time(to_grey(frame.demosaic()), 2500)
+    assert fit.demosaiced
     assert abs(fit.row_time_us / TRUE_ROW_US - 1) < 0.005
     assert fit.exposure_us == pytest.approx(4 * TRUE_ROW_US, rel=0.15)   # demosaicing widens the ramps
 
@@ -67,7 +73,7 @@ def test_row_time_from_a_demosaiced_image(frame):
 def test_slow_led_few_stripes_and_an_uneven_duty(camera):
     """1 kHz: under three stripe periods across the disc; a 30 % duty LED."""
     frame = _one_led_frame(camera, 1000, TRUE_ROW_US, 4 * TRUE_ROW_US, duty=0.3, seed=4)
-    fit = measure_row_time(green_rows(frame.bayer, "BGGR", 64), 1000)
+    fit = measure_row_time(_raw(frame), 1000)
     assert fit.periods_seen < 3.5
     assert abs(fit.row_time_us / TRUE_ROW_US - 1) < 0.005
     assert fit.duty == pytest.approx(0.3, abs=0.02)
@@ -76,7 +82,7 @@ def test_slow_led_few_stripes_and_an_uneven_duty(camera):
 def test_thesis_exposure_under_a_row_gives_the_row_time_but_no_exposure(camera):
     """The thesis's old stack: 18 µs rows, 9 µs exposure (half a row): ramps are unresolved."""
     frame = _one_led_frame(camera, 1500, 18.0, 9.0, seed=2)
-    fit = measure_row_time(green_rows(frame.bayer, "BGGR", 64), 1500)
+    fit = measure_row_time(_raw(frame), 1500)
     assert abs(fit.row_time_us / 18.0 - 1) < 0.005
     assert not fit.exposure_resolved
     assert "exposure_us" not in fit.to_json()

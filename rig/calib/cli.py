@@ -168,22 +168,15 @@ def _print_camera(result, camera, out: Path, previous) -> None:
 # --- calibrate rowtime --------------------------------------------------------------------------
 
 def run_rowtime(args) -> int:
-    from rig.calib.images import green_rows_from_dng, load_grey
     from rig.calib.rowtime import measure_row_time
+    from rig.vision.frames import load_file
 
     path = Path(args.image)
-    if path.suffix.lower() == ".dng":
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise ImageError(f"{path}: cannot read image: {exc.strerror}") from exc
-        grey, demosaiced = green_rows_from_dng(data, str(path)), False
-    else:
-        grey, demosaiced = load_grey(path), True
+    view = load_file(path)            # a DNG stays a mosaic: measured on its raw green samples
     if args.duty is not None and not 0 < args.duty < 1:
         raise ConfigError(f"--duty {args.duty}: expected a fraction in (0, 1)")
     try:
-        fit = measure_row_time(grey, args.led_frequency, args.duty, demosaiced=demosaiced)
+        fit = measure_row_time(view, args.led_frequency, args.duty)
     except ImageError as exc:
         raise ImageError(f"{path}: {exc}") from exc
     base = _camera(args)
@@ -301,12 +294,23 @@ def _stations(args, room, camera, images: list[Path]):
             if locator is None:
                 from rig.vision.locator import Locator
                 locator = Locator(room, camera)
-            found = locator.locate_file(path)
+            found, size = _locate(locator, path)
             sightings = [Sighting(led.id, tuple(led.center_px)) for led in [*found.leds, *found.dropped]]
-            size = None
             log.info("%s: %d LED(s) identified%s", path.name, len(sightings), "" if found.ok else f" ({found.reason})")
         stations.append(Station(path.stem, position, rotation, sightings, size))
     return stations
+
+
+def _locate(locator, path: Path):
+    """The pipeline's result for one capture and the capture's (width, height)."""
+    from rig.vision.frames import load_file
+
+    view = load_file(path)
+    if view.is_mosaic:
+        found = locator.locate_bayer(view.data, view.pattern, view.black_level)
+    else:
+        found = locator.locate_image(view.data)
+    return found, (view.width, view.height)
 
 
 def _truth_by_image(path: str) -> dict:

@@ -15,7 +15,7 @@ import numpy as np
 
 from rig.devices.base import RawFrame
 from rig.errors import ImageError
-from rig.imaging.raw import demosaic_dng, read_dng_bayer
+from rig.imaging.raw import demosaic_dng
 
 
 def load_grey(path: str | Path) -> np.ndarray:
@@ -62,24 +62,3 @@ def to_uint8(grey: np.ndarray) -> np.ndarray:
     scale = 255.0 / max(float(hi - lo), 1e-6)
     return np.clip((grey - lo) * scale, 0, 255).astype(np.uint8)
 
-
-def green_rows_from_dng(data: bytes, where: str = "<dng>") -> np.ndarray:
-    """(H, W/2) float32: the green samples of each row of a DNG's mosaic, black level removed.
-
-    Every row of a Bayer mosaic holds green sites, so this gives one un-interpolated sample per
-    row and column pair: what stripe measurements want, free of demosaicing's row mixing.
-    """
-    bayer, pattern, black, _ = read_dng_bayer(data, where)
-    return green_rows(bayer, pattern, black)
-
-
-def green_rows(bayer: np.ndarray, pattern: str, black_level: int) -> np.ndarray:
-    pattern = pattern.upper()
-    if sorted(pattern) != ["B", "G", "G", "R"]:
-        raise ImageError(f"Bayer pattern {pattern!r}: expected two G sites per 2x2 tile")
-    h, w = bayer.shape
-    out = np.empty((h, w // 2), np.float32)
-    for parity in (0, 1):
-        col = pattern[2 * parity: 2 * parity + 2].index("G")
-        out[parity::2] = bayer[parity::2, col::2][:, : w // 2]
-    return np.maximum(out - black_level, 0)

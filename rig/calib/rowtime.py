@@ -24,6 +24,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from rig.errors import ImageError
+from rig.vision.frames import FrameView, image_to_view
 
 log = logging.getLogger("rig.calib")
 
@@ -92,14 +93,19 @@ class RowTimeFit:
 
 # --- the LED and its row profile --------------------------------------------------------------
 
-def led_row_profile(grey: np.ndarray, band: float = 0.35) -> RowProfile:
-    """Find the brightest light in `grey` and average the central `band` of its width per row.
+def led_row_profile(image, band: float = 0.35) -> RowProfile:
+    """Find the brightest light in `image` (a FrameView, or a grey/RGB array) and average the
+    central `band` of its width in every row.
 
-    Columns the light covers are those whose brightest pixel is well above the background. The
-    light's outline (an ellipse) comes from the chords of its brightly lit rows, so the rows
-    of dark stripes inside it are found too; only rows whose chord spans the whole band are kept.
+    The light is found on a grey copy (a mosaic's 2x2 cells averaged): columns it covers are those
+    whose brightest pixel is well above the background; its outline (an ellipse) comes from the
+    chords of its brightly lit rows, so the rows of dark stripes inside it are found too. Only
+    rows whose chord spans the whole band are kept. The row means come from the positioning
+    pipeline's FrameView.row_means: a mosaic's raw green samples, an image's green channel.
     """
-    grey = np.asarray(grey, dtype=np.float32)
+    view = image if isinstance(image, FrameView) else image_to_view(np.asarray(image))
+    factor = 2 if view.is_mosaic else 1
+    grey = view.coarse(factor)
     background = float(np.median(grey))
     peak = float(np.percentile(grey, 99.99))
     if peak - background <= 8 * _noise_level(grey):
@@ -109,16 +115,17 @@ def led_row_profile(grey: np.ndarray, band: float = 0.35) -> RowProfile:
     window = grey[:, x0:x1 + 1]
     lit_rows = np.flatnonzero(window.max(axis=1) > threshold)
     y0, y1 = _largest_cluster(lit_rows, max_gap=max(2, (x1 - x0 + 1) // 2))
-    xc, half_w, yc, half_h = _outline(window[y0:y1 + 1] > threshold, x0, y0)
-    bx0, bx1 = int(np.ceil(xc - band * half_w)), int(np.floor(xc + band * half_w))
+    xc, half_w, yc, half_h = (v * factor for v in _outline(window[y0:y1 + 1] > threshold, x0, y0))
+    xc, yc = xc + (factor - 1) / 2, yc + (factor - 1) / 2          # coarse pixel centres -> full
+    bx0, bx1 = int(np.ceil(xc - band * half_w)), int(np.floor(xc + band * half_w)) + 1
     reach = half_h * np.sqrt(1 - band ** 2) * 0.95
-    r0, r1 = max(int(np.ceil(yc - reach)), 0), min(int(np.floor(yc + reach)), grey.shape[0] - 1)
-    if r1 - r0 < 8 or bx1 < bx0:
-        raise ImageError(f"the LED found at x {x0}..{x1}, y {y0}..{y1} is too small to measure stripes")
+    r0, r1 = max(int(np.ceil(yc - reach)), 0), min(int(np.floor(yc + reach)), view.height - 1)
+    if r1 - r0 < 8 or bx1 <= bx0:
+        raise ImageError(f"the LED found near x {xc:.0f}, y {yc:.0f} is too small to measure stripes")
     rows = np.arange(r0, r1 + 1)
-    values = grey[r0:r1 + 1, bx0:bx1 + 1].mean(axis=1).astype(np.float64)
-    return RowProfile(rows, values, (int(round(xc - half_w)), int(round(yc - half_h)),
-                                     int(round(xc + half_w)), int(round(yc + half_h))))
+    values, _ = view.row_means(r0, np.full(len(rows), bx0), np.full(len(rows), min(bx1, view.width)))
+    return RowProfile(rows, values.astype(np.float64), (int(round(xc - half_w)), int(round(yc - half_h)),
+                                                        int(round(xc + half_w)), int(round(yc + half_h))))
 
 
 def _outline(lit: np.ndarray, x0: int, y0: int) -> tuple[float, float, float, float]:
@@ -354,9 +361,11 @@ def _jackknife(model: _Model, theta: np.ndarray, lower, upper, blocks: int = 5) 
     return np.array(estimates)
 
 
-def measure_row_time(grey: np.ndarray, frequency_hz: float, duty: float | None = None,
-                     expected_row_time_us: float | None = None, demosaiced: bool = False) -> RowTimeFit:
-    """Row time of the sensor that took `grey` (one LED blinking at `frequency_hz`); `demosaiced`
-    says whether `grey` was interpolated from a mosaic (rather than raw green samples)."""
-    profile = led_row_profile(grey)
-    return fit_row_time(profile, frequency_hz, grey.shape[0], duty, expected_row_time_us, demosaiced)
+def measure_row_time(image, frequency_hz: float, duty: float | None = None,
+                     expected_row_time_us: float | None = None) -> RowTimeFit:
+    """Row time of the sensor that took `image` (one LED blinking at `frequency_hz`): a FrameView
+    (a raw mosaic is measured on its green samples, the best case) or a grey/RGB array."""
+    view = image if isinstance(image, FrameView) else image_to_view(np.asarray(image))
+    profile = led_row_profile(view)
+    return fit_row_time(profile, frequency_hz, view.height, duty, expected_row_time_us,
+                        demosaiced=not view.is_mosaic)
