@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from rig.calib.board import Checkerboard
-from rig.calib.intrinsics import CalibrationError, View, calibrate, collect_views, detect_corners, view_from_image
+from rig.calib.intrinsics import CalibrationError, calibrate, collect_views, detect_corners, view_from_image
 from rig.cli import main
 from rig.devices.base import RawFrame
 from rig.errors import ConfigError

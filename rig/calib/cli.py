@@ -138,7 +138,7 @@ def _views_from_rig(args, board, collect_views):
     with open_camera(cfg) as camera:
         views = collect_views(camera.capture, args.from_rig, board, before_each=prompt)
     if not views:
-        raise ImageError(f"the rig's camera saw no {board} board in {3 * args.from_rig} frames")
+        raise ImageError(f"the rig's camera saw no checkerboard ({board}) in {3 * args.from_rig} frames")
     return views
 
 

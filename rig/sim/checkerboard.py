@@ -201,3 +201,35 @@ def render_board(camera: CameraModel, board: Checkerboard, rvec, tvec, sensor: S
     bayer = sensor.expose(signal, rng)
     corners = _project(camera, rvec, tvec, board.object_points())
     return BoardView(bayer, np.asarray(rvec, np.float64).reshape(3), tvec, corners, sensor)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m rig.sim.checkerboard OUT`: PNG photographs of a board for `calibrate camera`,
+    with the true camera beside them (truth_camera.yaml)."""
+    import argparse
+    from pathlib import Path
+
+    parser = argparse.ArgumentParser(prog="python -m rig.sim.checkerboard", description=main.__doc__)
+    parser.add_argument("out", help="folder to write board_NN.png and truth_camera.yaml into")
+    parser.add_argument("--count", type=int, default=20)
+    parser.add_argument("--board", default="9x6", help="inner corners COLSxROWS")
+    parser.add_argument("--square-mm", type=float, default=30.0)
+    parser.add_argument("--binning", type=int, default=2, help="1: 3280x2464, 2: 1640x1232 (default)")
+    parser.add_argument("--camera", help="camera file to render through (default: the embedded one)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    camera = CameraModel.load(args.camera)
+    camera = camera.scaled_to(camera.width // args.binning, camera.height // args.binning)
+    board = Checkerboard.parse(args.board, args.square_mm)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for k, (rvec, tvec) in enumerate(random_board_poses(camera, board, args.count, seed=args.seed), start=1):
+        view = render_board(camera, board, rvec, tvec, seed=args.seed * 1000 + k)
+        cv2.imwrite(str(out / f"board_{k:02d}.png"), view.grey())
+    camera.save(out / "truth_camera.yaml")
+    print(f"wrote {args.count} views ({camera.width}x{camera.height}) of a {board} board to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
