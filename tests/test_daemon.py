@@ -121,10 +121,10 @@ def test_touches_drive_a_whole_session(rig, tmp_path):
     rig.type_and_start(6, 40)
     status = rig.wait_for(lambda s: s["state"] == "done", what="session done")
     assert (status["done"], status["total"], status["point"]) == (9, 9, "6")
-    rig.wait_screen("main.t_status", "done")
+    rig.wait_screen("main.t_msg", "done: 9 images")    # the driver writes the message after the rest
+    assert rig.shows("main.t_status") == "done"
     assert rig.shows("main.n_image", "val") == 9 and rig.shows("main.n_total", "val") == 9
     assert rig.shows("main.j_progress", "val") == 100
-    assert rig.shows("main.t_msg") == "done: 9 images"
     folder = Path(status["folder"])
     assert sorted(p.name for p in folder.glob("*.tiff")) == sorted(f"VLP_6_{i}.tiff" for i in range(1, 10))
     assert manifest_iterations(tmp_path / "data") == list(range(1, 10))
@@ -210,7 +210,7 @@ def test_camera_unplugged_mid_session_is_an_error_on_screen_and_in_ctl(tmp_path)
         status = rig.wait_for(lambda s: s["state"] == "error")
         assert status["reason"] == "camera error at image 3 of 9: camera not found (unplugged?)"
         rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
-        assert rig.screen.emulator.page == "fault"
+        rig.wait_page("fault")
         assert rig.shows("main.t_status") == on_screen("error: " + status["reason"], "main.t_status")
         assert manifest_iterations(tmp_path / "data") == [1, 2]   # everything written stays
         rig.screen.press("b_ok", page="fault")

@@ -62,12 +62,12 @@ def test_connect_sets_bkcmd_and_shows_the_main_page(screen):
 def test_view_reaches_the_screen(screen):
     screen.show(ScreenView(state="running", detail="point 6, step 40 deg", done=3, total=9,
                            pose="x 1.62 y 1.01 z 0.26 m yaw 140", entries=("6", "40")))
-    assert wait_until(lambda: screen.shows("main.n_total", "val") == 9)
-    assert screen.shows("main.t_status") == "running: point 6, step 40 deg"
-    assert screen.shows("main.j_progress", "val") == 33
-    assert screen.shows("main.n_image", "val") == 3
-    assert screen.shows("main.t_pose") == "x 1.62 y 1.01 z 0.26 m yaw 140"
-    assert screen.shows("main.n_point", "val") == 6 and screen.shows("main.n_step", "val") == 40
+    expected = {("main.t_status", "txt"): "running: point 6, step 40 deg", ("main.j_progress", "val"): 33,
+                ("main.n_image", "val"): 3, ("main.n_total", "val"): 9,
+                ("main.t_pose", "txt"): "x 1.62 y 1.01 z 0.26 m yaw 140",
+                ("main.n_point", "val"): 6, ("main.n_step", "val"): 40}
+    assert wait_until(lambda: all(screen.shows(*key) == value for key, value in expected.items())), \
+        {key: screen.shows(*key) for key in expected}
     assert_nothing_rejected(screen.emulator)
 
 
@@ -145,14 +145,15 @@ def test_a_rejected_instruction_is_logged_and_the_rest_still_written():
     display.emulator.resolver = lambda key: key != "main.t_pose.txt" and spec_says(key)   # an HMI without t_pose
     try:
         display.start(lambda c: None)
-        display.show(ScreenView(state="running", done=5, total=9, pose="x 1 y 2"))
-        assert wait_until(lambda: display.shows("main.n_image", "val") == 5)
+        display.show(ScreenView(state="running", done=5, total=9, pose="x 1 y 2", message="ok"))
+        assert wait_until(lambda: display.shows("main.t_msg") == "ok")   # written after t_pose
+        assert display.shows("main.n_image", "val") == 5
         assert ('main.t_pose.txt="x 1 y 2"', "invalid variable name or attribute") in display.rejected
         # Rejected twice (the first, empty view and this one), and still connected.
         assert display.status()["rejected"] == 2 and display.status()["connected"]
         # The same refused value is not sent again; other changes still go through.
-        display.show(ScreenView(state="running", done=6, total=9, pose="x 1 y 2"))
-        assert wait_until(lambda: display.shows("main.n_image", "val") == 6)
+        display.show(ScreenView(state="running", done=6, total=9, pose="x 1 y 2", message="still ok"))
+        assert wait_until(lambda: display.shows("main.t_msg") == "still ok")
         assert display.status()["rejected"] == 2
     finally:
         display.close()
