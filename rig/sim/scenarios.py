@@ -150,7 +150,7 @@ def _thesis_grid(quick, full, rng) -> Scenario:
 
 def _tilted(quick, full, rng) -> Scenario:
     x0, x1, y0, y1 = _grid_span()
-    shots = random_shots(rng, _count(quick, 24), (x0, x1), (y0, y1), (0.2, 1.2), tilt_deg=10.0)
+    shots = random_shots(rng, _count(quick, 20), (x0, x1), (y0, y1), (0.2, 1.2), tilt_deg=10.0)
     return Scenario("tilted", "tilt ±10°, height 0.2-1.2 m", thesis_room(), thesis_camera(), shots)
 
 
@@ -179,7 +179,7 @@ def _border(quick, full, rng) -> Scenario:
 
 
 def _ids32(quick, full, rng) -> Scenario:
-    shots = random_shots(rng, _count(quick, 24), (1.2, 3.6), (0.9, 1.4))
+    shots = random_shots(rng, _count(quick, 16), (1.2, 3.6), (0.9, 1.4))
     return Scenario("ids32", "32 IDs 250 Hz apart (generated room)", ids32_room(), thesis_camera(), shots)
 
 

@@ -22,7 +22,6 @@ import cv2
 import numpy as np
 
 from rig.imaging.raw import tiff_bytes
-from rig.vision.frames import load_file
 from rig.vision.locator import LocateResult, Locator
 from rig.vision.pnp import collinear
 
@@ -107,11 +106,13 @@ def run_scenario(scenario, *, tiff_frames: int = 2, progress=None) -> tuple[list
 
 
 def _time_tiff(locator: Locator, frame, path: Path) -> TiffTiming:
+    import tifffile
+
     path.write_bytes(tiff_bytes(frame.demosaic()))
     decode, locate = [], []
-    for _ in range(2):                       # interleaved, so both see the same machine load
+    for _ in range(3):                       # interleaved, so both see the same machine load
         t = time.perf_counter()
-        load_file(path)
+        tifffile.imread(path)                # the whole image decoded into memory
         decode.append((time.perf_counter() - t) * 1e3)
         locate.append(locator.locate_file(path).elapsed_ms)
     return TiffTiming(min(decode), min(locate))

@@ -163,6 +163,7 @@ def run_bench(args) -> int:
             summaries.append(bench.summarize(scenario.name, records, tiffs))
             if not args.json:
                 bar.write(bench.format_summary(summaries[-1]), file=sys.stdout)
+                sys.stdout.flush()
         bar.close()
     if args.data and not args.json:
         print(bench.format_summary(summaries[-1]))

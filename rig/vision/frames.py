@@ -9,7 +9,8 @@
   the green pixels of a mosaic (one colour, so rows are comparable) or the grey image.
 
 File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
-(an uncompressed 16-bit TIFF is one read), everything else through OpenCV.
+(memory-mapped when uncompressed: the coarse image then reads two rows in every block and the
+crops only their own pixels), everything else through OpenCV.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ _GREEN_COLUMN = {"BGGR": (1, 0), "RGGB": (1, 0), "GRBG": (0, 1), "GBRG": (0, 1)}
 class FrameView:
     """One frame, mosaic or image, with the accessors the pipeline uses."""
 
-    def __init__(self, data: np.ndarray, *, pattern: str | None = None, black_level: float = 0.0):
+    def __init__(self, data: np.ndarray, *, pattern: str | None = None, black_level: float = 0.0,
+                 mapped: bool = False):
         if pattern is not None:
             pattern = pattern.upper()
             if pattern not in _BAYER_TO_GREY:
@@ -49,6 +51,7 @@ class FrameView:
         if data.dtype not in (np.uint8, np.uint16, np.float32):
             data = data.astype(np.float32)
         self.data = data
+        self.mapped = mapped and pattern is None     # a memory-mapped file: read as little as we can
         self.pattern = pattern
         self.black_level = float(black_level)
         self.height, self.width = data.shape[:2]
@@ -62,11 +65,16 @@ class FrameView:
         """Grey image reduced `factor` times (even for a mosaic), float32, black removed."""
         size = (max(self.width // factor, 1), max(self.height // factor, 1))
         src = self.data[: size[1] * factor, : size[0] * factor]
+        if self.mapped and factor >= 4:
+            # Two rows of every block (its first and its middle one) instead of all of them: a
+            # mapped file is then read only in part; stripes still show, as in the full mean.
+            src = np.ascontiguousarray(src[:: factor // 2])
+        if src.ndim == 3:
+            # Channels side by side in one row: one block mean over pixels and channels at once
+            # (cv2's fast single-channel path), which is the grey block mean.
+            src = np.ascontiguousarray(src).reshape(src.shape[0], -1)
         small = cv2.resize(src, size, interpolation=cv2.INTER_AREA)
-        small = small.astype(np.float32)
-        if small.ndim == 3:
-            small = small.mean(axis=2)
-        return small - np.float32(self.black_level)
+        return small.astype(np.float32) - np.float32(self.black_level)
 
     def crop(self, x0: int, y0: int, x1: int, y1: int, scale: int) -> np.ndarray:
         """Grey crop of [x0, x1) x [y0, y1) at 1/scale resolution (x0, y0 multiples of scale)."""
@@ -125,7 +133,7 @@ def load_file(path: str | Path) -> FrameView:
     if path.suffix.lower() in (".tif", ".tiff") and path.is_file():
         image = _read_tiff_path(path)
         if image is not None:
-            return _view_named(image, path.name)
+            return _view_named(image, path.name, mapped=isinstance(image, np.memmap))
     try:
         data = path.read_bytes()
     except OSError as exc:
@@ -134,8 +142,10 @@ def load_file(path: str | Path) -> FrameView:
 
 
 def _read_tiff_path(path: Path) -> np.ndarray | None:
-    """A TIFF straight from its file with tifffile (an uncompressed one is one read); None if it
-    cannot, so that the general decoder gets its turn and names the problem."""
+    """A TIFF from its file with tifffile: memory-mapped when it is uncompressed and contiguous
+    (the rig's and the simulator's are), so only the parts the pipeline looks at are read; else
+    decoded whole. None if tifffile cannot, so the general decoder gets its turn and names the
+    problem."""
     import logging
 
     import tifffile
@@ -143,7 +153,10 @@ def _read_tiff_path(path: Path) -> np.ndarray | None:
     level = tiff_log.level
     tiff_log.setLevel(logging.ERROR)           # a damaged file is reported by us, once
     try:
-        image = tifffile.imread(path)
+        try:
+            image = tifffile.memmap(path, mode="r")
+        except ValueError:                     # compressed or not contiguous: decode it
+            image = tifffile.imread(path)
     except Exception:                          # tifffile raises many kinds for damaged files
         return None
     finally:
@@ -151,9 +164,9 @@ def _read_tiff_path(path: Path) -> np.ndarray | None:
     return image if image.size else None
 
 
-def _view_named(image: np.ndarray, name: str) -> FrameView:
+def _view_named(image: np.ndarray, name: str, mapped: bool = False) -> FrameView:
     try:
-        return FrameView(image)
+        return FrameView(image, mapped=mapped)
     except ImageError as exc:
         raise ImageError(f"{name}: {exc}") from exc
 
