@@ -13,7 +13,6 @@ group (0660 in 0750) can connect: on Linux connecting needs write permission on 
 
 from __future__ import annotations
 
-import argparse
 import grp
 import json
 import logging
@@ -25,7 +24,7 @@ import threading
 from pathlib import Path
 from typing import Callable
 
-from rig.errors import ConfigError, DeviceError, RigError
+from rig.errors import ConfigError, DeviceError
 
 log = logging.getLogger("rig.daemon.ctl")
 

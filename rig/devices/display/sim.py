@@ -9,14 +9,10 @@ release a button.
 
 from __future__ import annotations
 
-import logging
-
 from rig.devices.display.base import OnCommand
 from rig.devices.display.nextion import NextionDisplay
 from rig.errors import DeviceError
 from rig.protocols.nextion_spec import GUI, GuiSpec
-
-log = logging.getLogger("rig.display.sim")
 
 # The answer to `connect`, shaped like an NX3224T028's (the field values are not measured).
 COMOK = b"comok 1,30601-0,NX3224T028_011R,163,61488,0000000000000000,4194304"
