@@ -127,7 +127,6 @@ def capture_folder(tmp_path_factory, half_camera):
 
 def test_cli_finds_the_led_in_rendered_captures_and_writes_a_corrected_room(capture_folder, room, tmp_path, capsys):
     """The whole path a user runs: images at known grid points -> LED detections -> corrected room."""
-    pytest.importorskip("rig.vision.locator")
     out = tmp_path / "room_fixed.toml"
     code = main(["survey", "check", str(capture_folder / "room_wrong.toml"), str(capture_folder),
                  "--camera", str(capture_folder / "camera.yaml"), "--write-room", str(out)])
