@@ -76,8 +76,8 @@ def detect_regions(view: FrameView, settings: DetectorSettings) -> tuple[list[Re
     """Candidate luminaires of a frame, brightest first, and the frame's background level."""
     factor = settings.coarse_factor
     coarse = view.coarse(factor)
-    step = max(1, int(math.sqrt(coarse.size / 40_000)))
-    sample = coarse[::step, ::step]            # ~40k pixels are plenty for two medians
+    step = max(1, int(round(math.sqrt(coarse.size / 20_000))))
+    sample = coarse[::step, ::step]            # ~20k pixels are plenty for two medians
     background = float(np.median(sample))
     noise = max(1.4826 * float(np.median(np.abs(sample - background))), _noise_floor(view))
     smooth = cv2.medianBlur(coarse, 3)

@@ -84,9 +84,12 @@ class FrameView:
         if scale == 1 and self.is_mosaic:
             grey = cv2.cvtColor(np.ascontiguousarray(part), _BAYER_TO_GREY[_shifted(self.pattern, x0, y0)])
             grey = grey.astype(np.float32)
+        elif scale > 1:                            # block means; whole Bayer cells for even scales
+            part = np.ascontiguousarray(part)
+            if part.ndim == 3:                     # channels side by side: the grey block mean
+                part = part.reshape(h, -1)
+            grey = cv2.resize(part, (w // scale, h // scale), interpolation=cv2.INTER_AREA).astype(np.float32)
         else:
-            if scale > 1:                          # block means; whole Bayer cells for even scales
-                part = cv2.resize(np.ascontiguousarray(part), (w // scale, h // scale), interpolation=cv2.INTER_AREA)
             grey = part.astype(np.float32)
             if grey.ndim == 3:
                 grey = grey.mean(axis=2)
