@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -34,10 +36,11 @@ class DaemonProcess:
         self.log = tmp_path / "daemon.log"
         self.proc: subprocess.Popen | None = None
 
-    def start(self) -> None:
+    def start(self, env: dict | None = None) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "rig", "run", "--config", str(self.config), "--data", str(self.data),
-             "--socket", str(self.socket)], stderr=open(self.log, "ab"), stdout=subprocess.DEVNULL)
+             "--socket", str(self.socket)], stderr=open(self.log, "ab"), stdout=subprocess.DEVNULL,
+            env={**os.environ, **(env or {})})
         self.wait_for(lambda s: s["reason"] != "opening the devices", timeout=60)
 
     def status(self) -> dict | None:
@@ -134,3 +137,20 @@ def test_sigterm_mid_session_stops_cleanly_and_restart_resumes(daemon):
     daemon.finish("9", "20")
     check_session_folder(folder, 17)
     assert daemon.signal(signal.SIGTERM) == 0
+
+
+def test_under_a_fake_systemd_the_daemon_notifies_ready_watchdog_and_stopping(daemon, tmp_path):
+    sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sink.bind(str(tmp_path / "notify"))
+    sink.settimeout(30)
+    try:
+        daemon.start(env={"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "1000000"})
+        got = []
+        while got.count("WATCHDOG=1") < 2:
+            got.append(sink.recv(4096).decode())
+        assert got[0].startswith("READY=1")
+        assert daemon.signal(signal.SIGTERM) == 0
+        while not got[-1].startswith("STOPPING=1"):
+            got.append(sink.recv(4096).decode())
+    finally:
+        sink.close()
