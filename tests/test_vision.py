@@ -269,3 +269,15 @@ def test_disc_cut_by_the_border_is_centred_from_its_true_edge(room, camera):
     assert target.id in fixes
     assert np.hypot(*(np.array(fixes[target.id].center_px) - target.center_px)) < 1.0
     assert np.linalg.norm(np.array(res.position_m) - pose.position) < 0.01
+
+
+def test_two_regions_with_one_id_the_consistent_one_is_kept(room, camera, full_frame):
+    """As a reflection would: LED7's region is named LED8 while LED8 itself is in view."""
+    truth = _truth(full_frame)
+    assert {"LED7", "LED8"} <= set(truth)
+    res = Locator(room, camera, classifier=_SwapOne(room, "LED7", "LED8")).locate_bayer(full_frame.bayer)
+    assert res.ok, res.reason
+    used = {led.id: led for led in res.leds}
+    assert np.hypot(*(np.array(used["LED8"].center_px) - truth["LED8"].center_px)) < 0.5
+    assert [led.id for led in res.dropped] == ["LED8"]
+    assert np.linalg.norm(np.array(res.position_m) - EASY_POSE.position) < 0.01

@@ -205,16 +205,18 @@ class Locator:
                 rejected.append(f"{where}: {decoded.reason or 'classifier found no LED'}")
                 continue
             found.append((m, best, float(scores[best]), decoded))
-        # One luminaire per ID: keep the most confident region of each.
+        # A room LED is seen once; a second region with its ID is a reflection or an error.
+        # Keep the two most confident of each ID: the pose's consistency test picks between them.
         found.sort(key=lambda f: -f[2])
-        seen, unique = set(), []
+        count: dict[int, int] = {}
+        kept = []
         for item in found:
-            if item[1] in seen:
-                rejected.append(f"region decoded as {self.room.leds[item[1]].id} again; kept the better one")
+            count[item[1]] = count.get(item[1], 0) + 1
+            if count[item[1]] > 2:
+                rejected.append(f"a third region decoded as {self.room.leds[item[1]].id}; dropped")
                 continue
-            seen.add(item[1])
-            unique.append(item)
-        return unique, rejected
+            kept.append(item)
+        return kept, rejected
 
     def _first_centres(self, view, candidates, camera, rejected):
         fixes = []

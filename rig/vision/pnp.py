@@ -3,7 +3,8 @@
 Points are ideal pinhole pixels (distortion already removed), so every solve is distortion-free.
 With 4 or more LEDs the largest subset whose every reprojection error is below the threshold
 wins, searched exhaustively from the full set down (a room shows few LEDs); a misidentified or
-badly centred LED falls out that way. With exactly 3 LEDs P3P has up to four exact solutions that reprojection cannot tell apart: the
+badly centred LED falls out that way, and so does one of two regions given the same LED (a
+reflection): no subset holds an LED twice. With exactly 3 LEDs P3P has up to four exact solutions that reprojection cannot tell apart: the
 physically plausible ones (LEDs in front, camera below them, camera axis within `max_tilt_deg`
 of straight up) are ranked by `verify(pose) -> cost` when given (the Locator checks that each
 luminaire's outline, back-projected onto its plane, is a circle of the room's size), and one is
@@ -62,12 +63,14 @@ def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.n
         return PoseSolution(None, none, nan, float("nan"),
                             f"the {n} identified LEDs lie nearly on one line; the pose is not determined")
     if n == 3:
+        if _repeats(obj):
+            return PoseSolution(None, none, nan, float("nan"), "3 regions but only 2 different LEDs")
         return _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost)
     for size in range(n, 3, -1):
         found = []
         for subset in itertools.combinations(range(n), size):
             idx = np.array(subset)
-            if collinear(obj[idx]):
+            if collinear(obj[idx]) or _repeats(obj[idx]):
                 continue
             pose = _sqpnp(obj[idx], img[idx], matrix, max_tilt_deg)
             if pose is None:
@@ -97,6 +100,11 @@ def collinear(obj: np.ndarray, min_ratio: float = 0.08) -> bool:
     centred = obj - obj.mean(axis=0)
     sv = np.linalg.svd(centred, compute_uv=False)
     return sv[1] < min_ratio * sv[0]
+
+
+def _repeats(obj: np.ndarray) -> bool:
+    """True when one LED appears twice (a reflection decoded with the LED's own ID)."""
+    return len(np.unique(np.round(obj, 6), axis=0)) < len(obj)
 
 
 def _sqpnp(obj: np.ndarray, img: np.ndarray, matrix: np.ndarray, max_tilt_deg: float = 90.0) -> Pose | None:
