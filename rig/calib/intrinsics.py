@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -186,6 +186,3 @@ def carry_timing(camera: CameraModel, previous: CameraModel | None) -> CameraMod
         return camera
     return camera.with_timing(previous.row_time_us, previous.exposure_us)
 
-
-def views_from_images(named_images: Iterable[tuple[str, np.ndarray]], board: Checkerboard) -> list[View]:
-    return [view_from_image(name, image, board) for name, image in named_images]

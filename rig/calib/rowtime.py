@@ -10,9 +10,11 @@ varies slowly across its rows (diffuser, vignetting), so the row profile is mode
 
 with a quadratic envelope and a constant background solved linearly for every (P, phase, D, E)
 (variable projection), and those four fitted by nonlinear least squares over all the rows the
-LED covers. The uncertainties come from the fit's Jacobian and residuals. The exposure is
-reported where the ramps are resolved (E of a row or more); an exposure much shorter than a
-row leaves no measurable ramp. Pure functions of arrays: no I/O.
+LED covers, started from the best of a grid about the sinusoid periodogram's lowest minima.
+Uncertainties are the larger of the Jacobian's and a block jackknife's. The exposure is reported
+where the ramps are resolved (E of 1.5 rows or more, 3 on a demosaiced image); an exposure much
+shorter than a row leaves no measurable ramp. The rows are read through the positioning pipeline's
+rig.vision.frames.FrameView (a raw mosaic's green samples: no demosaicing). No I/O here.
 """
 
 from __future__ import annotations

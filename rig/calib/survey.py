@@ -155,9 +155,8 @@ class _Problem:
         return len(self.priors)
 
     def unpack(self, x: np.ndarray):
-        s, n = self.n_stations, 0
-        leds = x[: 3 * len(self.leds0)].reshape(-1, 3)
-        n = 3 * len(self.leds0)
+        s, n = self.n_stations, 3 * len(self.leds0)
+        leds = x[:n].reshape(-1, 3)
         if self.free_rotation:
             rotations = _rodrigues(x[n:n + 3 * s].reshape(-1, 3)) @ self.rotations0
             n += 3 * s
