@@ -157,3 +157,16 @@ def test_cli_refuses_captures_not_named_after_a_grid_point(tmp_path, capsys):
     Room.load().save(tmp_path / "room.toml")
     assert main(["survey", "check", str(tmp_path / "room.toml"), str(image)]) == 2
     assert "VLP_<Point>_<Iteration>" in capsys.readouterr().err
+
+
+def test_cli_reads_floor_points_from_a_json_file_and_names_a_bad_one(capture_folder, tmp_path, capsys):
+    bad = tmp_path / "points.json"
+    bad.write_text("[1, 2, 3]")
+    assert main(["survey", "check", str(capture_folder / "room_wrong.toml"), str(capture_folder),
+                 "--points", str(bad)]) == 2
+    assert "points.json" in capsys.readouterr().err
+    unknown = tmp_path / "other.json"
+    unknown.write_text(json.dumps({"A1": [1.0, 1.0, 0.0]}))
+    assert main(["survey", "check", str(capture_folder / "room_wrong.toml"), str(capture_folder),
+                 "--points", str(unknown)]) == 2
+    assert "is not among A1" in capsys.readouterr().err
