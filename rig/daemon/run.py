@@ -46,7 +46,10 @@ def open_rig_devices(cfg: Config):
     from rig.devices.camera import open_camera
     from rig.devices.servo import open_servo
 
-    servo = open_servo(cfg)
+    # The session waits [servo] settle_s after each move, so the servo itself must not wait too.
+    # The simulated servo's twin shares the CPU with the whole rig: give its replies time.
+    extra = {"reply_timeout_s": max(cfg.servo.reply_timeout_s, 1.0)} if cfg.servo.backend == "sim" else {}
+    servo = open_servo(cfg, settle_s=0.0, **extra)
     try:
         camera = open_camera(cfg, servo)
         locator = locator_from_config(cfg)
