@@ -22,7 +22,7 @@ def emulated_display(spec: GuiSpec, transport=None):
     """An emulator of the spec's display on `transport` (a new pty by default)."""
     try:
         from nextion_tools.emu import Display as Emulator, Pty
-    except ImportError as exc:   # a dev extra; the real rig does not need it
+    except ImportError as exc:   # a dependency, imported lazily: the real rig does not need it
         raise DeviceError("the sim display needs nextion-tools (pip install nextion-tools)") from exc
     emulator = Emulator(transport if transport is not None else Pty(), scripts=False, comok=COMOK)
     emulator.resolver = spec.resolver(lambda: emulator.page)
