@@ -199,11 +199,10 @@ def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int 
                     [4 * sx @ sy, 4 * sy @ sy, 2 * sy.sum()],
                     [2 * sx.sum(), 2 * sy.sum(), len(p)]])
     atb = np.array([2 * sx @ sq, 2 * sy @ sq, sq.sum()])
-    try:
-        sol = np.linalg.solve(ata, atb)
-    except np.linalg.LinAlgError:
+    sol = _solve3(ata, atb)
+    if sol is None:
         return None
-    c = sol[:2].copy()
+    c = np.array(sol[:2])
     if radius is None:
         r = math.sqrt(max(sol[2] + c @ c, 1e-12))
     else:
@@ -227,10 +226,29 @@ def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int 
     return float(c[0] + mean[0]), float(c[1] + mean[1]), float(abs(r)), float(np.sqrt(np.mean(res ** 2)))
 
 
+def _solve3(a: np.ndarray, b: np.ndarray):
+    """A 3x3 linear system by Cramer's rule in plain floats (numpy's solver costs more than the
+    whole fit at this size)."""
+    (a0, a1, a2), (a3, a4, a5), (a6, a7, a8) = a.tolist()
+    b0, b1, b2 = b.tolist()
+
+    def det(m0, m1, m2, m3, m4, m5, m6, m7, m8):
+        return m0 * (m4 * m8 - m5 * m7) - m1 * (m3 * m8 - m5 * m6) + m2 * (m3 * m7 - m4 * m6)
+
+    d = det(a0, a1, a2, a3, a4, a5, a6, a7, a8)
+    if abs(d) < 1e-300:
+        return None
+    return [det(b0, a1, a2, b1, a4, a5, b2, a7, a8) / d,
+            det(a0, b0, a2, a3, b1, a5, a6, b2, a8) / d,
+            det(a0, a1, b0, a3, a4, b1, a6, a7, b2) / d]
+
+
 def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane: float) -> np.ndarray:
     """Ideal pixels (n, 2) -> where their rays meet the room plane Z = z_plane, (n, 2) X, Y."""
-    ones = np.ones((len(points_ideal), 1))
-    rays = np.linalg.solve(matrix, np.concatenate([points_ideal, ones], 1).T).T
+    pts = np.asarray(points_ideal, np.float64)
+    y = (pts[:, 1] - matrix[1, 2]) / matrix[1, 1]
+    x = (pts[:, 0] - matrix[0, 2] - matrix[0, 1] * y) / matrix[0, 0]
+    rays = np.stack([x, y, np.ones(len(pts))], 1)
     dirs = rays @ pose.rotation                     # rotation.T applied to each ray
     lam = (z_plane - pose.position[2]) / dirs[:, 2]
     return pose.position[:2] + lam[:, None] * dirs[:, :2]
