@@ -21,26 +21,29 @@ from rig.errors import ConfigError
 from rig.learn.crops import from_uint8
 from rig.learn.report import classification_report, confusion_matrix, plot_confusion
 from rig.learn.synth import CropSet, simulate_crops
+from rig.vision.decode import combine_scores
 
 log = logging.getLogger("rig.learn.benchmark")
-MIXED_EXPOSURES_US = (None, 9.0)   # the camera file's (today's libcamera minimum) and the thesis's 9 µs
+MIXED_EXPOSURES_US = (None, 9.0)
+MIN_SCORE = 0.6   # FrequencyDecoder's default decision threshold, which the Locator also applies to votes   # the camera file's (today's libcamera minimum) and the thesis's 9 µs
 
 
 def decoder_hook(room):
-    """A window hook: the room index the pipeline's detector + frequency decoder give the LED, or -1."""
-    from rig.learn.regions import find_leds, identify
+    """A window hook: the scores (room order) the pipeline's detector + frequency decoder give the
+    LED (all zero when there is no disc or no stripes), as the Locator sees them."""
+    from rig.learn.regions import find_leds
+    from rig.vision.decode import FrequencyDecoder
     from rig.vision.frames import image_to_view
 
-    ids = [led.id for led in room.leds]
+    decoder = FrequencyDecoder(room)
 
-    def decode(rgb, camera) -> int:
+    def decode(rgb, camera) -> np.ndarray:
         view = image_to_view(rgb)
         found = find_leds(view, room, camera)
         if not found:
-            return -1
+            return np.zeros(len(room.leds))
         biggest = max(found, key=lambda f: (f.bbox[2] - f.bbox[0]) * (f.bbox[3] - f.bbox[1]))
-        named = identify([biggest], view, room)
-        return ids.index(named[0].led_id) if named else -1
+        return decoder.decode(biggest.profile).scores
     return decode
 
 
@@ -130,10 +133,19 @@ def evaluate(model_path: Path, test: CropSet) -> dict:
               "latency_ms_per_crop": single_crop_latency_ms(clf, crops[0])}
     lines.append(_line("CNN", result["cnn"]))
     if test.hooked:
-        dec_ok = np.array(test.hooked) == test.labels
+        physics = np.array(test.hooked)                     # (N, room LEDs)
+        rejected = physics.max(1) < MIN_SCORE
+        dec_ok = (physics.argmax(1) == test.labels) & ~rejected
         result["decoder"] = _accuracy(dec_ok, test.cut)
-        result["decoder"]["rejected"] = int(np.sum(np.array(test.hooked) < 0))
+        result["decoder"]["rejected"] = int(rejected.sum())
         lines.append(_line("frequency decoder", result["decoder"]) + f" ({result['decoder']['rejected']} rejected)")
+        learned = np.zeros_like(physics)                    # the CNN's probabilities in room order
+        for t, m in enumerate(index):
+            if m >= 0:
+                learned[:, t] = probs[:, m]
+        voted = np.array([combine_scores(p, q) for p, q in zip(physics, learned)])   # as the Locator votes
+        result["vote"] = _accuracy((voted.argmax(1) == test.labels) & (voted.max(1) >= MIN_SCORE), test.cut)
+        lines.append(_line("CNN voting with the decoder", result["vote"]))
     lines.append(f"CNN latency: {result['latency_ms_per_crop']:.2f} ms per crop (onnxruntime, 1 thread, median)")
     result["text"] = "\n".join(lines)
     return result

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import ConfigError
-from rig.learn.crops import RECIPES, letterbox_crop, to_gray
+from rig.learn.crops import RECIPES, to_gray
 
 # crop recipes (rig.learn.crops.RECIPES): the thesis's letterbox of the box, or the whole-disc crop
 PREPROCESS = "gray-letterbox-minmax-v1"

@@ -78,7 +78,7 @@ def coco_document(items: list[LabelledImage], names: list[str]) -> dict:
 
 def data_yaml(dataset_dir: str, names: list[str]) -> str:
     """The Ultralytics dataset file (absolute `path`: Ultralytics resolves relative ones elsewhere)."""
-    lines = [f"# written by vlp-rig label; train with e.g. `yolo detect train data=data.yaml`",
+    lines = ["# written by vlp-rig label; train with e.g. `yolo detect train data=data.yaml`",
              f"path: {os.path.abspath(dataset_dir)}", "train: images/train", "val: images/val",
              f"nc: {len(names)}", "names:"]
     lines += [f"  {i}: {n!r}".replace("'", '"') for i, n in enumerate(names)]

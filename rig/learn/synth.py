@@ -18,7 +18,7 @@ from rig.learn.crops import MIN_VISIBLE, disc_crop, keeps_region, letterbox_crop
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
-from rig.sim.points import CAMERA_HEIGHT_M, THESIS_POINTS
+from rig.sim.points import CAMERA_HEIGHT_M
 from rig.sim.render import SceneOptions, Simulator
 
 

@@ -1,12 +1,14 @@
 """Training and ONNX export of the LED-ID CNNs (needs the `train` extra: torch, onnx).
 
-Two networks classify 150×150 grey crops:
-- `ThesisNet`, Table 4.5: conv 32×3×3, ReLU, batch norm, 2×2 max-pool, dropout 0.25, dense 256,
-  ReLU, batch norm, dropout 0.5, dense N, softmax (46 M parameters, trained with Adam 1e-4,
-  batch 64, as Table 4.1);
-- `SmallNet`, for the Pi: four strided 3×3 convolutions (8-16-32-32 channels, batch norm, ReLU)
-  down to a 10×10 map, then one dense layer; about 33 k parameters and 5 M multiply-adds.
-Both are exported with a softmax so the ONNX output is the class probabilities.
+Networks that classify 150×150 grey crops:
+- `ThesisNet` ("thesis"), Table 4.5: conv 32×3×3, ReLU, batch norm, 2×2 max-pool, dropout 0.25,
+  dense 256, ReLU, batch norm, dropout 0.5, dense N, softmax (46 M parameters; Adam 1e-4,
+  batch 64, as Table 4.1), on the thesis's letterbox crops;
+- `SmallNet` ("small"), the Pi model: four strided 3×3 convolutions (12-24-32-48 channels, batch
+  norm, ReLU) down to a 10×10 map, dropout, one dense layer; about 60 k parameters and 8 M
+  multiply-adds, on whole-disc crops (crops.disc_crop), with a one-cycle learning rate;
+- `StripeNet` ("stripe"), an experiment: the crop's row profile through a 1-D CNN.
+All are exported with a softmax so the ONNX output is the class probabilities.
 """
 
 from __future__ import annotations
