@@ -56,21 +56,26 @@ def letterbox_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE) -> np.ndarray:
     return out
 
 
-def _row_chords(patch: np.ndarray, peak: float):
-    """Per well-lit row: (row, left edge, right edge) where the row crosses half its own level."""
-    out = []
-    for y in range(patch.shape[0]):
-        row = patch[y]
-        top = float(row.max())
-        if top < 0.3 * peak:
-            continue                       # a dark stripe: no outline here
-        above = np.flatnonzero(row >= 0.5 * top)
-        i, j = int(above[0]), int(above[-1])
-        # sub-pixel crossings by linear interpolation; None at the patch's edge (not an outline)
-        left = None if i == 0 else i - (row[i] - 0.5 * top) / max(row[i] - row[i - 1], 1e-6)
-        right = None if j == len(row) - 1 else j + (row[j] - 0.5 * top) / max(row[j] - row[j + 1], 1e-6)
-        out.append((y, left, right))
-    return out
+def _row_chords(patch: np.ndarray, peak: float) -> np.ndarray:
+    """Points (n, 2) x, y where well-lit rows cross half their own level, sub-pixel; crossings
+    at the patch's left or right edge are left out (there the disc is cut, not outlined)."""
+    top = patch.max(axis=1).astype(np.float64)
+    rows = np.flatnonzero(top >= 0.3 * peak)             # dark stripes have no outline
+    if len(rows) == 0:
+        return np.zeros((0, 2))
+    p = patch[rows].astype(np.float64)
+    half = 0.5 * top[rows]
+    above = p >= half[:, None]
+    w = p.shape[1]
+    i = np.argmax(above, axis=1)
+    j = w - 1 - np.argmax(above[:, ::-1], axis=1)
+    r = np.arange(len(rows))
+    inner_i, inner_j = i > 0, j < w - 1
+    im1, jp1 = np.maximum(i - 1, 0), np.minimum(j + 1, w - 1)
+    left = i - (p[r, i] - half) / np.maximum(p[r, i] - p[r, im1], 1e-6)
+    right = j + (p[r, j] - half) / np.maximum(p[r, j] - p[r, jp1], 1e-6)
+    return np.concatenate([np.stack([left[inner_i], rows[inner_i]], 1),
+                           np.stack([right[inner_j], rows[inner_j]], 1)])
 
 
 def disc_circle(patch: np.ndarray):
@@ -78,10 +83,9 @@ def disc_circle(patch: np.ndarray):
     peak = float(np.percentile(patch, 99.5))
     if peak <= 0:
         return None
-    pts = [(x, y) for y, left, right in _row_chords(patch, peak) for x in (left, right) if x is not None]
+    pts = _row_chords(patch, peak)
     if len(pts) < 6:
         return None
-    pts = np.asarray(pts, np.float64)
     a = np.stack([pts[:, 0], pts[:, 1], np.ones(len(pts))], 1)
     sol, *_ = np.linalg.lstsq(a, (pts ** 2).sum(1), rcond=None)
     cx, cy = sol[0] / 2, sol[1] / 2

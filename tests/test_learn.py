@@ -1,0 +1,119 @@
+"""The shipped LED-ID model: it loads with onnxruntime, describes itself and meets its model card."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+
+from rig.errors import ConfigError
+from rig.learn.classifier import LedClassifier, OnnxIdClassifier
+from rig.learn.report import classification_report, confusion_matrix, normalise_rows
+from rig.learn.synth import simulate_crops
+from rig.model.camera import CameraModel
+from rig.model.pose import Pose
+from rig.model.room import Room
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "led_id_small.onnx"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return LedClassifier(MODEL)
+
+
+def test_model_file_describes_itself_and_fits_the_pi(model):
+    assert MODEL.stat().st_size <= 1_000_000
+    room = Room.load()
+    assert model.classes == [led.id for led in room.leds]
+    assert model.frequencies_hz == [led.frequency_hz for led in room.leds]
+    assert model.input_size == 150
+    assert model.version and model.metadata["arch"] == "small"
+    card = (MODEL.parent / "README.md").read_text()
+    assert MODEL.name in card and model.recipe in card
+
+
+def test_model_names_simulated_leds_whole_and_cut(model):
+    test = simulate_crops(Room.load(), CameraModel.load(), 20, seed=12345, exposures_us=(None, 9.0), cut_share=0.5)
+    pred = model.predict(test.for_recipe(model.recipe)).argmax(1)
+    ok = pred == test.labels
+    assert test.cut.sum() >= 60
+    assert ok.mean() >= 0.99, f"{(~ok).sum()} of {len(ok)} wrong"
+    assert ok[test.cut].mean() >= 0.98
+
+
+def test_classifier_votes_in_the_locator(model):
+    from rig.sim.render import Simulator
+    from rig.vision.locator import Locator
+
+    room, camera = Room.load(), CameraModel.load()
+    camera = camera.scaled_to(camera.width // 2, camera.height // 2)
+    pose = Pose.upward([2.123, 1.260, 0.256], 100.0)
+    frame = Simulator(room, camera).render(pose, seed=4)
+    for replaces in (False, True):
+        locator = Locator(room, camera, classifier=OnnxIdClassifier(model, room, replaces_physics=replaces))
+        result = locator.locate_image(frame.demosaic())
+        assert result.ok, result.reason
+        truth = {led.id for led in frame.leds if led.visible_fraction > 0.5}
+        assert {led.id for led in result.leds} >= truth - {led.id for led in frame.leds if led.visible_fraction < 0.9}
+        assert np.linalg.norm(np.array(result.position_m) - pose.position) < 0.02
+
+
+def test_a_model_without_its_metadata_is_refused(tmp_path):
+    bare = onnx.load(str(MODEL))
+    del bare.metadata_props[:]
+    onnx.save(bare, str(tmp_path / "bare.onnx"))
+    with pytest.raises(ConfigError, match="metadata lacks"):
+        LedClassifier(tmp_path / "bare.onnx")
+    wrong = onnx.load(str(MODEL))
+    for prop in wrong.metadata_props:
+        if prop.key == "names":
+            prop.value = json.dumps(["LED13", "LED7"])
+    onnx.save(wrong, str(tmp_path / "wrong.onnx"))
+    with pytest.raises(ConfigError, match="outputs but 2 names"):
+        LedClassifier(tmp_path / "wrong.onnx")
+
+
+def test_classification_report_and_normalised_confusion():
+    y_true = [0, 0, 0, 1, 1, 2]
+    y_pred = [0, 0, 1, 1, 1, 2]
+    text, summary = classification_report(y_true, y_pred, ["LED13", "LED7", "LED11"])
+    assert summary["accuracy"] == pytest.approx(5 / 6)
+    assert summary["per_class"]["LED13"]["recall"] == pytest.approx(2 / 3)
+    assert summary["per_class"]["LED7"]["precision"] == pytest.approx(2 / 3)
+    assert "LED11" in text and "macro avg" in text
+    norm = normalise_rows(confusion_matrix(y_true, y_pred, 3))
+    np.testing.assert_allclose(norm, [[2 / 3, 1 / 3, 0], [0, 1, 0], [0, 0, 1]])
+
+
+def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
+    from rig.cli import main
+    from rig.sim.dataset import DatasetWriter, ShotSpec
+    from rig.sim.render import Simulator
+
+    camera = CameraModel.load()
+    camera = camera.scaled_to(camera.width // 2, camera.height // 2)
+    sim = Simulator(Room.load(), camera)
+    writer = DatasetWriter(tmp_path / "captures", sim, write_dng=False, image_format="png")
+    truth = {}
+    for n, (pos, servo) in enumerate([([1.873, 1.010, 0.256], 20.0), ([2.373, 1.509, 0.256], 200.0)]):
+        frame = sim.render(Pose.upward(pos, servo), seed=n)
+        writer.write(ShotSpec("7", n + 1, Pose.upward(pos, servo), servo), frame)
+        truth[f"VLP_7_{n + 1}"] = frame.leds
+    out = tmp_path / "dataset"
+    assert main(["label", str(tmp_path / "captures"), "--out", str(out), "--model", str(MODEL), "--no-flips"]) == 0
+    names = (out / "classes.txt").read_text().split()
+    for stem, leds in truth.items():
+        lines = next(out.glob(f"labels/*/{stem}.txt")).read_text().splitlines()
+        found = {}
+        for line in lines:
+            cls, cx, cy, w, h = line.split()
+            found[names[int(cls)]] = (float(cx) * camera.width, float(cy) * camera.height)
+        for led in leds:
+            if led.visible_fraction >= 0.4:
+                x0, y0, x1, y1 = led.bbox
+                assert led.id in found, (stem, led.id)
+                assert abs(found[led.id][0] - (x0 + x1 + 1) / 2) < 4 and abs(found[led.id][1] - (y0 + y1 + 1) / 2) < 4
