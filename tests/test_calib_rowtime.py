@@ -134,3 +134,14 @@ def test_cli_on_a_frame_without_an_led_fails_with_a_message(tmp_path, capsys):
     cv2.imwrite(str(png), np.full((240, 320), 10, np.uint8))
     assert main(["calibrate", "rowtime", str(png), "--led-frequency", "2500"]) == 2
     assert "no LED" in capsys.readouterr().err
+
+
+def test_cli_refuses_a_photo_of_another_shape_than_the_camera_file(frame, camera, tmp_path, capsys):
+    tiff = tmp_path / "cropped.tiff"
+    tiff.write_bytes(tiff_bytes(frame.demosaic()[:, :2464]))        # a square crop
+    base = tmp_path / "base.yaml"
+    camera.save(base)
+    assert main(["calibrate", "rowtime", str(tiff), "--led-frequency", "2500", "--camera", str(base),
+                 "--out", str(tmp_path / "out.yaml")]) == 2
+    assert "3280x2464" in capsys.readouterr().err
+    assert not (tmp_path / "out.yaml").exists()

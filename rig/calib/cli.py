@@ -182,7 +182,7 @@ def run_rowtime(args) -> int:
     base = _camera(args)
     written = None
     if args.out:
-        camera = _with_measured_timing(base, fit)
+        camera = _with_measured_timing(base, fit, (view.width, view.height))
         _write(args.out, camera.dumps())
         written = camera
     if args.json:
@@ -195,15 +195,11 @@ def run_rowtime(args) -> int:
     return 0
 
 
-def _with_measured_timing(base, fit):
-    """The camera file with the row time of its own image size (a uniform scale of the photo's)."""
-    height = base.height
-    if fit.image_height != height:
-        aspect_ok = abs(base.width * fit.image_height / height - round(base.width * fit.image_height / height)) < 1
-        if not aspect_ok:
-            raise ImageError(f"the photograph has {fit.image_height} rows; the camera file {base.source} is "
-                             f"for {base.width}x{base.height}")
-    row_time = fit.row_time_us * fit.image_height / height
+def _with_measured_timing(base, fit, image_size: tuple[int, int]):
+    """The camera file with the measured timing, the row time for the file's own image size
+    (the photograph must be that size or a uniform scale of it, as everywhere else)."""
+    base.scaled_to(*image_size)                  # ImageError when the photo is of another shape
+    row_time = fit.row_time_us * image_size[1] / base.height
     exposure = fit.exposure_us if fit.exposure_resolved else None
     return base.with_timing(row_time, exposure)
 
