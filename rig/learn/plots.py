@@ -30,7 +30,7 @@ def estimates_2d(matched: list[Matched], path: Path) -> Path:
     fixes = [m for m in matched if m.estimate_m is not None]
     if fixes:
         est = np.array([m.estimate_m for m in fixes])
-        ax.scatter(est[:, 0], est[:, 1], s=10, c="tab:blue", alpha=0.6, label="estimates")
+        ax.scatter(est[:, 0], est[:, 1], s=10, c="tab:blue", alpha=0.6, label="estimates", zorder=3)
     ref = np.unique(np.array([m.truth_m for m in matched]).round(4), axis=0)
     ax.scatter(ref[:, 0], ref[:, 1], marker="x", s=60, c="tab:red", label="reference points")
     ax.set_xlabel("X (m)"); ax.set_ylabel("Y (m)"); ax.set_aspect("equal", adjustable="datalim")
