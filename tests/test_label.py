@@ -122,3 +122,11 @@ def test_data_yaml_is_what_ultralytics_reads(labelled):
     # a capture and its flips share a split
     for image in (out / "images" / "val").glob("*_hflip.png"):
         assert (out / "images" / "val" / image.name.replace("_hflip", "")).is_file()
+
+
+def test_label_refuses_to_mix_into_an_earlier_dataset(labelled, capsys):
+    captures, out, _ = labelled
+    before = sorted(p.name for p in out.rglob("*"))
+    assert main(["label", str(captures), "--out", str(out)]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert sorted(p.name for p in out.rglob("*")) == before

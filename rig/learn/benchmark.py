@@ -64,18 +64,21 @@ def load_crops_folder(folder: Path) -> tuple[CropSet, CropSet]:
     manifest = json.loads(manifest_path.read_text())
     classes = manifest["classes"]
     recipe = manifest.get("preprocess", "gray-letterbox-minmax-v1")
+    visible = {c["file"]: c.get("visible_fraction", 1.0) for c in manifest.get("crops", []) if "file" in c}
     sets = []
     for split in ("train", "test"):
-        crops, labels = [], []
+        crops, labels, fractions = [], [], []
         for cls, name in enumerate(classes):
             for path in sorted((folder / split / name).glob("*.png")):
                 crops.append(from_uint8(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE))); labels.append(cls)
+                fractions.append(visible.get(str(path.relative_to(folder)), 1.0))
         n = len(labels)
         if n == 0:
             raise ConfigError(f"{folder / split}: no crops")
         stack = np.stack(crops)
         disc = stack if recipe == "gray-disc-minmax-v1" else None
-        sets.append(CropSet(stack, np.array(labels), classes, np.ones(n), np.zeros(n, bool), np.zeros(n),
+        fractions = np.array(fractions)
+        sets.append(CropSet(stack, np.array(labels), classes, fractions, fractions < 0.999, np.zeros(n),
                             disc_crops=disc))
     return sets[0], sets[1]
 

@@ -123,6 +123,14 @@ def _images(source: Path) -> list[Path]:
     return [by_stem[s] for s in sorted(by_stem, key=_natural)]
 
 
+def _fresh_folder(out: Path) -> Path:
+    """An output folder that holds nothing yet, so no file of an earlier run can mix in."""
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"{out}: not empty; write a new dataset into a new folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
 def _natural(stem: str):
     return [int(t) if t.isdigit() else t for t in stem.replace("-", "_").split("_")]
 
@@ -144,6 +152,7 @@ def run_crops(args) -> int:
     from rig.storage import atomic_write
     from rig.vision.frames import load_file
 
+    out = _fresh_folder(Path(args.out))
     crops, labels, sources, classes, freqs = [], [], [], [], {}
     for source in map(Path, args.captures):
         room, camera = _room_camera(args, _folder_of(source))
@@ -165,7 +174,6 @@ def run_crops(args) -> int:
     if not crops:
         raise ConfigError("no luminaire found in any capture")
     train, test = balanced_split(labels, args.test_fraction, args.seed)
-    out = Path(args.out)
     for split, idx in (("train", train), ("test", test)):
         for i in idx:
             name = Path(sources[i]["image"]).stem + f"_{sources[i]['index']}.png"
@@ -193,7 +201,7 @@ def _single_led(room, source: Path) -> str:
 def run_label(args) -> int:
     from rig.learn.dataset import DatasetLabeller
 
-    out = Path(args.out)
+    out = _fresh_folder(Path(args.out))
     classifier = None
     if args.model:
         from rig.learn.classifier import LedClassifier
