@@ -230,6 +230,9 @@ def test_kalman_smooths_and_gates_jumps():
     assert np.abs(out[20:] - truth[20:]).mean() < 0.8 * np.abs(noisy[20:] - truth[20:]).mean()
     _, accepted = kf.update(truth[-1] + [0.5, 0, 0], 40 * dt)
     assert not accepted
+    kf.update(truth[-1] + [0.5, 0, 0], 41 * dt)
+    moved, accepted = kf.update(truth[-1] + [0.5, 0, 0], 42 * dt)      # the third time: it moved
+    assert accepted and np.allclose(moved, truth[-1] + [0.5, 0, 0])
 
 
 def test_two_luminaires_195_mm_apart_stay_two_regions(room, half_camera):

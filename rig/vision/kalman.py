@@ -12,16 +12,20 @@ import numpy as np
 
 
 class ConstantVelocityFilter:
-    def __init__(self, accel_sigma: float = 0.5, measurement_sigma_m: float = 0.01, gate_sigmas: float = 5.0):
+    def __init__(self, accel_sigma: float = 0.5, measurement_sigma_m: float = 0.01, gate_sigmas: float = 5.0,
+                 restart_after: int = 3):
         self.accel_sigma = accel_sigma
         self.measurement_sigma_m = measurement_sigma_m
         self.gate_sigmas = gate_sigmas
+        self.restart_after = restart_after
+        self.rejected_in_a_row = 0
         self.state: np.ndarray | None = None
         self.cov: np.ndarray | None = None
         self.time_s: float | None = None
 
     def reset(self) -> None:
         self.state = self.cov = self.time_s = None
+        self.rejected_in_a_row = 0
 
     def update(self, position_m, time_s: float) -> tuple[np.ndarray, bool]:
         """Fold in one fix; returns (filtered position, whether the fix was accepted)."""
@@ -36,7 +40,12 @@ class ConstantVelocityFilter:
         innovation = z - h @ self.state
         s = h @ self.cov @ h.T + np.eye(3) * self.measurement_sigma_m ** 2
         if float(innovation @ np.linalg.solve(s, innovation)) > self.gate_sigmas ** 2:
+            self.rejected_in_a_row += 1
+            if self.rejected_in_a_row >= self.restart_after:
+                self.reset()
+                return self.update(z, time_s)
             return self.state[:3].copy(), False
+        self.rejected_in_a_row = 0
         gain = self.cov @ h.T @ np.linalg.inv(s)
         self.state = self.state + gain @ innovation
         self.cov = (np.eye(6) - gain @ h) @ self.cov
