@@ -68,8 +68,10 @@ class Scenario:
             yield self.shots[i], self.render(i)
 
 
-def build(name: str, *, quick: bool = False, full: bool = False, seed: int = 0) -> Scenario:
-    """The scenario called `name`; quick: a handful of frames, full: the thesis's 2° step."""
+def build(name: str, *, quick: bool = False, full: bool = False, seed: int = 0,
+          points: list[str] | None = None) -> Scenario:
+    """The scenario called `name`; quick: a handful of frames, full: the thesis's 2° step;
+    points: the thesis-grid floor points to use (default all 12)."""
     makers = {"thesis-grid": _thesis_grid, "tilted": _tilted, "distractors": _distractors,
               "border": _border, "ids32": _ids32, "thesis-timing": _thesis_timing,
               "phone40mp": _phone, "small-leds": _small_leds, "jpeg": _jpeg,
@@ -77,6 +79,10 @@ def build(name: str, *, quick: bool = False, full: bool = False, seed: int = 0) 
     if name not in makers:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(NAMES)}")
     scenario = makers[name](quick, full, np.random.default_rng(seed + NAMES.index(name)))
+    if points and name == "thesis-grid":
+        scenario.shots = grid_shots(2.0 if full else 80.0, points)
+        if quick:
+            scenario.shots = scenario.shots[:3]
     scenario.seed = seed
     return scenario
 

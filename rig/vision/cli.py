@@ -45,6 +45,7 @@ def register(sub) -> None:
     b.add_argument("--scenario", action="append", help="scenario name (repeatable; default: all)")
     b.add_argument("--quick", action="store_true", help="a few frames of three scenarios (< 1 minute)")
     b.add_argument("--full", action="store_true", help="thesis grid with the thesis's 2° servo step")
+    b.add_argument("--points", help="thesis-grid floor points, comma-separated (default: all 12)")
     b.add_argument("--data", help="a simulated folder (room.toml, camera.yaml, truth.jsonl, images)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--tiff-frames", type=int, default=2, help="frames per scenario timed from a TIFF file")
@@ -154,7 +155,8 @@ def run_bench(args) -> int:
         summaries.append(bench.summarize(Path(args.data).name, records))
     else:
         names = args.scenario or list(sc.QUICK_NAMES if args.quick else sc.NAMES)
-        built = [sc.build(n, quick=args.quick, full=args.full, seed=args.seed) for n in names]
+        points = args.points.split(",") if args.points else None
+        built = [sc.build(n, quick=args.quick, full=args.full, seed=args.seed, points=points) for n in names]
         bar = tqdm(total=sum(len(s.shots) for s in built), unit="frame", file=sys.stderr,
                    disable=not sys.stderr.isatty())
         for scenario in built:
