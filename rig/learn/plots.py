@@ -6,11 +6,15 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.errors import ConfigError
 from rig.learn.evaluate import Matched, split_latency
 
 
 def _plt():
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError as exc:
+        raise ConfigError("figures need matplotlib: pip install 'vlp-rig[plots]' (or use --no-plots)") from exc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
