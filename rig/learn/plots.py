@@ -10,7 +10,7 @@ from rig.errors import ConfigError
 from rig.learn.evaluate import Matched, split_latency
 
 
-def _plt():
+def pyplot():
     try:
         import matplotlib
     except ImportError as exc:
@@ -23,13 +23,13 @@ def _plt():
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    _plt().close(fig)
+    pyplot().close(fig)
     return path
 
 
 def estimates_2d(matched: list[Matched], path: Path) -> Path:
     """Figure 5.3: estimates and reference points in the floor plane."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 5))
     fixes = [m for m in matched if m.estimate_m is not None]
     if fixes:
@@ -45,7 +45,7 @@ def estimates_2d(matched: list[Matched], path: Path) -> Path:
 
 def estimates_3d(matched: list[Matched], path: Path) -> Path:
     """Figure 5.4: estimates and reference points in space."""
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     fixes = [m for m in matched if m.estimate_m is not None]
@@ -65,7 +65,7 @@ def _point_order(points):
 
 def error_bars(matched: list[Matched], path: Path) -> Path:
     """Figure 5.5: mean error at each floor point, 3D and 2D."""
-    plt = _plt()
+    plt = pyplot()
     fixes = [m for m in matched if m.estimate_m is not None]
     points = _point_order([m.point for m in fixes])
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
@@ -80,7 +80,7 @@ def error_bars(matched: list[Matched], path: Path) -> Path:
 
 def error_cdf(matched: list[Matched], path: Path) -> Path:
     """Figure 5.6: cumulative distribution of the 3D and 2D errors."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
     fixes = [m for m in matched if m.estimate_m is not None]
     for attr, label in (("error_3d", "3D"), ("error_2d", "2D")):
@@ -94,7 +94,7 @@ def error_cdf(matched: list[Matched], path: Path) -> Path:
 
 def latency_histogram(values_ms, path: Path, title: str) -> Path:
     """Figures 5.7–5.9: histogram of elapsed times."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     values = np.asarray(values_ms, float)
     ax.hist(values, bins=min(40, max(5, len(values) // 4)), color="tab:blue", edgecolor="white")

@@ -47,9 +47,9 @@ def classification_report(y_true, y_pred, classes: list[str]) -> tuple[str, dict
 
 
 def plot_confusion(cm: np.ndarray, classes: list[str], path, title: str = "Normalised confusion matrix") -> None:
-    from rig.learn.plots import _plt
+    from rig.learn.plots import pyplot
 
-    plt = _plt()
+    plt = pyplot()
 
     norm = normalise_rows(cm)
     fig, ax = plt.subplots(figsize=(1.0 + 0.7 * len(classes), 0.6 + 0.7 * len(classes)), dpi=110)
