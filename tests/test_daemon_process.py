@@ -60,17 +60,11 @@ class DaemonProcess:
             time.sleep(0.05)
         raise AssertionError(f"not reached; status {self.status()}; log: {self.log.read_text()[-2000:]}")
 
-    def finish(self, point: str, step: str, timeout=120.0) -> dict:
-        """Wait for the session to end; if a simulated-servo hiccup ends it in error (its pty
-        link can miss a 0.1 s reply on a loaded machine), press start again, as a person would:
-        that resumes it, which only adds to what is checked."""
-        for _ in range(4):
-            status = self.wait_for(lambda s: s["state"] in ("done", "error"), timeout)
-            if status["state"] == "done":
-                return status
-            assert "servo" in status["reason"], status["reason"]
-            self.wait_for(lambda s: ctl.request(self.socket, {"cmd": "start", "point": point, "step": step})["ok"])
-        raise AssertionError(f"session did not finish: {status}")
+    def finish(self, timeout=120.0) -> dict:
+        """Wait for the running session to end; it must end done."""
+        status = self.wait_for(lambda s: s["state"] in ("done", "error"), timeout)
+        assert status["state"] == "done", status["reason"]
+        return status
 
     def signal(self, signum: int, timeout=60.0) -> int:
         self.proc.send_signal(signum)
@@ -115,7 +109,7 @@ def test_kill_9_mid_session_then_restart_resumes(daemon):
     before = len((folder / "manifest.jsonl").read_text().splitlines())
     assert before >= 3
     daemon.start()                           # as systemd's Restart=on-failure does
-    status = daemon.finish("6", "20")
+    status = daemon.finish()
     assert status["folder"] == str(folder) and status["done"] == 17
     check_session_folder(folder, 17)
     assert len(list(daemon.data.glob("point_*"))) == 1
@@ -134,7 +128,7 @@ def test_sigterm_mid_session_stops_cleanly_and_restart_resumes(daemon):
     assert 2 <= written < 17
     assert "SIGTERM: finishing the image in progress" in daemon.log.read_text()
     daemon.start()
-    daemon.finish("9", "20")
+    daemon.finish()
     check_session_folder(folder, 17)
     assert daemon.signal(signal.SIGTERM) == 0
 
