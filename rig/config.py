@@ -74,6 +74,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "positioning": {
         "enabled": Key(bool, False),
+        "model": Key(str, "", help="LED-ID classifier ONNX (path, or builtin:led_id_small); empty: frequency decoder only"),
+        "id_mode": Key(str, "vote", choices=("vote", "replace"),
+                       help="the classifier votes with the frequency decoder, or replaces it"),
+        "yolo": Key(str, "", help="YOLO detector ONNX: boxes name the LEDs instead of ROI + decoder; empty: off"),
     },
     "sim": {
         "position_m": Key(list, [1.623, 1.010, 0.256], "m", help="where the simulated rig stands"),

@@ -474,17 +474,23 @@ class SessionRunner:
 
 
 def locator_from_config(cfg, room=None, camera=None):
-    """The positioning pipeline when `[positioning] enabled`, else None (rig.vision loaded lazily)."""
+    """The positioning pipeline when `[positioning] enabled`, else None (rig.vision loaded lazily):
+    with the LED-ID classifier (`model`, `id_mode`) or the YOLO detector (`yolo`) it names."""
     if not cfg.positioning.enabled:
         return None
     from rig.config import load_room_and_camera
     from rig.errors import ConfigError
 
     try:
-        from rig.vision import Locator
+        from rig.vision.models import locator_for_config
     except ImportError as exc:
         raise ConfigError(f"{cfg.source}: [positioning] enabled, but the positioning pipeline "
                           f"(rig.vision) cannot be loaded: {exc}") from exc
     if room is None or camera is None:
         room, camera = load_room_and_camera(cfg)
-    return Locator(room, camera)
+    try:
+        return locator_for_config(cfg, room, camera)
+    except ImportError as exc:           # onnxruntime missing for a model the config names
+        raise ConfigError(f"{cfg.source}: [positioning] names a model, but onnxruntime cannot be loaded: {exc}") from exc
+    except ConfigError as exc:
+        raise ConfigError(f"{cfg.source}: [positioning]: {exc}") from exc

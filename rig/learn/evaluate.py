@@ -2,6 +2,10 @@
 
 Results and truth are joined by image file name. Errors are the distance between the estimated
 and true optical centre, in the floor plane (2D: x, y) and in space (3D). Pure: no I/O.
+
+Latency (figures 5.7, 5.8) comes from the per-stage `timings_ms` that `vlp-rig locate --json
+--timings` writes: the pose stage is the camera-to-world transformation, detect + decode + centre
+(the YOLO path: detect) are detection and identification; reading the file (`load`) is neither.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import numpy as np
 from rig.errors import ConfigError
 
 POSE_STAGE_WORDS = ("pose", "pnp", "solve", "world")   # stage names counted as camera-to-world
+NOT_STAGES = ("load", "read", "total", "elapsed")       # in the timings, but neither figure's
 
 
 @dataclass
@@ -77,10 +82,13 @@ def summarise(matched: list[Matched], gross_m: float = 0.10) -> dict:
             out[f"error_{dim}_m"] = {"mean": float(errors.mean()), "median": float(np.median(errors)),
                                      "p95": float(np.percentile(errors, 95)), "max": float(errors.max())}
     out["gross_errors"] = int(sum(m.error_3d > gross_m for m in fixes))
-    elapsed = [m.elapsed_ms for m in matched if m.elapsed_ms is not None]
-    if elapsed:
-        out["elapsed_ms"] = {"mean": float(np.mean(elapsed)), "median": float(np.median(elapsed)),
-                             "p95": float(np.percentile(elapsed, 95)), "max": float(np.max(elapsed))}
+    split = [split_latency(m) for m in matched]
+    for key, values in (("elapsed_ms", [m.elapsed_ms for m in matched]),
+                        ("detection_ms", [d for d, _ in split]), ("pose_ms", [p for _, p in split])):
+        values = [v for v in values if v is not None]
+        if values:
+            out[key] = {"mean": float(np.mean(values)), "median": float(np.median(values)),
+                        "p95": float(np.percentile(values, 95)), "max": float(np.max(values))}
     return out
 
 
@@ -95,6 +103,9 @@ def format_summary(summary: dict) -> str:
     t = summary.get("elapsed_ms")
     if t:
         lines.append(f"latency: mean {t['mean']:.1f} ms, median {t['median']:.1f} ms, p95 {t['p95']:.1f} ms")
+    d, p = summary.get("detection_ms"), summary.get("pose_ms")
+    if d and p:
+        lines.append(f"  detection + ID: mean {d['mean']:.1f} ms; camera-to-world: mean {p['mean']:.2f} ms")
     return "\n".join(lines)
 
 
@@ -102,7 +113,7 @@ def split_latency(m: Matched) -> tuple[float | None, float | None]:
     """(detection + identification ms, camera-to-world ms) from a result's per-stage timings."""
     if not m.stages_ms:
         return None, None
-    pose = sum(v for k, v in m.stages_ms.items() if any(w in k.lower() for w in POSE_STAGE_WORDS))
-    rest = sum(v for k, v in m.stages_ms.items() if not any(w in k.lower() for w in POSE_STAGE_WORDS)
-               and k.lower() not in ("total", "elapsed"))
+    stages = {k.lower(): v for k, v in m.stages_ms.items() if k.lower() not in NOT_STAGES}
+    pose = sum(v for k, v in stages.items() if any(w in k for w in POSE_STAGE_WORDS))
+    rest = sum(v for k, v in stages.items() if not any(w in k for w in POSE_STAGE_WORDS))
     return rest, pose

@@ -98,7 +98,8 @@ def latency_histogram(values_ms, path: Path, title: str) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4))
     values = np.asarray(values_ms, float)
     ax.hist(values, bins=min(40, max(5, len(values) // 4)), color="tab:blue", edgecolor="white")
-    ax.axvline(values.mean(), color="tab:red", ls="--", label=f"mean {values.mean():.1f} ms")
+    digits = 1 if values.mean() >= 10 else 2          # the pose stage takes well under a millisecond
+    ax.axvline(values.mean(), color="tab:red", ls="--", label=f"mean {values.mean():.{digits}f} ms")
     ax.set_xlabel("elapsed time (ms)"); ax.set_ylabel("images"); ax.set_title(title)
     ax.grid(alpha=0.3); ax.legend()
     return _save(fig, path)

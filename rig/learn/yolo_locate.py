@@ -5,7 +5,9 @@ takes the detections of a `YoloDetector`, keeps the most confident box per LED i
 centre as the luminaire's image (the thesis's choice; it is biased for discs cut by the border,
 so those are left out when enough whole ones remain), undistorts them and solves the pose with
 the pipeline's robust PnP. The result is the pipeline's LocateResult, so `locate --json` output
-and `vlp-rig eval` treat both paths alike.
+and `vlp-rig eval` treat both paths alike. It has the Locator's entry points (`locate_image`,
+`locate_bayer` for the capture session, `locate_file` for `vlp-rig locate --yolo`); a mosaic is
+demosaiced to 16-bit RGB first, as the network sees colour images.
 """
 
 from __future__ import annotations
@@ -15,11 +17,16 @@ import time
 import cv2
 import numpy as np
 
+from rig.errors import RigError
 from rig.learn.yolo import Detection, YoloDetector
 from rig.model.camera import CameraModel
 from rig.model.room import Room
+from rig.vision.frames import FrameView, load_file
 from rig.vision.locator import LedFix, LocateResult
 from rig.vision.pnp import solve_pose
+
+_BAYER_TO_RGB = {"BGGR": cv2.COLOR_BayerBGGR2RGB, "RGGB": cv2.COLOR_BayerRGGB2RGB,
+                 "GRBG": cv2.COLOR_BayerGRBG2RGB, "GBRG": cv2.COLOR_BayerGBRG2RGB}
 
 
 class YoloLocator:
@@ -27,8 +34,31 @@ class YoloLocator:
         self.detector, self.room, self.camera, self.max_tilt_deg = detector, room, camera, max_tilt_deg
         self.ids = {led.id: led for led in room.leds}
 
-    def locate_image(self, image: np.ndarray) -> LocateResult:
+    def locate_bayer(self, bayer: np.ndarray, pattern: str = "BGGR", black_level: float = 64,
+                     timestamp_s: float | None = None, white_level: float | None = None) -> LocateResult:
         started = time.perf_counter()
+        try:
+            image = mosaic_to_rgb(FrameView(np.asarray(bayer), pattern=pattern, black_level=black_level), white_level)
+        except RigError as exc:
+            return LocateResult(False, str(exc), elapsed_ms=(time.perf_counter() - started) * 1e3)
+        result = self.locate_image(image)
+        return _with_stage(result, "demosaic", started)
+
+    def locate_file(self, path, timestamp_s: float | None = None) -> LocateResult:
+        started = time.perf_counter()
+        try:
+            view = load_file(path)
+            image = mosaic_to_rgb(view) if view.is_mosaic else np.asarray(view.data)
+        except RigError as exc:
+            return LocateResult(False, str(exc), elapsed_ms=(time.perf_counter() - started) * 1e3)
+        return _with_stage(self.locate_image(image), "load", started)
+
+    def locate_image(self, image: np.ndarray, timestamp_s: float | None = None) -> LocateResult:
+        started = time.perf_counter()
+        try:
+            self.camera.scaled_to(image.shape[1], image.shape[0])
+        except RigError as exc:
+            return LocateResult(False, str(exc), elapsed_ms=(time.perf_counter() - started) * 1e3)
         detections = self.detector.detect(image)
         detected = time.perf_counter()
         h, w = image.shape[:2]
@@ -67,3 +97,21 @@ def _prefer_whole(dets: list[Detection], width: int, height: int, margin: float 
     whole = [d for d in dets if d.bbox[0] > margin and d.bbox[1] > margin
              and d.bbox[2] < width - margin and d.bbox[3] < height - margin]
     return whole if len(whole) >= 3 else dets
+
+
+def mosaic_to_rgb(view: FrameView, white_level: float | None = None) -> np.ndarray:
+    """16-bit RGB of a Bayer mosaic, black removed; full scale is `white_level` or, unknown, the
+    smallest bit depth (8..16) that holds the data's maximum."""
+    rgb = cv2.cvtColor(np.asarray(view.data, np.uint16), _BAYER_TO_RGB[view.pattern]).astype(np.float32)
+    if white_level is None:
+        white_level = float(2 ** max(8, int(rgb.max()).bit_length()) - 1)
+    rgb = (rgb - view.black_level) * np.float32(65535.0 / max(white_level - view.black_level, 1.0))
+    return np.clip(rgb, 0, 65535).astype(np.uint16)
+
+
+def _with_stage(result: LocateResult, stage: str, started: float) -> LocateResult:
+    """Put the time before locate_image (reading, demosaicing) in front of its timings."""
+    total = (time.perf_counter() - started) * 1e3
+    result.timings = {stage: total - result.elapsed_ms, **result.timings}
+    result.elapsed_ms = total
+    return result

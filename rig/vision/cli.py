@@ -7,6 +7,10 @@ TIFF/PNG/JPEG is located (`--raw` prefers the DNG: the fast path). Room and came
 captured folder carries them), else the embedded thesis room and camera. With --json one object
 per image per line goes to stdout; logs and the progress bar go to stderr. A frame without a
 trustworthy pose is a line with "ok": false and a reason; the batch still exits 0.
+--model adds a learned LED-ID classifier (voting with the frequency decoder, or replacing it with
+--id-mode replace); --yolo locates with a YOLO detector's boxes instead (rig.vision.models). Without
+them, --config's [positioning] model / id_mode / yolo apply. A model that cannot be used is an
+error (exit 2) before any image is read.
 """
 
 from __future__ import annotations
@@ -37,6 +41,12 @@ def register(sub) -> None:
     p.add_argument("--raw", action="store_true", help="in folders, prefer the DNG over the TIFF of a frame")
     p.add_argument("--kalman", action="store_true", help="smooth the positions of the sequence (a stream)")
     p.add_argument("--timings", action="store_true", help="add per-stage milliseconds (timings_ms) to each JSON line")
+    learned = p.add_mutually_exclusive_group()
+    learned.add_argument("--model", metavar="M.onnx",
+                         help="LED-ID classifier ONNX, or builtin:led_id_small (the shipped CNN)")
+    learned.add_argument("--yolo", metavar="Y.onnx", help="YOLO detector ONNX: its boxes name the LEDs (no ROI + decoder)")
+    p.add_argument("--id-mode", choices=("vote", "replace"),
+                   help="with --model: vote with the frequency decoder (default) or replace it")
     p.set_defaults(func=run_locate)
 
     b = sub.add_parser("bench", help="accuracy and latency on simulated frames with ground truth",
@@ -79,11 +89,10 @@ def expand_images(args: list[str], prefer_raw: bool = False) -> list[Path]:
     return out
 
 
-def _room_and_camera(args, images: list[Path]):
+def _room_and_camera(args, images: list[Path], cfg):
     from rig.model.camera import CameraModel
     from rig.model.room import Room
 
-    cfg = rigconfig.load(args.config)
     room, camera = rigconfig.load_room_and_camera(cfg)
     folders = {p.parent for p in images}
     beside = next(iter(folders)) if len(folders) == 1 else None
@@ -100,14 +109,16 @@ def _room_and_camera(args, images: list[Path]):
 
 
 def run_locate(args) -> int:
-    from rig.vision.locator import Locator
+    from rig.vision.models import locator_for_config
 
     images = expand_images(args.images, args.raw)
     if not images:
         log.warning("no images found in %s", " ".join(args.images))
         return 0
-    room, camera = _room_and_camera(args, images)
-    locator = Locator(room, camera, kalman=args.kalman)
+    cfg = rigconfig.load(args.config)
+    room, camera = _room_and_camera(args, images, cfg)
+    locator = locator_for_config(cfg, room, camera, model=args.model, id_mode=args.id_mode, yolo=args.yolo,
+                                 kalman=args.kalman)
     bar = tqdm(images, unit="image", file=sys.stderr, disable=args.json or len(images) < 2)
     fixes = 0
     for n, path in enumerate(bar):

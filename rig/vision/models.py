@@ -1,0 +1,115 @@
+"""Choosing the locator: the ROI + frequency decoder, with a learned LED-ID classifier voting or
+replacing the decoder, or the thesis's YOLO detector path (`locate --model/--yolo`, rig.toml
+`[positioning] model / id_mode / yolo`).
+
+Model values: a path to an ONNX file, or `builtin:NAME` for a model shipped in the source
+checkout's models/ folder (`builtin:led_id_small`). Each file is checked for being the right kind
+of model before use, so a YOLO detector given as the classifier (or the reverse) is refused by
+name instead of failing on the first frame. onnxruntime is imported only when a model is asked for.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rig.errors import ConfigError
+
+BUILTIN_PREFIX = "builtin:"
+ID_MODES = ("vote", "replace")
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"   # the source checkout's models/
+
+
+def resolve_model(value: str, base_dir: Path | None = None) -> Path:
+    """The file a model value names: `builtin:NAME` (models/NAME.onnx) or a path, relative to
+    `base_dir` (a config file's folder) when given, else to the working directory."""
+    if value.startswith(BUILTIN_PREFIX):
+        name = value[len(BUILTIN_PREFIX):]
+        path = MODELS_DIR / f"{name}.onnx"
+        if not path.is_file():
+            shipped = sorted(p.stem for p in MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
+            raise ConfigError(f"{value}: no shipped model {path.name} (shipped: {', '.join(shipped) or 'none'}; "
+                              f"builtin models exist in a source checkout only - give the file's path)")
+        return path
+    path = Path(value).expanduser()
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    return path
+
+
+def _graph_kind(path: Path) -> str:
+    """"classifier", "yolo" or "unknown" from the ONNX graph's input/output shapes and metadata."""
+    import onnxruntime as ort
+
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such model file")
+    try:
+        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own unrelated exception types
+        raise ConfigError(f"{path}: not a loadable ONNX model: {exc}") from exc
+    meta = session.get_modelmeta().custom_metadata_map
+    inp, out = session.get_inputs()[0].shape, session.get_outputs()[0].shape
+    if "preprocess" in meta or (len(inp) == 4 and inp[1] == 1 and len(out) == 2):
+        return "classifier"
+    if len(inp) == 4 and inp[1] == 3 and len(out) == 3:
+        return "yolo"
+    return "unknown"
+
+
+def load_classifier(path: Path, room, id_mode: str = "vote"):
+    """The OnnxIdClassifier of `path` for `room`; ConfigError naming the file when it is not one."""
+    from rig.learn.classifier import OnnxIdClassifier
+
+    if id_mode not in ID_MODES:
+        raise ConfigError(f"id mode {id_mode!r} is not one of {', '.join(ID_MODES)}")
+    kind = _graph_kind(path)
+    if kind == "yolo":
+        raise ConfigError(f"{path}: a YOLO detector (3-channel image in, boxes out), not an LED-ID "
+                          f"classifier; give it as --yolo (rig.toml [positioning] yolo)")
+    return OnnxIdClassifier(path, room, replaces_physics=id_mode == "replace")
+
+
+def load_yolo(path: Path, room):
+    """The YoloDetector of `path`; ConfigError naming the file when it is not a detector of `room`'s LEDs."""
+    from rig.learn.yolo import YoloDetector
+
+    if _graph_kind(path) == "classifier":
+        raise ConfigError(f"{path}: an LED-ID classifier (grey crop in, class scores out), not a YOLO "
+                          f"detector; give it as --model (rig.toml [positioning] model)")
+    detector = YoloDetector(path)
+    ids = {led.id for led in room.leds}
+    if detector.names is None:
+        raise ConfigError(f"{path}: no class names in the metadata; cannot tell which box is which LED")
+    if not ids & set(detector.names):
+        raise ConfigError(f"{path}: detects none of the room's LEDs (model: {', '.join(detector.names)})")
+    return detector
+
+
+def make_locator(room, camera, *, model: Path | None = None, id_mode: str = "vote",
+                 yolo: Path | None = None, kalman: bool = False):
+    """A Locator (optionally with a learned classifier) or, with `yolo`, a YoloLocator."""
+    if model is not None and yolo is not None:
+        raise ConfigError(f"both an LED-ID classifier ({model}) and a YOLO detector ({yolo}) given; "
+                          f"the YOLO path names the LEDs itself: choose one")
+    if yolo is not None:
+        if kalman:
+            raise ConfigError("the stream filter (--kalman) works with the ROI pipeline, not with --yolo")
+        from rig.learn.yolo_locate import YoloLocator
+        return YoloLocator(load_yolo(yolo, room), room, camera)
+    from rig.vision.locator import Locator
+    classifier = load_classifier(model, room, id_mode) if model is not None else None
+    return Locator(room, camera, classifier=classifier, kalman=kalman)
+
+
+def locator_for_config(cfg, room, camera, *, model: str | None = None, id_mode: str | None = None,
+                       yolo: str | None = None, kalman: bool = False):
+    """make_locator from rig.toml's [positioning] (paths relative to the config's folder); the
+    keyword values, when given (command-line flags, relative to the working directory), win."""
+    pos = cfg.positioning
+    model_path = resolve_model(model) if model else (resolve_model(pos.model, cfg.base_dir) if pos.model else None)
+    yolo_path = resolve_model(yolo) if yolo else (resolve_model(pos.yolo, cfg.base_dir) if pos.yolo else None)
+    if model and not yolo:
+        yolo_path = None                    # a classifier on the command line replaces the config's detector
+    if yolo and not model:
+        model_path = None
+    return make_locator(room, camera, model=model_path, id_mode=id_mode or pos.id_mode, yolo=yolo_path,
+                        kalman=kalman)
