@@ -123,3 +123,43 @@ def test_disc_crop_keeps_the_whole_disc_scale_when_it_is_cut():
     assert np.mean(visible != (full_crop[:, cols[0] + 3:] > 0.5)) < 0.03   # edge pixels may differ
     # the thesis's letterbox instead stretches the cut part to the full width
     assert np.flatnonzero(letterbox_crop(cut, (0, 70, 110, 230)).max(axis=0) > 0.5)[0] < 40
+
+
+def stripe_period(crop: np.ndarray) -> float:
+    """Mean distance (crop px) between dark-to-bright transitions down the crop's middle column."""
+    column = crop[:, 70:80].mean(axis=1) > 0.5
+    rises = np.flatnonzero(column[1:] & ~column[:-1])
+    return float(np.diff(rises).mean())
+
+
+def test_fixed_time_crop_keeps_the_stripe_period_whatever_the_disc_size_or_cut():
+    from rig.learn.crops import rows_crop
+
+    rows = 200.0                                     # the window: 200 image rows -> 150 crop px
+    periods = {}
+    for name, (r, cut_at) in {"small": (60, 0), "big": (90, 0), "cut": (90, 150)}.items():
+        disc = striped_disc(200.0, 150.0, r, period=12)[:, cut_at:]
+        x0 = max(200 - r - cut_at, 0)
+        periods[name] = stripe_period(rows_crop(disc, (x0, 150 - r, 200 + r - cut_at, 150 + r), rows=rows))
+    for name, period in periods.items():             # 12 image rows are 12 * 150 / 200 = 9 crop px
+        assert period == pytest.approx(9.0, abs=0.3), name
+    # the disc-size recipe, by contrast, scales the period with the disc
+    from rig.learn.crops import disc_crop
+    small = stripe_period(disc_crop(striped_disc(200.0, 150.0, 60), (140, 90, 260, 210)))
+    big = stripe_period(disc_crop(striped_disc(200.0, 150.0, 90), (110, 60, 290, 240)))
+    assert big < 0.8 * small
+
+
+def test_fixed_time_crop_centres_the_box_and_blacks_out_the_rest():
+    from rig.learn.crops import rows_crop
+
+    gray = np.full((300, 400), 50.0, np.float32)     # a lit background outside the box
+    gray[100:160, 150:250] = 1000.0
+    crop = rows_crop(gray, (150, 100, 250, 160), rows=150.0)    # 1 image px -> 1 crop px
+    lit_rows = np.flatnonzero(crop.max(axis=1) > 0.5)
+    lit_cols = np.flatnonzero(crop.max(axis=0) > 0.5)
+    assert (lit_rows[0], lit_rows[-1] + 1) == (45, 105) and (lit_cols[0], lit_cols[-1] + 1) == (25, 125)
+    assert crop[:40].max() == 0.0 and crop[:, :20].max() == 0.0
+    # a box bigger than the window is cut to the window, not squeezed into it
+    big = rows_crop(gray, (150, 100, 250, 160), rows=40.0)
+    assert big.min() > 0.5

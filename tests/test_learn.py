@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import onnx
 import pytest
@@ -117,3 +118,56 @@ def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
                 x0, y0, x1, y1 = led.bbox
                 assert led.id in found, (stem, led.id)
                 assert abs(found[led.id][0] - (x0 + x1 + 1) / 2) < 4 and abs(found[led.id][1] - (y0 + y1 + 1) / 2) < 4
+
+
+def tiny_model(path, recipe: str, span_us: float | None):
+    """A valid 8-class ONNX classifier of 150x150 crops (its answers do not matter here)."""
+    from onnx import TensorProto, helper
+
+    names = [led.id for led in Room.load().leds]
+    weights = helper.make_tensor("w", TensorProto.FLOAT, [1, 8], list(np.linspace(0, 1, 8)))
+    graph = helper.make_graph(
+        [helper.make_node("GlobalAveragePool", ["crops"], ["pooled"]),
+         helper.make_node("Flatten", ["pooled"], ["flat"]),
+         helper.make_node("MatMul", ["flat", "w"], ["logits"]),
+         helper.make_node("Softmax", ["logits"], ["probabilities"], axis=1)],
+        "tiny", [helper.make_tensor_value_info("crops", TensorProto.FLOAT, ["n", 1, 150, 150])],
+        [helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["n", 8])], [weights])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    meta = {"names": json.dumps(names), "imgsz": "150", "preprocess": recipe, "version": "test"}
+    if span_us is not None:
+        meta["crop_span_us"] = str(span_us)
+    for key, value in meta.items():
+        model.metadata_props.add(key=key, value=value)
+    onnx.save(model, str(path))
+    return path
+
+
+def stripe_period(crop: np.ndarray) -> float:
+    column = crop[:, 70:80].mean(axis=1) > 0.5
+    rises = np.flatnonzero(column[1:] & ~column[:-1])
+    return float(np.diff(rises).mean())
+
+
+def test_fixed_time_model_crops_by_its_span_and_the_image_row_time(tmp_path):
+    from rig.learn.crops import ROWS_RECIPE
+
+    with pytest.raises(ConfigError, match="crop_span_us"):
+        LedClassifier(tiny_model(tmp_path / "nospan.onnx", ROWS_RECIPE, None))
+    camera = CameraModel.load()                      # 18.904 µs per row at 3280 x 2464
+    clf = LedClassifier(tiny_model(tmp_path / "rows.onnx", ROWS_RECIPE, 200 * camera.row_time_us), camera=camera)
+    assert clf.span_us == pytest.approx(200 * camera.row_time_us)
+    yy, xx = np.mgrid[:camera.height, :1000]
+    stripes = ((yy // 6) % 2 == 0) * 800.0           # 12-row stripes of one LED
+    full = (((xx - 500) ** 2 + (yy - 1200) ** 2 <= 80 ** 2) * stripes).astype(np.float32)
+    binned = cv2.resize(full, (500, camera.height // 2), interpolation=cv2.INTER_AREA)   # 2x2 binning
+    # 200 rows of the full frame, 100 of the binned one: the same stripes in the crop
+    period_full = stripe_period(clf.crop(full, (420, 1120, 580, 1280)))
+    period_binned = stripe_period(clf.crop(binned, (210, 560, 290, 640)))
+    assert period_full == pytest.approx(12 * 150 / 200, abs=0.3)
+    assert period_binned == pytest.approx(period_full, abs=0.3)
+    # a camera whose rows take twice as long spans half the rows: the stripes look twice as long
+    slow = LedClassifier(tmp_path / "rows.onnx", camera=camera.with_timing(row_time_us=2 * camera.row_time_us))
+    assert stripe_period(slow.crop(full, (420, 1120, 580, 1280))) == pytest.approx(2 * period_full, abs=0.6)
+    assert len(clf.classify(full, [(420, 1120, 580, 1280)])) == 1

@@ -64,6 +64,7 @@ def load_crops_folder(folder: Path) -> tuple[CropSet, CropSet]:
     manifest = json.loads(manifest_path.read_text())
     classes = manifest["classes"]
     recipe = manifest.get("preprocess", "gray-letterbox-minmax-v1")
+    span_us = manifest.get("crop_span_us")
     visible = {c["file"]: c.get("visible_fraction", 1.0) for c in manifest.get("crops", []) if "file" in c}
     sets = []
     for split in ("train", "test"):
@@ -77,30 +78,35 @@ def load_crops_folder(folder: Path) -> tuple[CropSet, CropSet]:
             raise ConfigError(f"{folder / split}: no crops")
         stack = np.stack(crops)
         disc = stack if recipe == "gray-disc-minmax-v1" else None
+        rowed = stack if recipe == "gray-rows-minmax-v1" else None
         fractions = np.array(fractions)
         sets.append(CropSet(stack, np.array(labels), classes, fractions, fractions < 0.999, np.zeros(n),
-                            disc_crops=disc))
+                            disc_crops=disc, row_crops=rowed, row_span_us=span_us))
     return sets[0], sets[1]
 
 
 def train_and_export(arch: str, train_set: CropSet, room, path: Path, epochs: int, batch: int, seed: int,
-                     threads: int) -> None:
+                     threads: int, recipe: str | None = None) -> None:
+    """Train `arch` on `train_set`'s crops of `recipe` (default: the arch's) and export it."""
     try:
         from rig.learn import train as trainer
     except ImportError as exc:
         raise ConfigError("training needs torch: pip install 'vlp-rig[train]'") from exc
     started = time.perf_counter()
+    recipe = recipe or trainer.RECIPE[arch]
     try:
-        crops = train_set.for_recipe(trainer.RECIPE[arch])
+        crops = train_set.for_recipe(recipe)
     except ValueError:
-        raise ConfigError(f"--arch {arch} trains on whole-disc crops: write them with `vlp-rig crops --recipe disc`") from None
+        raise ConfigError(f"--arch {arch} trains on {recipe} crops, which this crop set does not hold "
+                          f"(`vlp-rig crops --recipe` writes letterbox or disc crops)") from None
     net = trainer.train(arch, crops, train_set.labels, len(train_set.classes), epochs, batch, seed,
                         threads=threads)
     freqs = [room.by_id(c).frequency_hz if c in {l.id for l in room.leds} else 0.0 for c in train_set.classes]
     path.parent.mkdir(parents=True, exist_ok=True)
     trainer.export(net, path, train_set.classes, freqs, arch,
                    extra={"train_crops": len(train_set.labels), "epochs": epochs, "seed": seed,
-                          "train_seconds": round(time.perf_counter() - started)})
+                          "train_seconds": round(time.perf_counter() - started)},
+                   recipe=recipe, span_us=train_set.row_span_us or trainer.ROWS_SPAN_US)
     log.warning("wrote %s (%.0f kB)", path, path.stat().st_size / 1024)
 
 
@@ -120,9 +126,9 @@ def evaluate(model_path: Path, test: CropSet) -> dict:
     clf = LedClassifier(model_path, threads=1)
     index = [clf.classes.index(c) if c in clf.classes else -1 for c in test.classes]
     try:
-        crops = test.for_recipe(clf.recipe)
-    except ValueError:
-        raise ConfigError(f"{model_path} needs whole-disc crops; the test crops are letterboxes") from None
+        crops = test.for_recipe(clf.recipe, clf.span_us)
+    except ValueError as exc:
+        raise ConfigError(f"{model_path} needs {clf.recipe} crops: {exc}") from None
     probs = np.concatenate([clf.predict(crops[i:i + 256]) for i in range(0, len(crops), 256)])
     to_test = {m: t for t, m in enumerate(index) if m >= 0}
     pred = np.array([to_test.get(int(k), -1) for k in probs.argmax(1)])

@@ -2,10 +2,12 @@
 
 A model file describes itself in its ONNX metadata_props (written by `rig.learn.train.export`):
 `names` (JSON list of LED ids, one per output), `frequencies_hz` (JSON list), `imgsz` (crop
-side, px), `preprocess` (the crop recipe it was trained with), `version`, `arch`. Loading checks
-them against the graph, so a model that does not match its metadata is refused, not guessed at.
+side, px), `preprocess` (the crop recipe it was trained with), `version`, `arch`, and for the
+fixed-time recipe `crop_span_us` (the time the crop window spans). Loading checks them against the
+graph, so a model that does not match its metadata is refused, not guessed at.
 Input: (N, 1, S, S) float32 crops made by the recipe named in `preprocess` (rig.learn.crops.RECIPES);
-output: (N, C) softmax.
+output: (N, C) softmax. The fixed-time recipe needs the row time of the image being cropped: the
+camera's (given, else the embedded thesis camera's), scaled to the image's height as binning does.
 """
 
 from __future__ import annotations
@@ -17,11 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import ConfigError
-from rig.learn.crops import RECIPES, to_gray
+from rig.learn.crops import DISC_RECIPE, LETTERBOX_RECIPE, RECIPES, ROWS_RECIPE, to_gray
 
-# crop recipes (rig.learn.crops.RECIPES): the thesis's letterbox of the box, or the whole-disc crop
-PREPROCESS = "gray-letterbox-minmax-v1"
-DISC_PREPROCESS = "gray-disc-minmax-v1"
+# crop recipes (rig.learn.crops.RECIPES): the thesis's letterbox of the box, the whole-disc crop,
+# or the fixed-time crop (a window of span / row time rows)
+PREPROCESS = LETTERBOX_RECIPE
+DISC_PREPROCESS = DISC_RECIPE
+ROWS_PREPROCESS = ROWS_RECIPE
 REQUIRED_KEYS = ("names", "imgsz", "preprocess", "version")
 
 
@@ -33,9 +37,11 @@ class Classification:
 
 
 class LedClassifier:
-    """An ONNX LED-ID classifier; `threads` limits onnxruntime's intra-op threads (1 on the Pi)."""
+    """An ONNX LED-ID classifier; `threads` limits onnxruntime's intra-op threads (1 on the Pi).
+    `camera` (a CameraModel; default the embedded thesis camera) gives the row time that the
+    fixed-time recipe needs."""
 
-    def __init__(self, path: str | Path, threads: int = 1):
+    def __init__(self, path: str | Path, threads: int = 1, camera=None):
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -62,6 +68,16 @@ class LedClassifier:
                               f"this version knows {', '.join(RECIPES)}")
         self.recipe = meta["preprocess"]
         self.make_crop = RECIPES[self.recipe]
+        self.span_us = None
+        if self.recipe == ROWS_RECIPE:
+            try:
+                self.span_us = float(meta["crop_span_us"])
+            except (KeyError, ValueError):
+                raise ConfigError(f"{self.path}: recipe {self.recipe} needs a numeric crop_span_us in its metadata") from None
+        if camera is None:
+            from rig.model.camera import CameraModel
+            camera = CameraModel.load()
+        self.camera = camera
         self._check_graph()
 
     def _check_graph(self) -> None:
@@ -72,6 +88,21 @@ class LedClassifier:
             raise ConfigError(f"{self.path}: input shape {inp.shape} does not match imgsz {self.input_size}")
         if out.shape[-1] != len(self.classes):
             raise ConfigError(f"{self.path}: {out.shape[-1]} outputs but {len(self.classes)} names")
+
+    def row_time_for(self, image_height: int) -> float:
+        """Row time (µs) of an image `image_height` rows tall taken with the camera (binned or not)."""
+        if not self.camera.row_time_us:
+            raise ConfigError(f"camera file {self.camera.source} has no row_time_us; "
+                              f"{self.path.name} (recipe {self.recipe}) needs it")
+        return self.camera.row_time_us * self.camera.height / image_height
+
+    def crop(self, gray: np.ndarray, box, row_time_us: float | None = None) -> np.ndarray:
+        """The model's input crop of `box` in `gray`; `row_time_us` is the image's row time
+        (default: the camera's, scaled to the image's height). Only the fixed-time recipe uses it."""
+        if self.recipe != ROWS_RECIPE:
+            return self.make_crop(gray, box, self.input_size)
+        row_time = row_time_us or self.row_time_for(gray.shape[0])
+        return self.make_crop(gray, box, self.input_size, rows=self.span_us / row_time)
 
     def predict(self, crops: np.ndarray) -> np.ndarray:
         """Class probabilities (N, C) for crops (N, S, S) in 0..1."""
@@ -88,7 +119,7 @@ class LedClassifier:
         if len(bboxes) == 0:
             return []
         gray = to_gray(image)
-        crops = np.stack([self.make_crop(gray, box, self.input_size) for box in bboxes])
+        crops = np.stack([self.crop(gray, box) for box in bboxes])
         return self.classify_crops(crops)
 
 
@@ -106,7 +137,8 @@ class OnnxIdClassifier:
     """The positioning pipeline's `IdClassifier` (rig.vision.decode) backed by an ONNX model.
 
     `scores(crop, profile)` crops the region's grey crop with the model's recipe (the letterbox of
-    its lit part, or the whole-disc crop) and returns the model's
+    its lit part, the whole-disc crop, or the fixed-time crop at the profile's row time) and
+    returns the model's
     probabilities in room order: LEDs of the room the model does not know score 0, and classes of
     the model that are not in the room count as "none of these". With `replaces_physics` the
     Locator uses it alone; otherwise it votes with the frequency decoder.
@@ -122,11 +154,14 @@ class OnnxIdClassifier:
 
     def scores(self, crop: np.ndarray, profile=None) -> np.ndarray:
         crop = np.asarray(crop, np.float32)
-        if self.model.recipe == DISC_PREPROCESS:      # the region's margins leave the rim clear
+        if self.model.recipe in (DISC_PREPROCESS, ROWS_PREPROCESS):   # the region's margins leave the rim clear
             box = (0, 0, crop.shape[1], crop.shape[0])
         else:
             box = lit_box(crop)
-        probs = self.model.predict(self.model.make_crop(crop, box, self.model.input_size)[None])[0]
+        row_time_us = profile.row_time_s * 1e6 if getattr(profile, "row_time_s", None) else None
+        if row_time_us is None and self.model.recipe == ROWS_PREPROCESS:
+            raise ConfigError(f"{self.model.path.name}: the fixed-time recipe needs the region's row time (its profile)")
+        probs = self.model.predict(self.model.crop(crop, box, row_time_us)[None])[0]
         return np.array([probs[i] if i >= 0 else 0.0 for i in self.order], np.float64)
 
 

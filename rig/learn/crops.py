@@ -2,7 +2,10 @@
 
 A region is kept when its box is at least a third of a full luminaire's image in both width and
 height; its pixels are cut from the grey image, scaled so the longer side is 150 px (keeping the
-aspect ratio), centred on a black square and normalised to 0..1. Pure functions, no I/O.
+aspect ratio), centred on a black square and normalised to 0..1. Two other recipes keep the
+stripe period fixed in crop pixels: the whole-disc crop (scaled by the fitted disc) and the
+fixed-time crop (a window of a fixed number of sensor rows, i.e. a fixed time span of the rolling
+shutter). Pure functions, no I/O.
 """
 
 from __future__ import annotations
@@ -118,7 +121,43 @@ def disc_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE) -> np.ndarray:
     return cv2.warpAffine(patch, affine, (size, size), flags=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-RECIPES = {"gray-letterbox-minmax-v1": letterbox_crop, "gray-disc-minmax-v1": disc_crop}
+# the fixed-time crop's default span: 180 rows of the thesis camera (18.904 µs), a little more than
+# a disc at the thesis's geometry (about 160 rows), so the disc fills ~90 % of the crop
+ROWS_SPAN_US = 3400.0
+
+
+def rows_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE, rows: float = ROWS_SPAN_US / 18.904) -> np.ndarray:
+    """The region as a size×size crop of a window `rows` image rows tall (and as many columns
+    wide), centred on the box; pixels outside the box stay black.
+
+    The window spans a fixed time of the rolling shutter (rows = span / row time), so a stripe of
+    f Hz is size / (rows · f · row time) crop pixels long whatever the disc's size, distance or
+    cut: the period alone names the LED, with no disc fit that a cut disc could spoil.
+    """
+    h, w = gray.shape[:2]
+    x0, y0 = max(int(np.floor(bbox[0])), 0), max(int(np.floor(bbox[1])), 0)
+    x1, y1 = min(int(np.ceil(bbox[2])), w), min(int(np.ceil(bbox[3])), h)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        raise ValueError(f"box {tuple(bbox)} holds no pixels of a {w}x{h} image")
+    if not rows > 1:
+        raise ValueError(f"a crop window of {rows} rows")
+    patch = normalise(np.asarray(gray[y0:y1, x0:x1], dtype=np.float32))
+    side = max(2, int(round(rows)))
+    window = np.zeros((side, side), np.float32)
+    # the box's centre to the window's centre; what does not fit is cut off
+    top, left = (side - (y1 - y0)) // 2, (side - (x1 - x0)) // 2
+    sy, sx = max(-top, 0), max(-left, 0)
+    ty, tx = max(top, 0), max(left, 0)
+    ny, nx = min(y1 - y0 - sy, side - ty), min(x1 - x0 - sx, side - tx)
+    window[ty:ty + ny, tx:tx + nx] = patch[sy:sy + ny, sx:sx + nx]
+    interp = cv2.INTER_AREA if side > size else cv2.INTER_LINEAR
+    return cv2.resize(window, (size, size), interpolation=interp)
+
+
+LETTERBOX_RECIPE = "gray-letterbox-minmax-v1"
+DISC_RECIPE = "gray-disc-minmax-v1"
+ROWS_RECIPE = "gray-rows-minmax-v1"     # rows_crop; a model made with it states `crop_span_us`
+RECIPES = {LETTERBOX_RECIPE: letterbox_crop, DISC_RECIPE: disc_crop, ROWS_RECIPE: rows_crop}
 
 
 def to_uint8(crop: np.ndarray) -> np.ndarray:

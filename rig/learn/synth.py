@@ -4,7 +4,8 @@ A window of the sensor is itself a camera: the same intrinsics with the principa
 by the window's corner, the same distortion and row time. So a luminaire can be rendered in a
 small window around its image (a few ms) instead of a full 3280×2464 frame, and a window clipped
 by the sensor's edge cuts the luminaire exactly as the full frame would. The crop is cut at the
-truth box (optionally jittered, as a detector's box would be) and letterboxed like §4.3.
+truth box (optionally jittered, as a detector's box would be) and made into a crop by every
+recipe of crops.py: the letterbox of §4.3, the whole-disc crop and the fixed-time crop.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from rig.learn.crops import MIN_VISIBLE, disc_crop, keeps_region, letterbox_crop, to_gray
+from rig.learn.crops import (DISC_RECIPE, MIN_VISIBLE, ROWS_RECIPE, ROWS_SPAN_US, disc_crop, keeps_region,
+                             letterbox_crop, rows_crop, to_gray)
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
@@ -41,12 +43,21 @@ class CropSet:
     exposure_us: np.ndarray      # (N,)
     hooked: list = field(default_factory=list)
     disc_crops: np.ndarray | None = None   # (N, 150, 150): the same LEDs as crops.disc_crop makes them
+    row_crops: np.ndarray | None = None    # (N, 150, 150): the same LEDs as crops.rows_crop makes them
+    row_span_us: float | None = None       # the time span of row_crops' window
 
-    def for_recipe(self, recipe: str) -> np.ndarray:
-        if recipe == "gray-disc-minmax-v1":
+    def for_recipe(self, recipe: str, span_us: float | None = None) -> np.ndarray:
+        """The crops made by `recipe` (for the fixed-time recipe: of the window `span_us` long)."""
+        if recipe == DISC_RECIPE:
             if self.disc_crops is None:
                 raise ValueError("this crop set has no disc crops")
             return self.disc_crops
+        if recipe == ROWS_RECIPE:
+            if self.row_crops is None:
+                raise ValueError("this crop set has no fixed-time crops")
+            if span_us is not None and abs(span_us - (self.row_span_us or 0.0)) > 1e-3:
+                raise ValueError(f"the fixed-time crops span {self.row_span_us} µs, not {span_us}")
+            return self.row_crops
         return self.crops
 
 
@@ -87,12 +98,12 @@ def random_pose(room: Room, geometry: Geometry, rng: np.random.Generator) -> Pos
 
 
 def render_crop(sim: Simulator, pose: Pose, led: Led, bbox, seed: int, jitter: float,
-                rng: np.random.Generator, context: float = 0.0):
+                rng: np.random.Generator, context: float = 0.0, span_us: float = ROWS_SPAN_US):
     """Render `led` alone in a window around `bbox` and cut the box, each edge moved by a
     normal error of `jitter` × the box's longer side (a detector's boxes are not exact).
     `context` widens the window by that many box sizes of dark ceiling on every side (what a
-    detector needs to see a background). Returns (letterbox crop, disc crop, window RGB image,
-    window camera)."""
+    detector needs to see a background). Returns (letterbox crop, disc crop, fixed-time crop of
+    `span_us`, window RGB image, window camera)."""
     cam = sim.camera
     side = max(bbox[2] - bbox[0], bbox[3] - bbox[1])
     jitter_px = jitter * side
@@ -107,7 +118,8 @@ def render_crop(sim: Simulator, pose: Pose, led: Led, bbox, seed: int, jitter: f
     box = np.asarray(bbox, float) - [x0, y0, x0, y0] + rng.normal(0, jitter_px, 4)
     box = np.clip(box, 0, [x1 - x0, y1 - y0, x1 - x0, y1 - y0])
     gray = to_gray(rgb)
-    return letterbox_crop(gray, box), disc_crop(gray, box), rgb, window.camera
+    rows = span_us / cam.row_time_us
+    return letterbox_crop(gray, box), disc_crop(gray, box), rows_crop(gray, box, rows=rows), rgb, window.camera
 
 
 def random_scene(rng: np.random.Generator) -> SceneOptions:
@@ -119,7 +131,8 @@ def random_scene(rng: np.random.Generator) -> SceneOptions:
 
 def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 0,
                    geometry: Geometry = Geometry(), exposures_us=(None,), jitter: float = 0.025,
-                   cut_share: float = 0.3, progress=None, window_hook=None) -> CropSet:
+                   cut_share: float = 0.3, progress=None, window_hook=None,
+                   span_us: float = ROWS_SPAN_US) -> CropSet:
     """`per_class` crops of every LED of `room`, from random poses of `geometry`.
 
     About `cut_share` of each class are luminaires cut by the image border (⅓ to 95 % visible);
@@ -129,7 +142,7 @@ def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 
     """
     rng = np.random.default_rng(seed)
     classes = [led.id for led in room.leds]
-    crops, discs, labels, fractions, cuts, exposures, hooked = [], [], [], [], [], [], []
+    crops, discs, rowed, labels, fractions, cuts, exposures, hooked = [], [], [], [], [], [], [], []
     context = 1.0 if window_hook else 0.0
     for cls, led in enumerate(room.leds):
         want_cut = int(round(per_class * cut_share))
@@ -151,9 +164,11 @@ def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 
             # the thesis's rule on the box, and its intent (a third of the disc) on the area
             if fraction < MIN_VISIBLE or not keeps_region(bbox[2] - bbox[0], bbox[3] - bbox[1], diameter):
                 continue
-            crop, disc, rgb, window = render_crop(sim, pose, led, bbox, int(rng.integers(2**31)), jitter, rng, context)
+            crop, disc, rows, rgb, window = render_crop(sim, pose, led, bbox, int(rng.integers(2**31)), jitter,
+                                                        rng, context, span_us)
             crops.append(crop)
             discs.append(disc)
+            rowed.append(rows)
             if window_hook:
                 hooked.append(window_hook(rgb, window))
             labels.append(cls); fractions.append(fraction); cuts.append(is_cut)
@@ -163,4 +178,4 @@ def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 
             if progress:
                 progress(1)
     return CropSet(np.stack(crops), np.array(labels), classes, np.array(fractions), np.array(cuts),
-                   np.array(exposures), hooked, np.stack(discs))
+                   np.array(exposures), hooked, np.stack(discs), np.stack(rowed), span_us)

@@ -6,7 +6,8 @@ Networks that classify 150×150 grey crops:
   batch 64, as Table 4.1), on the thesis's letterbox crops;
 - `SmallNet` ("small"), the Pi model: four strided 3×3 convolutions (12-24-32-48 channels, batch
   norm, ReLU) down to a 10×10 map, dropout, one dense layer; about 60 k parameters and 8 M
-  multiply-adds, on whole-disc crops (crops.disc_crop), with a one-cycle learning rate;
+  multiply-adds, on fixed-time crops (crops.rows_crop, a window of a fixed rolling-shutter time
+  span), with a one-cycle learning rate;
 - `StripeNet` ("stripe"), an experiment: the crop's row profile through a 1-D CNN.
 All are exported with a softmax so the ONNX output is the class probabilities.
 """
@@ -22,8 +23,8 @@ import torch
 from torch import nn
 
 from rig import __version__
-from rig.learn.classifier import DISC_PREPROCESS, PREPROCESS
-from rig.learn.crops import CROP_SIZE
+from rig.learn.classifier import DISC_PREPROCESS, PREPROCESS, ROWS_PREPROCESS
+from rig.learn.crops import CROP_SIZE, ROWS_SPAN_US
 
 log = logging.getLogger("rig.learn.train")
 
@@ -94,8 +95,9 @@ class StripeNet(nn.Module):
 
 
 ARCHITECTURES = {"small": (SmallNet, 2e-3), "thesis": (ThesisNet, 1e-4), "stripe": (StripeNet, 3e-3)}   # Adam lr
-# the thesis net sees the thesis's letterbox; the small ones the whole-disc crop (crops.disc_crop)
-RECIPE = {"small": DISC_PREPROCESS, "thesis": PREPROCESS, "stripe": DISC_PREPROCESS}
+# the thesis net sees the thesis's letterbox; the small one the fixed-time crop (crops.rows_crop),
+# which beat the whole-disc crop (crops.disc_crop) on discs cut by the border (models/README.md)
+RECIPE = {"small": ROWS_PREPROCESS, "thesis": PREPROCESS, "stripe": DISC_PREPROCESS}
 
 
 class _WithSoftmax(nn.Module):
@@ -165,8 +167,9 @@ def predict(net: nn.Module, crops: np.ndarray, batch_size: int = 256) -> np.ndar
 
 
 def export(net: nn.Module, path, classes: list[str], frequencies_hz: list[float], arch: str,
-           extra: dict | None = None) -> None:
-    """Write `net` (+ softmax) as ONNX with its class names, input size and version in metadata_props."""
+           extra: dict | None = None, recipe: str | None = None, span_us: float = ROWS_SPAN_US) -> None:
+    """Write `net` (+ softmax) as ONNX with its class names, input size, crop recipe (default:
+    the arch's) and version in metadata_props; the fixed-time recipe also records `crop_span_us`."""
     import onnx
 
     size = CROP_SIZE
@@ -175,8 +178,10 @@ def export(net: nn.Module, path, classes: list[str], frequencies_hz: list[float]
                       output_names=["probabilities"], dynamic_axes={"crops": {0: "n"}, "probabilities": {0: "n"}},
                       opset_version=17)
     model = onnx.load(str(path))
+    recipe = recipe or RECIPE[arch]
+    spans = {"crop_span_us": str(span_us)} if recipe == ROWS_PREPROCESS else {}
     meta = {"names": json.dumps(classes), "frequencies_hz": json.dumps(frequencies_hz), "imgsz": str(size),
-            "preprocess": RECIPE[arch], "version": __version__, "arch": arch,
+            "preprocess": recipe, **spans, "version": __version__, "arch": arch,
             "parameters": str(sum(p.numel() for p in net.parameters())), **(extra or {})}
     del model.metadata_props[:]
     for key, value in meta.items():
