@@ -413,8 +413,8 @@ def _pose_text(pose: dict | None) -> str:
     if not pose.get("ok"):
         return f"no pose: {pose.get('reason', 'unknown')}"
     x, y, z = pose["position_m"]
-    r, p, w = pose.get("rpy_deg", (0, 0, 0))
-    return f"x {x:.2f} y {y:.2f} z {z:.2f} m rpy {r:.0f} {p:.0f} {w:.0f}"
+    r, p, w = (round(a) + 0 for a in pose.get("rpy_deg", (0, 0, 0)))   # + 0 turns -0 into 0
+    return f"x {x:.2f} y {y:.2f} z {z:.2f} m rpy {r} {p} {w}"
 
 
 def _read_marker(data_dir: Path) -> str:
