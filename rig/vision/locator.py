@@ -202,7 +202,7 @@ class Locator:
             else:
                 best, ok = decoded.best, decoded.best >= 0
             if not ok:
-                rejected.append(f"{where}: {decoded.reason or 'classifier found no LED'}")
+                rejected.append(f"{where}: {self._unidentified_reason(decoded, scores)}")
                 continue
             found.append((m, best, float(scores[best]), decoded))
         # A room LED is seen once; a second region with its ID is a reflection or an error.
@@ -217,6 +217,15 @@ class Locator:
                 continue
             kept.append(item)
         return kept, rejected
+
+    def _unidentified_reason(self, decoded, scores) -> str:
+        if self.classifier is None:
+            return decoded.reason
+        if getattr(self.classifier, "replaces_physics", False):
+            return f"classifier found no LED (best score {float(np.max(scores)):.2f})"
+        if decoded.best < 0:
+            return decoded.reason
+        return f"decoder says {self.room.leds[decoded.best].id}, the classifier disagrees"
 
     def _first_centres(self, view, candidates, camera, rejected):
         fixes = []
