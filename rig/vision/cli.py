@@ -117,6 +117,8 @@ def run_locate(args) -> int:
         return 0
     cfg = rigconfig.load(args.config)
     room, camera = _room_and_camera(args, images, cfg)
+    if args.id_mode and not (args.model or cfg.positioning.model) or args.id_mode and args.yolo:
+        log.warning("--id-mode %s has no effect without an LED-ID classifier (--model)", args.id_mode)
     locator = locator_for_config(cfg, room, camera, model=args.model, id_mode=args.id_mode, yolo=args.yolo,
                                  kalman=args.kalman)
     bar = tqdm(images, unit="image", file=sys.stderr, disable=args.json or len(images) < 2)
