@@ -134,10 +134,13 @@ class _Section:
         return f"<[{self._name}] {dict((k, v) for k, v in self.__dict__.items() if k != '_name')}>"
 
 
+DEFAULT_SOURCE = "<embedded defaults>"
+
+
 def defaults() -> Config:
     """The embedded default rig: everything simulated, the thesis room and camera."""
     return Config({s: {k: key.default for k, key in keys.items()} for s, keys in SCHEMA.items()},
-                  "<embedded defaults>", Path.cwd())
+                  DEFAULT_SOURCE, Path.cwd())
 
 
 def load(path: str | Path | None = None) -> Config:
@@ -200,6 +203,26 @@ def load_room_and_camera(cfg: Config):
     room = Room.load(cfg.path_of("room", "file"))
     camera = CameraModel.load(cfg.path_of("camera", "file"))
     camera = camera.with_timing(cfg.sensor.row_time_us or None, cfg.sensor.exposure_us or None)
+    return room, camera
+
+
+def resolve_room_and_camera(cfg: Config, room_path=None, camera_path=None, beside=None):
+    """The room and camera a command uses, by precedence: an explicit --room/--camera file, then
+    a rig.toml the user gave, then a room.toml/camera.yaml in the folder `beside` the images
+    (simulated and captured folders carry them), then the embedded thesis room and camera."""
+    from rig.model.camera import CameraModel
+    from rig.model.room import Room
+
+    room, camera = load_room_and_camera(cfg)
+    beside = Path(beside) if beside is not None and cfg.source == DEFAULT_SOURCE else None
+    if room_path:
+        room = Room.load(room_path)
+    elif beside is not None and (beside / "room.toml").is_file():
+        room = Room.load(beside / "room.toml")
+    if camera_path:
+        camera = CameraModel.load(camera_path)
+    elif beside is not None and (beside / "camera.yaml").is_file():
+        camera = CameraModel.load(beside / "camera.yaml")
     return room, camera
 
 

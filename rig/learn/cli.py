@@ -22,8 +22,8 @@ def register(sub) -> None:
 
 def _add_room_camera(p) -> None:
     p.add_argument("--config", help="rig.toml; default: embedded")
-    p.add_argument("--room", help="room TOML (default: the capture folder's room.toml, else the config's)")
-    p.add_argument("--camera", help="camera YAML (default: the capture folder's camera.yaml, else the config's)")
+    p.add_argument("--room", help="room TOML (default: --config's, else the capture folder's room.toml, else embedded)")
+    p.add_argument("--camera", help="camera YAML (default: --config's, else the capture folder's camera.yaml, else embedded)")
 
 
 def _register_crops(sub) -> None:
@@ -92,35 +92,17 @@ def _register_eval(sub) -> None:
 # --- shared ------------------------------------------------------------------------------------
 
 def _room_camera(args, folder: Path | None):
-    from rig.model.camera import CameraModel
-    from rig.model.room import Room
-
-    room, camera = rigconfig.load_room_and_camera(rigconfig.load(args.config))
-    if args.room:
-        room = Room.load(args.room)
-    elif folder is not None and (folder / "room.toml").is_file():
-        room = Room.load(folder / "room.toml")
-    if args.camera:
-        camera = CameraModel.load(args.camera)
-    elif folder is not None and (folder / "camera.yaml").is_file():
-        camera = CameraModel.load(folder / "camera.yaml")
-    return room, camera
+    cfg = rigconfig.load(args.config)
+    return rigconfig.resolve_room_and_camera(cfg, args.room, args.camera, folder)
 
 
 def _images(source: Path) -> list[Path]:
-    """Images of a folder, one per stem (a TIFF/PNG/JPEG preferred to its DNG), in name order."""
-    from rig.vision.frames import IMAGE_SUFFIXES
+    """Images of a folder, one per frame (a TIFF/PNG/JPEG preferred to its DNG), in natural order."""
+    from rig.vision.frames import list_images
 
-    if source.is_file():
-        return [source]
-    if not source.is_dir():
+    if not source.exists():
         raise ConfigError(f"{source}: no such file or folder")
-    by_stem: dict[str, Path] = {}
-    for path in sorted(source.iterdir()):
-        if path.suffix.lower() in IMAGE_SUFFIXES:
-            if path.stem not in by_stem or by_stem[path.stem].suffix.lower() == ".dng":
-                by_stem[path.stem] = path
-    return [by_stem[s] for s in sorted(by_stem, key=_natural)]
+    return list_images([source])
 
 
 def _fresh_folder(out: Path) -> Path:
@@ -129,10 +111,6 @@ def _fresh_folder(out: Path) -> Path:
         raise ConfigError(f"{out}: not empty; write a new dataset into a new folder")
     out.mkdir(parents=True, exist_ok=True)
     return out
-
-
-def _natural(stem: str):
-    return [int(t) if t.isdigit() else t for t in stem.replace("-", "_").split("_")]
 
 
 def _folder_of(source: Path) -> Path:

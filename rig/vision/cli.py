@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import re
 import sys
 import time
 from pathlib import Path
@@ -66,52 +65,19 @@ def register(sub) -> None:
 
 # --- locate --------------------------------------------------------------------------------
 
-def natural_key(path: Path):
-    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
-
-
-def expand_images(args: list[str], prefer_raw: bool = False) -> list[Path]:
-    from rig.vision.frames import IMAGE_SUFFIXES
-
-    out: list[Path] = []
-    for arg in args:
-        path = Path(arg)
-        if not path.is_dir():
-            out.append(path)
-            continue
-        by_stem: dict[str, list[Path]] = {}
-        for child in path.iterdir():
-            if child.is_file() and child.suffix.lower() in IMAGE_SUFFIXES:
-                by_stem.setdefault(child.stem, []).append(child)
-        for stem in sorted(by_stem, key=lambda s: natural_key(Path(s))):
-            choices = sorted(by_stem[stem], key=lambda p: (p.suffix.lower() == ".dng") != prefer_raw)
-            out.append(choices[0])
-    return out
-
-
 def _room_and_camera(args, images: list[Path], cfg):
-    from rig.model.camera import CameraModel
-    from rig.model.room import Room
-
-    room, camera = rigconfig.load_room_and_camera(cfg)
     folders = {p.parent for p in images}
     beside = next(iter(folders)) if len(folders) == 1 else None
-    if args.room:
-        room = Room.load(args.room)
-    elif not args.config and beside is not None and (beside / "room.toml").is_file():
-        room = Room.load(beside / "room.toml")
-    if args.camera:
-        camera = CameraModel.load(args.camera)
-    elif not args.config and beside is not None and (beside / "camera.yaml").is_file():
-        camera = CameraModel.load(beside / "camera.yaml")
+    room, camera = rigconfig.resolve_room_and_camera(cfg, args.room, args.camera, beside)
     log.info("room %s, camera %s", room.source, camera.source)
     return room, camera
 
 
 def run_locate(args) -> int:
+    from rig.vision.frames import list_images
     from rig.vision.models import locator_for_config
 
-    images = expand_images(args.images, args.raw)
+    images = list_images(args.images, args.raw)
     if not images:
         log.warning("no images found in %s", " ".join(args.images))
         return 0

@@ -8,7 +8,7 @@
 - `row_means(...)`: mean of each sensor row over a span of columns at full row resolution, from
   the green pixels of a mosaic (one colour, so rows are comparable) or the grey image.
 
-File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
+Image lists (`list_images`: folders in natural order, one file per frame). File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
 (memory-mapped when uncompressed: the coarse image then reads two rows in every block and the
 crops only their own pixels), everything else through OpenCV.
 """
@@ -16,6 +16,7 @@ crops only their own pixels), everything else through OpenCV.
 from __future__ import annotations
 
 import io
+import re
 from pathlib import Path
 
 import cv2
@@ -25,6 +26,30 @@ from rig.errors import ImageError
 from rig.imaging.raw import read_dng_bayer
 
 IMAGE_SUFFIXES = (".dng", ".tif", ".tiff", ".png", ".jpg", ".jpeg")
+
+
+def natural_key(name: str) -> list:
+    """Sort key that puts VLP_6_2 before VLP_6_10."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
+
+
+def list_images(paths, prefer_raw: bool = False) -> list[Path]:
+    """Files as given, folders expanded to their images in natural order, one per stem: the
+    TIFF/PNG/JPEG of a frame rather than its DNG, or the DNG with `prefer_raw`."""
+    out: list[Path] = []
+    for arg in paths:
+        path = Path(arg)
+        if not path.is_dir():
+            out.append(path)
+            continue
+        by_stem: dict[str, list[Path]] = {}
+        for child in path.iterdir():
+            if child.is_file() and child.suffix.lower() in IMAGE_SUFFIXES:
+                by_stem.setdefault(child.stem, []).append(child)
+        for stem in sorted(by_stem, key=natural_key):
+            choices = sorted(by_stem[stem], key=lambda p: (p.suffix.lower() == ".dng") != prefer_raw)
+            out.append(choices[0])
+    return out
 _BAYER_TO_GREY = {"BGGR": cv2.COLOR_BayerBGGR2GRAY, "RGGB": cv2.COLOR_BayerRGGB2GRAY,
                   "GRBG": cv2.COLOR_BayerGRBG2GRAY, "GBRG": cv2.COLOR_BayerGBRG2GRAY}
 # Column parity of the green pixel in even and odd rows for each pattern.
