@@ -249,22 +249,17 @@ def run_survey(args) -> int:
 
 
 def _capture_files(paths: list[str]) -> list[Path]:
-    files = []
+    """Capture images, one per shot (a TIFF rather than its DNG twin); in folders only VLP_* frames."""
+    from rig.vision.frames import list_images
+
     for p in map(Path, paths):
-        if p.is_dir():
-            files += sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.stem.startswith("VLP_"))
-        elif p.exists():
-            files.append(p)
-        else:
+        if not p.exists():
             raise ImageError(f"{p}: no such capture")
-    # One station per capture: a TIFF and its DNG twin are the same shot.
-    by_stem = {}
-    for f in files:
-        if f.stem not in by_stem or f.suffix.lower() != ".dng":
-            by_stem[f.stem] = f
-    if not by_stem:
+    given = {Path(p) for p in paths}
+    files = [f for f in list_images(paths) if f in given or f.stem.startswith("VLP_")]
+    if not files:
         raise ImageError("no captures given")
-    return list(by_stem.values())
+    return files
 
 
 def _stations(args, room, camera, images: list[Path]):
