@@ -20,7 +20,6 @@ from rig.errors import ConfigError, ImageError
 
 log = logging.getLogger("rig.calib")
 
-IMAGE_SUFFIXES = {".dng", ".tif", ".tiff", ".png", ".jpg", ".jpeg"}
 CAPTURE_NAME = re.compile(r"^VLP_(?P<point>.+)_(?P<iteration>\d+)$")
 
 
