@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
-# the small model for the Pi, committed as models/led_id_small.onnx
+# the small model for the Pi on fixed-time crops (its default recipe), committed as models/led_id_small.onnx
 $BIN/vlp-rig train --simulate 800 --test-per-class 400 --epochs 25 --seed 1 \
     --out models/led_id_small.onnx --report out/led_id_small_report
 # the thesis's network (Table 4.5; 46 M parameters, ~184 MB): not committed, written under out/

@@ -163,3 +163,20 @@ def test_fixed_time_crop_centres_the_box_and_blacks_out_the_rest():
     # a box bigger than the window is cut to the window, not squeezed into it
     big = rows_crop(gray, (150, 100, 250, 160), rows=40.0)
     assert big.min() > 0.5
+
+
+def test_a_disc_crops_folder_trains_the_small_model_on_its_disc_crops(tmp_path):
+    from rig.learn import benchmark
+
+    for split in ("train", "test"):
+        for cls in ("LED13", "LED8"):
+            (tmp_path / split / cls).mkdir(parents=True)
+            cv2.imwrite(str(tmp_path / split / cls / "a.png"), np.full((150, 150), 128, np.uint8))
+    manifest = {"classes": ["LED13", "LED8"], "frequencies_hz": [1000.0, 4000.0], "preprocess": "gray-disc-minmax-v1"}
+    (tmp_path / "crops.json").write_text(json.dumps(manifest))
+    train, test = benchmark.load_crops_folder(tmp_path)
+    assert train.row_crops is None and train.for_recipe("gray-disc-minmax-v1").shape == (2, 150, 150)
+    # the small model's own recipe is the fixed-time crop, which such a folder does not hold
+    assert benchmark._recipe_for("small", train, "gray-rows-minmax-v1") == "gray-disc-minmax-v1"
+    with pytest.raises(ValueError, match="fixed-time"):
+        train.for_recipe("gray-rows-minmax-v1")

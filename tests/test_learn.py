@@ -35,15 +35,18 @@ def test_model_file_describes_itself_and_fits_the_pi(model):
     assert model.version and model.metadata["arch"] == "small"
     card = (MODEL.parent / "README.md").read_text()
     assert MODEL.name in card and model.recipe in card
+    # the fixed-time recipe: its window's span is in the file and on the card
+    assert model.recipe == "gray-rows-minmax-v1" and model.span_us == pytest.approx(3400.0)
+    assert "3,400 µs" in card
 
 
 def test_model_names_simulated_leds_whole_and_cut(model):
     test = simulate_crops(Room.load(), CameraModel.load(), 20, seed=12345, exposures_us=(None, 9.0), cut_share=0.5)
-    pred = model.predict(test.for_recipe(model.recipe)).argmax(1)
+    pred = model.predict(test.for_recipe(model.recipe, model.span_us)).argmax(1)
     ok = pred == test.labels
     assert test.cut.sum() >= 60
-    assert ok.mean() >= 0.99, f"{(~ok).sum()} of {len(ok)} wrong"
-    assert ok[test.cut].mean() >= 0.98
+    assert ok.mean() >= 0.995, f"{(~ok).sum()} of {len(ok)} wrong"
+    assert ok[test.cut].mean() >= 0.99
 
 
 def test_classifier_votes_in_the_locator(model):

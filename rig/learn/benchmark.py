@@ -93,7 +93,7 @@ def train_and_export(arch: str, train_set: CropSet, room, path: Path, epochs: in
     except ImportError as exc:
         raise ConfigError("training needs torch: pip install 'vlp-rig[train]'") from exc
     started = time.perf_counter()
-    recipe = recipe or trainer.RECIPE[arch]
+    recipe = recipe or _recipe_for(arch, train_set, trainer.RECIPE[arch])
     try:
         crops = train_set.for_recipe(recipe)
     except ValueError:
@@ -108,6 +108,15 @@ def train_and_export(arch: str, train_set: CropSet, room, path: Path, epochs: in
                           "train_seconds": round(time.perf_counter() - started)},
                    recipe=recipe, span_us=train_set.row_span_us or trainer.ROWS_SPAN_US)
     log.warning("wrote %s (%.0f kB)", path, path.stat().st_size / 1024)
+
+
+def _recipe_for(arch: str, train_set: CropSet, preferred: str) -> str:
+    """The arch's recipe; a small model on a `vlp-rig crops --recipe disc` folder (which holds no
+    fixed-time crops) trains on its whole-disc crops instead."""
+    if preferred == "gray-rows-minmax-v1" and train_set.row_crops is None and train_set.disc_crops is not None:
+        log.warning("the crop set holds whole-disc crops, not fixed-time ones: --arch %s trains on those", arch)
+        return "gray-disc-minmax-v1"
+    return preferred
 
 
 def single_crop_latency_ms(classifier, crop: np.ndarray, repeats: int = 200) -> float:
