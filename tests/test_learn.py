@@ -123,7 +123,7 @@ def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
                 assert abs(found[led.id][0] - (x0 + x1 + 1) / 2) < 4 and abs(found[led.id][1] - (y0 + y1 + 1) / 2) < 4
 
 
-def tiny_model(path, recipe: str, span_us: float | None):
+def tiny_model(path, recipe: str, span_us):
     """A valid 8-class ONNX classifier of 150x150 crops (its answers do not matter here)."""
     from onnx import TensorProto, helper
 
@@ -156,8 +156,9 @@ def stripe_period(crop: np.ndarray) -> float:
 def test_fixed_time_model_crops_by_its_span_and_the_image_row_time(tmp_path):
     from rig.learn.crops import ROWS_RECIPE
 
-    with pytest.raises(ConfigError, match="crop_span_us"):
-        LedClassifier(tiny_model(tmp_path / "nospan.onnx", ROWS_RECIPE, None))
+    for span in (None, "-5", "soon"):
+        with pytest.raises(ConfigError, match="crop_span_us"):
+            LedClassifier(tiny_model(tmp_path / "nospan.onnx", ROWS_RECIPE, span))
     camera = CameraModel.load()                      # 18.904 µs per row at 3280 x 2464
     clf = LedClassifier(tiny_model(tmp_path / "rows.onnx", ROWS_RECIPE, 200 * camera.row_time_us), camera=camera)
     assert clf.span_us == pytest.approx(200 * camera.row_time_us)

@@ -73,7 +73,9 @@ class LedClassifier:
             try:
                 self.span_us = float(meta["crop_span_us"])
             except (KeyError, ValueError):
-                raise ConfigError(f"{self.path}: recipe {self.recipe} needs a numeric crop_span_us in its metadata") from None
+                self.span_us = 0.0
+            if not self.span_us > 0:
+                raise ConfigError(f"{self.path}: recipe {self.recipe} needs a positive crop_span_us in its metadata")
         if camera is None:
             from rig.model.camera import CameraModel
             camera = CameraModel.load()
