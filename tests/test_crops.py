@@ -180,3 +180,24 @@ def test_a_disc_crops_folder_trains_the_small_model_on_its_disc_crops(tmp_path):
     assert benchmark._recipe_for("small", train, "gray-rows-minmax-v1") == "gray-disc-minmax-v1"
     with pytest.raises(ValueError, match="fixed-time"):
         train.for_recipe("gray-rows-minmax-v1")
+
+
+def test_rows_recipe_crops_keep_the_stripe_period_and_train_with_their_span(single_led_captures):
+    """`--recipe rows`: windows of a fixed rolling-shutter time, so the stripe count per crop
+    depends on the LED's frequency alone, and the manifest states the span a model must use."""
+    from rig.learn.benchmark import load_crops_folder
+    from rig.learn.crops import ROWS_RECIPE, ROWS_SPAN_US
+
+    root, folders = single_led_captures
+    out = root / "rows"
+    assert main(["crops", *map(str, folders), "--out", str(out), "--recipe", "rows"]) == 0
+    manifest = json.loads((out / "crops.json").read_text())
+    assert manifest["preprocess"] == ROWS_RECIPE and manifest["crop_span_us"] == ROWS_SPAN_US
+    counts = {}
+    for cls in ("LED13", "LED8"):
+        crop = cv2.imread(str(next((out / "train" / cls).glob("VLP_*_1_0.png"))), cv2.IMREAD_UNCHANGED)
+        counts[cls] = stripe_count(crop / 255.0)
+    # 3.4 ms of rows: ~3.4 periods of 1 kHz, ~13.6 of 4 kHz (a disc fills ~90 % of the window)
+    assert 2 <= counts["LED13"] <= 4 and 10 <= counts["LED8"] <= 14
+    train, _ = load_crops_folder(out)
+    assert train.row_span_us == ROWS_SPAN_US

@@ -34,8 +34,9 @@ def _register_crops(sub) -> None:
     p.add_argument("captures", nargs="+", help="capture folders (one LED each) or images")
     p.add_argument("--out", required=True, help="output folder: train/<LED>/, test/<LED>/, crops.json")
     p.add_argument("--led", help="the LED id that was on (default: the folder's room.toml if it has one LED)")
-    p.add_argument("--recipe", choices=("letterbox", "disc"), default="letterbox",
-                   help="letterbox: the thesis's (box to 150 px); disc: the whole disc to 150 px (the small model's)")
+    p.add_argument("--recipe", choices=("letterbox", "disc", "rows"), default="letterbox",
+                   help="letterbox: the thesis's (box to 150 px); disc: the whole disc to 150 px; "
+                        "rows: a window of a fixed rolling-shutter time (the shipped small model's)")
     p.add_argument("--test-fraction", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
     _add_room_camera(p)
@@ -126,10 +127,13 @@ def run_crops(args) -> int:
     from rig.learn.crops import RECIPES, balanced_split, to_uint8
     from rig.learn.regions import crops_of, find_leds
 
-    recipe = {"letterbox": "gray-letterbox-minmax-v1", "disc": "gray-disc-minmax-v1"}[args.recipe]
+    from functools import partial
+
+    from rig.learn.crops import DISC_RECIPE, LETTERBOX_RECIPE, ROWS_RECIPE, ROWS_SPAN_US
     from rig.storage import atomic_write
     from rig.vision.frames import load_file
 
+    recipe = {"letterbox": LETTERBOX_RECIPE, "disc": DISC_RECIPE, "rows": ROWS_RECIPE}[args.recipe]
     out = _fresh_folder(Path(args.out))
     crops, labels, sources, classes, freqs = [], [], [], [], {}
     for source in map(Path, args.captures):
@@ -144,7 +148,10 @@ def run_crops(args) -> int:
         for image in _images(source):
             view = load_file(image)
             found = find_leds(view, room, camera)
-            for k, crop in enumerate(crops_of(found, view, RECIPES[recipe])):
+            make_crop = RECIPES[recipe]
+            if recipe == ROWS_RECIPE:   # the window spans a fixed time: rows = span / this image's row time
+                make_crop = partial(make_crop, rows=ROWS_SPAN_US / _row_time_us(camera, view))
+            for k, crop in enumerate(crops_of(found, view, make_crop)):
                 crops.append(to_uint8(crop)); labels.append(classes.index(led_id))
                 sources.append({"image": str(image), "index": k, "class": led_id,
                                 "bbox": [round(v, 2) for v in found[k].bbox],
@@ -160,12 +167,20 @@ def run_crops(args) -> int:
             atomic_write(path, cv2.imencode(".png", crops[i])[1].tobytes())
             sources[i]["file"] = str(path.relative_to(out))
     manifest = {"classes": classes, "frequencies_hz": [freqs[c] for c in classes], "preprocess": recipe,
+                **({"crop_span_us": ROWS_SPAN_US} if recipe == ROWS_RECIPE else {}),
                 "train": len(train), "test": len(test), "crops": sources}
     atomic_write(out / "crops.json", json.dumps(manifest, indent=1).encode())
     counts = np.bincount(labels, minlength=len(classes))
     print(f"{len(crops)} crops ({', '.join(f'{c} {n}' for c, n in zip(classes, counts))}); "
           f"balanced split: {len(train)} train, {len(test)} test -> {out}")
     return 0
+
+
+def _row_time_us(camera, view) -> float:
+    scaled = camera.scaled_to(view.width, view.height)
+    if not scaled.row_time_us:
+        raise ConfigError(f"camera file {camera.source} has no row_time_us; the rows recipe needs it")
+    return scaled.row_time_us
 
 
 def _single_led(room, source: Path) -> str:
@@ -180,13 +195,12 @@ def run_label(args) -> int:
     from rig.learn.dataset import DatasetLabeller
 
     out = _fresh_folder(Path(args.out))
-    classifier = None
-    if args.model:
-        from rig.learn.classifier import LedClassifier
-        classifier = LedClassifier(args.model)
-    labeller = None
+    classifier = labeller = None
     for source in map(Path, args.captures):
         room, camera = _room_camera(args, _folder_of(source))
+        if args.model and classifier is None:
+            from rig.learn.classifier import LedClassifier
+            classifier = LedClassifier(args.model, camera=camera)   # its crops need this camera's row time
         if labeller is None:
             labeller = DatasetLabeller(out, room, classifier, flips=not args.no_flips)
         for image in _images(source):
