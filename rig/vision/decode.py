@@ -204,7 +204,10 @@ class FrequencyDecoder:
         est = estimate_frequency(profile, *self.band)
         empty = np.zeros(len(self.freqs))
         if est is None:
-            return Decoded(None, empty, -1, "too few rows to measure stripes")
+            # No measurement is no evidence either way: a uniform score over the room's LEDs, so
+            # that a voting classifier decides alone, while the decoder by itself still rejects.
+            uniform = np.full(len(self.freqs), 1.0 / len(self.freqs))
+            return Decoded(None, uniform, -1, "too few rows to measure stripes")
         if est.amplitude < self.min_contrast or est.explained < self.min_explained:
             return Decoded(est, empty, -1, f"not modulated (stripe contrast {est.amplitude:.2f}, "
                                            f"fit {est.explained:.2f})")
@@ -226,7 +229,8 @@ class FrequencyDecoder:
 
 
 def combine_scores(physics: np.ndarray, learned: np.ndarray) -> np.ndarray:
-    """Vote of two classifiers: product of their scores, renormalised with the none mass kept."""
+    """Vote of two classifiers: product of their scores, renormalised with the none mass kept.
+    All-zero physics ("not modulated") vetoes; uniform physics ("could not measure") defers."""
     none_p = max(1.0 - float(physics.sum()), 1e-6)
     none_l = max(1.0 - float(learned.sum()), 1e-6)
     joint = physics * learned
