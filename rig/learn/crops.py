@@ -40,13 +40,19 @@ def normalise(patch: np.ndarray) -> np.ndarray:
     return np.clip((patch - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
 
 
-def letterbox_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE) -> np.ndarray:
-    """The region `bbox` = (x0, y0, x1, y1) (pixel edges) of `gray`, as a size×size float32 crop."""
+def box_pixels(gray: np.ndarray, bbox) -> tuple[int, int, int, int]:
+    """The whole pixels (x0, y0, x1, y1) covered by `bbox` (pixel edges), clipped to the image."""
     h, w = gray.shape[:2]
     x0, y0 = max(int(np.floor(bbox[0])), 0), max(int(np.floor(bbox[1])), 0)
     x1, y1 = min(int(np.ceil(bbox[2])), w), min(int(np.ceil(bbox[3])), h)
     if x1 - x0 < 2 or y1 - y0 < 2:
         raise ValueError(f"box {tuple(bbox)} holds no pixels of a {w}x{h} image")
+    return x0, y0, x1, y1
+
+
+def letterbox_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE) -> np.ndarray:
+    """The region `bbox` = (x0, y0, x1, y1) (pixel edges) of `gray`, as a size×size float32 crop."""
+    x0, y0, x1, y1 = box_pixels(gray, bbox)
     patch = normalise(np.asarray(gray[y0:y1, x0:x1], dtype=np.float32))
     scale = size / max(x1 - x0, y1 - y0)
     new_w = min(size, max(1, round((x1 - x0) * scale)))
@@ -105,11 +111,7 @@ def disc_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE) -> np.ndarray:
     outside the frame stays black), so the stripe period in crop pixels depends on the LED alone.
     Falls back to the letterbox when no circle can be fitted.
     """
-    h, w = gray.shape[:2]
-    x0, y0 = max(int(np.floor(bbox[0])), 0), max(int(np.floor(bbox[1])), 0)
-    x1, y1 = min(int(np.ceil(bbox[2])), w), min(int(np.ceil(bbox[3])), h)
-    if x1 - x0 < 2 or y1 - y0 < 2:
-        raise ValueError(f"box {tuple(bbox)} holds no pixels of a {w}x{h} image")
+    x0, y0, x1, y1 = box_pixels(gray, bbox)
     patch = normalise(np.asarray(gray[y0:y1, x0:x1], dtype=np.float32))
     circle = disc_circle(patch)
     if circle is None or circle[2] > 2 * max(x1 - x0, y1 - y0):
@@ -134,11 +136,7 @@ def rows_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE, rows: float = ROWS_
     f Hz is size / (rows · f · row time) crop pixels long whatever the disc's size, distance or
     cut: the period alone names the LED, with no disc fit that a cut disc could spoil.
     """
-    h, w = gray.shape[:2]
-    x0, y0 = max(int(np.floor(bbox[0])), 0), max(int(np.floor(bbox[1])), 0)
-    x1, y1 = min(int(np.ceil(bbox[2])), w), min(int(np.ceil(bbox[3])), h)
-    if x1 - x0 < 2 or y1 - y0 < 2:
-        raise ValueError(f"box {tuple(bbox)} holds no pixels of a {w}x{h} image")
+    x0, y0, x1, y1 = box_pixels(gray, bbox)
     if not rows > 1:
         raise ValueError(f"a crop window of {rows} rows")
     patch = normalise(np.asarray(gray[y0:y1, x0:x1], dtype=np.float32))
