@@ -13,7 +13,7 @@ import shutil
 import numpy as np
 import onnx
 import pytest
-from onnx import TensorProto, helper, numpy_helper
+from onnx_graphs import truth_box_detector
 
 from rig import config
 from rig.cli import main
@@ -70,33 +70,6 @@ def renamed_model(tmp_path, swap: tuple[str, str]):
             names[i], names[j] = names[j], names[i]
             prop.value = json.dumps(names)
     path = tmp_path / "swapped.onnx"
-    onnx.save(model, str(path))
-    return path
-
-
-def truth_box_detector(path, frame, room, size=640):
-    """A YOLOv8-layout ONNX graph whose output is the simulator's true boxes of `frame`."""
-    names = [led.id for led in room.leds]
-    h, w = frame.bayer.shape
-    scale = size / max(w, h)
-    top = int(round((size - round(h * scale)) / 2 - 0.1))
-    rows = []
-    for led in frame.leds:
-        x0, y0, x1, y1 = (v + 0.5 for v in led.bbox)         # pixel edges
-        scores = [0.0] * len(names)
-        scores[names.index(led.id)] = 0.9
-        rows.append([(x0 + x1) / 2 * scale, (y0 + y1) / 2 * scale + top, (x1 - x0) * scale, (y1 - y0) * scale, *scores])
-    table = np.asarray(rows, np.float32).T[None]
-    nodes = [helper.make_node("ReduceSum", ["images"], ["total"], keepdims=0),
-             helper.make_node("Mul", ["total", "zero"], ["nothing"]),
-             helper.make_node("Add", ["table", "nothing"], ["output0"])]
-    graph = helper.make_graph(
-        nodes, "truth_yolo", [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, size, size])],
-        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(table.shape))],
-        initializer=[numpy_helper.from_array(table, "table"), numpy_helper.from_array(np.zeros((), np.float32), "zero")])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    model.metadata_props.add(key="names", value=str(dict(enumerate(names))))
     onnx.save(model, str(path))
     return path
 
@@ -204,7 +177,7 @@ def test_config_model_is_relative_to_the_config_file(tmp_path, room, camera):
 
 
 def test_locate_follows_the_config_and_its_flags_win(tmp_path, sim_folder, room, frames, capsys):
-    detector = truth_box_detector(tmp_path / "det.onnx", frames[1][1], room)
+    truth_box_detector(tmp_path / "det.onnx", frames[1][1], room)   # the file the config names
     cfg = write_config(tmp_path, 'yolo = "det.onnx"')
     image = str(sim_folder / "VLP_6_10.tiff")
     room_camera = ["--room", str(sim_folder / "room.toml"), "--camera", str(sim_folder / "camera.yaml")]

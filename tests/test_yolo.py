@@ -3,40 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper, numpy_helper
+from onnx_graphs import constant_model, truth_box_detector, v8_output
 
 from rig.errors import ConfigError
 from rig.learn.yolo import Letterbox, YoloDetector, decode, letterbox, nms, parse_names
-
-
-def constant_model(path, output: np.ndarray, input_hw=(64, 64), metadata: dict | None = None):
-    """An ONNX graph that ignores its image and returns `output` (it still reads the input)."""
-    h, w = input_hw
-    const = numpy_helper.from_array(output.astype(np.float32), "table")
-    nodes = [
-        helper.make_node("ReduceSum", ["images"], ["total"], keepdims=0),
-        helper.make_node("Mul", ["total", "zero"], ["nothing"]),
-        helper.make_node("Add", ["table", "nothing"], ["output0"]),
-    ]
-    graph = helper.make_graph(
-        nodes, "constant_yolo",
-        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, h, w])],
-        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(output.shape))],
-        initializer=[const, numpy_helper.from_array(np.zeros((), np.float32), "zero")])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    for key, value in (metadata or {}).items():
-        model.metadata_props.add(key=key, value=value)
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-    return path
-
-
-def v8_output(rows):
-    """rows of (cx, cy, w, h, score per class...) -> (1, 4 + C, N)."""
-    return np.asarray(rows, np.float32).T[None]
 
 
 def test_v8_layout_nms_per_class_and_letterbox_mapping(tmp_path):
@@ -135,18 +106,7 @@ def test_yolo_locator_turns_boxes_into_the_pose(tmp_path):
     camera = camera.scaled_to(camera.width // 4, camera.height // 4)
     pose = Pose.upward([1.873, 1.260, 0.256], 30.0)
     frame = Simulator(room, camera, scene=SceneOptions(modulated=False)).render(pose, seed=1)
-    names = [led.id for led in room.leds]
-    size = 640
-    scale = size / max(camera.width, camera.height)
-    top = int(round((size - round(camera.height * scale)) / 2 - 0.1))
-    rows = []
-    for led in frame.leds:
-        x0, y0, x1, y1 = (v + 0.5 for v in led.bbox)         # pixel edges
-        scores = [0.0] * len(names)
-        scores[names.index(led.id)] = 0.9
-        rows.append([(x0 + x1) / 2 * scale, (y0 + y1) / 2 * scale + top, (x1 - x0) * scale, (y1 - y0) * scale, *scores])
-    path = constant_model(tmp_path / "truth.onnx", v8_output(rows), input_hw=(size, size),
-                          metadata={"names": str(dict(enumerate(names)))})
+    path = truth_box_detector(tmp_path / "truth.onnx", frame, room)
     result = YoloLocator(YoloDetector(path), room, camera).locate_image(frame.demosaic())
     assert result.ok, result.reason
     assert len(result.leds) >= 4
