@@ -13,6 +13,9 @@ locates: that is how the bench shows nothing is tuned to the thesis's 150 mm dis
     small-leds      40 mm point-like LEDs blooming into saturated soft blobs, 3.0-6.5 kHz
     jpeg            frames handed over as 8-bit JPEG (quality 85): block artefacts
     long-exposure   exposure 8 rows (151 µs): soft, low-contrast stripes
+    survey-error    frames of the true room, located with the room and camera files a real rig
+                    has: LED positions off by a few mm (a tape survey), intrinsics off by a good
+                    calibration's error (fx, fy 0.2 %, principal point 1.5 px)
 
 `build(name, quick=..., full=...)` returns a Scenario; `frames()` renders its frames lazily.
 """
@@ -31,7 +34,7 @@ from rig.sim.points import CAMERA_HEIGHT_M, THESIS_POINTS
 from rig.sim.render import Distractor, SceneOptions, SimFrame, Simulator
 
 NAMES = ("thesis-grid", "tilted", "distractors", "border", "ids32", "thesis-timing",
-         "phone40mp", "small-leds", "jpeg", "long-exposure")
+         "phone40mp", "small-leds", "jpeg", "long-exposure", "survey-error")
 QUICK_NAMES = ("thesis-grid", "ids32", "jpeg")
 
 
@@ -47,6 +50,16 @@ class Scenario:
     delivery: str = "raw"             # how frames reach the locator: "raw" mosaic or "jpeg"
     jpeg_quality: int = 85
     seed: int = 0
+    told_room: Room | None = None       # what the locator is given, where it differs from the truth
+    told_camera: CameraModel | None = None
+
+    @property
+    def locator_room(self) -> Room:
+        return self.told_room or self.room
+
+    @property
+    def locator_camera(self) -> CameraModel:
+        return self.told_camera or self.camera
 
     def simulator(self, index: int = 0) -> Simulator:
         scene = self.scene
@@ -75,7 +88,7 @@ def build(name: str, *, quick: bool = False, full: bool = False, seed: int = 0,
     makers = {"thesis-grid": _thesis_grid, "tilted": _tilted, "distractors": _distractors,
               "border": _border, "ids32": _ids32, "thesis-timing": _thesis_timing,
               "phone40mp": _phone, "small-leds": _small_leds, "jpeg": _jpeg,
-              "long-exposure": _long_exposure}
+              "long-exposure": _long_exposure, "survey-error": _survey_error}
     if name not in makers:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(NAMES)}")
     scenario = makers[name](quick, full, np.random.default_rng(seed + NAMES.index(name)))
@@ -222,3 +235,17 @@ def _long_exposure(quick, full, rng) -> Scenario:
     shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
     return Scenario("long-exposure", "exposure 8 rows (151 µs)", thesis_room(),
                     camera.with_timing(exposure_us=8 * camera.row_time_us), shots)
+
+
+def _survey_error(quick, full, rng) -> Scenario:
+    x0, x1, y0, y1 = _grid_span()
+    room, camera = thesis_room(), thesis_camera()
+    shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
+    taped = room.with_leds(replace(led, position_m=tuple(float(v) for v in led.position + rng.normal(0, [0.003, 0.003, 0.002])))
+                           for led in room.leds)
+    k = camera.matrix.copy()
+    k[0, 0] *= 1 + rng.normal(0, 0.002)
+    k[1, 1] *= 1 + rng.normal(0, 0.002)
+    k[:2, 2] += rng.normal(0, 1.5, 2)
+    return Scenario("survey-error", "LEDs surveyed to ~3 mm, intrinsics calibrated to ~0.2 %", room, camera, shots,
+                    told_room=taped, told_camera=replace(camera, matrix=k))

@@ -96,8 +96,9 @@ class Locator:
 
     def __init__(self, room: Room, camera: CameraModel, *, classifier: IdClassifier | None = None,
                  kalman: bool = False, max_tilt_deg: float = 60.0, min_visible_fraction: float = 1 / 3,
-                 max_outline_cost: float = 0.05):
+                 max_outline_cost: float = 0.05, consistency_rad: float = 5e-3):
         self.room = room
+        self.consistency_rad = consistency_rad
         self.camera = camera
         self.classifier = classifier
         self.decoder = FrequencyDecoder(room)
@@ -251,7 +252,10 @@ class Locator:
         if len(fixes) < 3:
             return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3",
                                 leds=[f.to_led_fix(camera) for f in fixes])
-        threshold = max(1.5, 6e-4 * camera.fx)
+        # LEDs agree when each reprojects within this angle: room surveys and calibrations are
+        # good to a few mm at ceiling distance (5 mrad ~ 12 mm at 2.5 m), a wrong ID is off by a
+        # luminaire spacing (0.2 m and more).
+        threshold = max(1.5, self.consistency_rad * camera.fx)
 
         def solve(subset, loose=False):
             obj = np.array([f.led.position for f in subset])

@@ -80,9 +80,12 @@ def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.n
                 found.append((float(np.sqrt(np.mean(res[idx] ** 2))), idx, pose, res))
         if found:
             found.sort(key=lambda f: f[0])
-            best_pose = found[0][2]
+            best_rms, best_pose = found[0][0], found[0][2]
             for other in found[1:]:
-                if np.linalg.norm(other[2].position - best_pose.position) > agree_m:
+                # Another subset is a rival only if it fits about as well: one that keeps a badly
+                # centred LED also passes a tolerant limit, but with a far larger error.
+                rival = other[0] <= 2.0 * best_rms + 0.5
+                if rival and np.linalg.norm(other[2].position - best_pose.position) > agree_m:
                     return PoseSolution(None, none, nan, float("nan"),
                                         f"ambiguous: two different consistent poses from {size} of {n} LEDs")
             res = found[0][3]
