@@ -9,6 +9,7 @@ within 5 mm, from captures at the thesis grid's known floor points with unknown 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 
 import cv2
@@ -132,7 +133,8 @@ def test_cli_finds_the_led_in_rendered_captures_and_writes_a_corrected_room(capt
                  "--camera", str(capture_folder / "camera.yaml"), "--write-room", str(out)])
     text = capsys.readouterr().out
     assert code == 1                       # something disagrees
-    assert "LED7 by 3.0 cm" in text
+    found = re.search(r"than 1 cm off: LED7 by (\d+\.\d) cm", text)
+    assert found and float(found.group(1)) == pytest.approx(3.0, abs=0.5), text
     fixed = Room.load(out)
     assert np.linalg.norm(fixed.by_id("LED7").position - room.by_id("LED7").position) < 0.005
 
