@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig.errors import DeviceError
+from rig.errors import DeviceError, RigError
 
 
 class ServoFault(DeviceError):
@@ -16,6 +17,10 @@ class ServoFault(DeviceError):
     def __init__(self, message: str, faults: tuple[str, ...] = ()):
         super().__init__(message)
         self.faults = faults
+
+
+class AngleOutOfRange(RigError, ValueError):
+    """A commanded angle lies outside the servo's position limits."""
 
 
 class ServoTimeout(DeviceError, TimeoutError):
@@ -68,6 +73,18 @@ class Servo(ABC):
 
     def close(self) -> None:
         """Release the port; safe to call twice."""
+
+    def _check_in_limits(self, angle_deg: float) -> None:
+        low, high = self.limits_deg
+        if not low <= angle_deg <= high:
+            raise AngleOutOfRange(f"{angle_deg:.2f}° is outside the servo's limits {low:.2f}°..{high:.2f}°")
+
+    def _settled_angle(self, measured_deg: float, settle_s: float) -> float:
+        """The angle once arrived: after `settle_s`, read again (the horn may still creep)."""
+        if not settle_s:
+            return measured_deg
+        time.sleep(settle_s)
+        return self.status().angle_deg
 
     def __enter__(self):
         return self

@@ -14,7 +14,6 @@ import struct
 import time
 
 from rig.devices.base import Servo, ServoFault, ServoStatus, ServoTimeout
-from rig.devices.servo.herkulex import AngleOutOfRange
 from rig.devices.servo.ports import open_port
 from rig.errors import DeviceError, ProtocolError
 
@@ -154,9 +153,7 @@ class DynamixelServo(Servo):
         self._set_speed()
 
     def move_to(self, angle_deg: float, timeout_s: float | None = None) -> float:
-        low, high = self.limits_deg
-        if not low <= angle_deg <= high:
-            raise AngleOutOfRange(f"{angle_deg:.2f}° is outside the servo's limits {low:.2f}°..{high:.2f}°")
+        self._check_in_limits(angle_deg)
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         status = self.status()
         self._raise_on_faults(status)
@@ -173,10 +170,7 @@ class DynamixelServo(Servo):
                 raise ServoTimeout(f"servo stopped at {status.angle_deg:.2f}°, not {angle_deg:.2f}° "
                                    f"± {self.tolerance_deg}°, after {timeout_s:.1f} s")
             time.sleep(self.poll_s)
-        if self.settle_s:
-            time.sleep(self.settle_s)
-            return self.status().angle_deg
-        return status.angle_deg
+        return self._settled_angle(status.angle_deg, self.settle_s)
 
     def _raise_on_faults(self, status: ServoStatus) -> None:
         if status.faults:

@@ -13,7 +13,7 @@ import time
 from typing import Protocol
 
 from rig.devices.base import Servo, ServoFault, ServoStatus, ServoTimeout
-from rig.errors import ProtocolError, RigError
+from rig.errors import ProtocolError
 from rig.protocols import herkulex as hx
 
 log = logging.getLogger(__name__)
@@ -24,10 +24,6 @@ MOTION_FAULTS = frozenset(hx.FAULT_NAMES) - {"invalid packet"}
 
 CONFIRM_READS = 4     # extra readings before a link that never agrees is given up on
 CONFIRM_COUNTS = 8    # at rest two positions agree within this (a bit-0 flip of the MSB is 256)
-
-
-class AngleOutOfRange(RigError, ValueError):
-    """A commanded angle lies outside the servo's position limits."""
 
 
 class HerkulexLink(Protocol):
@@ -196,19 +192,13 @@ class HerkulexServo(Servo):
         self._send(hx.clear_errors(self.servo_id))
 
     def move_to(self, angle_deg: float, timeout_s: float | None = None) -> float:
-        low, high = self.limits_deg
-        if not low <= angle_deg <= high:
-            raise AngleOutOfRange(f"{angle_deg:.2f}° is outside the servo's limits {low:.2f}°..{high:.2f}°")
+        self._check_in_limits(angle_deg)
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         start = self._ready_for_motion()
         count = hx.angle_to_count(angle_deg)
         playtime = hx.playtime_for(angle_deg - start.angle_deg, self.speed_dps)
         self._send(hx.s_jog(playtime, [hx.Jog(self.servo_id, count, hx.SET_LED_GREEN)], self.servo_id))
-        measured = self._wait_in_position(angle_deg, timeout_s)
-        if self.settle_s:
-            time.sleep(self.settle_s)
-            measured = self.status().angle_deg
-        return measured
+        return self._settled_angle(self._wait_in_position(angle_deg, timeout_s), self.settle_s)
 
     def _ready_for_motion(self) -> ServoStatus:
         status = self.status()
