@@ -22,6 +22,7 @@ from pathlib import Path
 from rig.config import defaults
 from rig.daemon.run import Daemon
 from rig.errors import RigError
+from rig.stats import summary_stats
 
 log = logging.getLogger("rig.daemon.demo")
 
@@ -136,9 +137,8 @@ def summarise(folder: Path, timings: list[dict]) -> dict:
     located = [f for f in frames if "error_3d_m" in f]
     summary = {"folder": str(folder), "frames": frames, "images": len(frames), "located": len(located)}
     for key in ("error_3d_m", "error_2d_m", "rpy_error_deg"):
-        values = sorted(f[key] for f in located)
-        if values:
-            summary[key] = {"mean": sum(values) / len(values), "p95": _percentile(values, 95), "max": values[-1]}
+        if located:
+            summary[key] = summary_stats(f[key] for f in located)
     if timings:
         per = {k: sum(t.get(k, 0.0) for t in timings) / len(timings) for k in ("move_s", "settle_s", "capture_s", "write_s")}
         summary["mean_stage_s"] = per
@@ -172,15 +172,6 @@ def summary_lines(summary: dict) -> list[str]:
 
 def _wrap(deg: float) -> float:
     return (deg + 180.0) % 360.0 - 180.0
-
-
-def _percentile(sorted_values: list[float], q: float) -> float:
-    if len(sorted_values) == 1:
-        return sorted_values[0]
-    at = (len(sorted_values) - 1) * q / 100
-    lo = math.floor(at)
-    hi = min(lo + 1, len(sorted_values) - 1)
-    return sorted_values[lo] + (sorted_values[hi] - sorted_values[lo]) * (at - lo)
 
 
 def register(sub) -> None:

@@ -16,6 +16,7 @@ from pathlib import PurePath
 import numpy as np
 
 from rig.errors import ConfigError
+from rig.stats import summary_stats
 
 POSE_STAGE_WORDS = ("pose", "pnp", "solve", "world")   # stage names counted as camera-to-world
 NOT_STAGES = ("load", "read", "total", "elapsed")       # in the timings, but neither figure's
@@ -77,18 +78,16 @@ def summarise(matched: list[Matched], gross_m: float = 0.10) -> dict:
     out = {"frames": len(matched), "fixes": len(fixes),
            "fix_rate": len(fixes) / len(matched) if matched else 0.0}
     for dim, attr in (("2d", "error_2d"), ("3d", "error_3d")):
-        errors = np.array([getattr(m, attr) for m in fixes])
-        if len(errors):
-            out[f"error_{dim}_m"] = {"mean": float(errors.mean()), "median": float(np.median(errors)),
-                                     "p95": float(np.percentile(errors, 95)), "max": float(errors.max())}
+        errors = [getattr(m, attr) for m in fixes]
+        if errors:
+            out[f"error_{dim}_m"] = summary_stats(errors)
     out["gross_errors"] = int(sum(m.error_3d > gross_m for m in fixes))
     split = [split_latency(m) for m in matched]
     for key, values in (("elapsed_ms", [m.elapsed_ms for m in matched]),
                         ("detection_ms", [d for d, _ in split]), ("pose_ms", [p for _, p in split])):
         values = [v for v in values if v is not None]
         if values:
-            out[key] = {"mean": float(np.mean(values)), "median": float(np.median(values)),
-                        "p95": float(np.percentile(values, 95)), "max": float(np.max(values))}
+            out[key] = summary_stats(values)
     return out
 
 

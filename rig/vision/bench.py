@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from rig.imaging.raw import tiff_bytes
+from rig.stats import summary_stats
 from rig.vision.locator import LocateResult, Locator
 from rig.vision.pnp import collinear
 
@@ -153,7 +154,7 @@ def summarize(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = (
         "frames_solvable": len(solvable),
         "fix_rate": (sum(r.ok for r in eligible) / len(eligible)) if eligible else float("nan"),
         "fix_rate_solvable": (sum(r.ok for r in solvable) / len(solvable)) if solvable else float("nan"),
-        "err2d_cm": _stats(e2), "err3d_cm": _stats(e3),
+        "err2d_cm": summary_stats(e2), "err3d_cm": summary_stats(e3),
         "gross": int(np.sum(e3 > GROSS_M * 100)),
         "id_accuracy": ids_correct / ids_total if ids_total else float("nan"),
         "ids": ids_total,
@@ -172,13 +173,6 @@ def summarize(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = (
 def _stage_order(stage: str) -> int:
     order = ["load", "detect", "decode", "centre", "pose"]
     return order.index(stage) if stage in order else len(order)
-
-
-def _stats(values: np.ndarray) -> dict:
-    if values.size == 0:
-        return {"mean": float("nan"), "median": float("nan"), "p95": float("nan"), "max": float("nan")}
-    return {"mean": float(values.mean()), "median": float(np.median(values)),
-            "p95": float(np.percentile(values, 95)), "max": float(values.max())}
 
 
 def _percentiles(values) -> dict:
