@@ -85,6 +85,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "id_mode": Key(str, "vote", choices=("vote", "replace"),
                        help="the classifier votes with the frequency decoder, or replaces it"),
         "yolo": Key(str, "", help="YOLO detector ONNX: boxes name the LEDs instead of ROI + decoder; empty: off"),
+        "yolo_centres": Key(str, "outline", choices=("outline", "box"),
+                            help="with yolo: each luminaire's image is the outline measured in its box "
+                                 "(the ROI path's centres, checks and covariance) or the box centre (the thesis's way)"),
         "max_tilt_deg": Key(float, 60.0, "°", 1, 89,
                             help="how far from straight up the camera can look; a level rig (the thesis's) "
                                  "can say 10, which rules out the far-tilted twin of a planar pose"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from onnx_graphs import constant_model, truth_box_detector, v8_output
+from onnx_graphs import constant_model, truth_box_detector, truth_box_rows, v8_output
 
 from rig.errors import ConfigError
 from rig.vision.yolo import Letterbox, YoloDetector, decode, letterbox, nms, parse_names
@@ -111,3 +111,65 @@ def test_yolo_locator_turns_boxes_into_the_pose(tmp_path):
     assert result.ok, result.reason
     assert len(result.leds) >= 4
     assert np.linalg.norm(np.array(result.position_m) - pose.position) < 0.03
+
+
+@pytest.fixture(scope="module")
+def grid_frame():
+    """A half-resolution frame from the thesis grid (4 whole luminaires: LED7, LED8, LED12, LED3)."""
+    from rig.model.camera import CameraModel
+    from rig.model.pose import Pose
+    from rig.model.room import Room
+    from rig.sim.render import Simulator
+
+    room, camera = Room.load(), CameraModel.load()
+    camera = camera.scaled_to(camera.width // 2, camera.height // 2)
+    pose = Pose.upward([1.873, 1.260, 0.256], 30.0)
+    return room, camera, pose, Simulator(room, camera).render(pose, seed=1)
+
+
+def _detector_of(path, frame, room, ids):
+    """A detector that boxes only the luminaires `ids`, at their true boxes."""
+    rows = [row for led, row in zip(frame.leds, truth_box_rows(frame, room)) if led.id in ids]
+    names = str(dict(enumerate(led.id for led in room.leds)))
+    return YoloDetector(constant_model(path, v8_output(rows), input_hw=(640, 640), metadata={"names": names}))
+
+
+@pytest.mark.parametrize("ids", [("LED7", "LED8", "LED12"), ("LED7", "LED12")])
+def test_outlines_in_the_boxes_fix_what_box_centres_cannot(tmp_path, grid_frame, ids):
+    """Three boxes give P3P poses box centres cannot tell apart, two give none; the outlines
+    measured inside the same boxes give the true pose, with its covariance, and each luminaire
+    keeps the detector's box."""
+    from rig.vision.yolo_locate import YoloLocator
+
+    room, camera, pose, frame = grid_frame
+    detector = _detector_of(tmp_path / "three.onnx", frame, room, ids)
+    mosaic = (frame.bayer, frame.sensor.pattern, frame.sensor.black_level)
+    thesis = YoloLocator(detector, room, camera, centres="box").locate_bayer(*mosaic)
+    assert not thesis.ok and thesis.covariance is None
+    result = YoloLocator(detector, room, camera).locate_bayer(*mosaic)
+    assert result.ok, result.reason
+    assert sorted(f.id for f in result.leds) == sorted(ids)
+    assert np.linalg.norm(np.array(result.position_m) - pose.position) < 0.03
+    assert result.covariance is not None and result.covariance.shape == (6, 6)
+    truth = {led.id: led.bbox for led in frame.leds}
+    for fix in result.leds:
+        assert max(abs(a - (b + 0.5)) for a, b in zip(fix.bbox, truth[fix.id])) <= 2
+
+
+def test_a_box_with_no_disc_in_it_is_reported_not_used(tmp_path, grid_frame):
+    """A box on the dark ceiling is no luminaire: the pose comes from the others, the box stays in
+    the result (what the detector found) with the reason it was not used."""
+    from rig.vision.yolo_locate import YoloLocator
+
+    room, camera, pose, frame = grid_frame
+    rows = [row for led, row in zip(frame.leds, truth_box_rows(frame, room)) if led.id in ("LED7", "LED8", "LED12")]
+    ghost = [60.0, 300.0, 20.0, 20.0] + [0.0] * len(room.leds)
+    ghost[4 + [led.id for led in room.leds].index("LED3")] = 0.8
+    names = str(dict(enumerate(led.id for led in room.leds)))
+    detector = YoloDetector(constant_model(tmp_path / "ghost.onnx", v8_output(rows + [ghost]), input_hw=(640, 640),
+                                           metadata={"names": names}))
+    result = YoloLocator(detector, room, camera).locate_bayer(frame.bayer, frame.sensor.pattern,
+                                                              frame.sensor.black_level)
+    assert result.ok, result.reason
+    assert "LED3" in [f.id for f in result.dropped] and "LED3" not in [f.id for f in result.leds]
+    assert any(r.startswith("LED3") for r in result.rejected)

@@ -6,7 +6,12 @@ circle (`fit_circle`), so a label's box is the disc the Locator would fit, also 
 bottom rows, which may fall in a dark stripe, clipped to the frame as a labelled box should be.
 `identify` names each LED with the frequency decoder (`rig.vision.decode`) or an ONNX classifier;
 `name_by_pose` then checks those names against the pose the Locator solves from the same frame
-(a disc cut to a few rows by the border can decode as its neighbour: the pose knows better).
+(a disc cut to a few rows by the border can decode as its neighbour: the pose knows better). When
+such a wrong name leaves the frame without a pose, the whole discs alone are solved (two of them
+fix a pose from their outlines) and the pose is confirmed with every disc renamed. Under that pose
+a disc cut by the border is boxed as the simulator's truth box is defined: the visible part of its
+projected outline, clipped to the frame (scaled by how large this frame's lit discs are against
+their projections, as every box the pose makes).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from rig.vision.centre import find_outline, fit_circle, measure_region
 from rig.vision.decode import FrequencyDecoder, RowProfile
 from rig.vision.detect import DetectorSettings, detect_regions
 from rig.vision.frames import FrameView
-from rig.vision.locator import Locator
+from rig.vision.locator import IdentifiedRegion, Locator
 
 
 @dataclass
@@ -34,6 +39,12 @@ class FoundLed:
     profile: RowProfile
     led_id: str | None = None
     score: float = 0.0
+    measurement: object = None                # the region as measured (rig.vision.centre), if found
+
+    @property
+    def cut(self) -> bool:
+        return self.visible_fraction < 0.999 or (self.measurement is not None
+                                                 and self.measurement.region.touches_border)
 
 
 def visible_fraction(circle, width: int, height: int) -> float:
@@ -72,7 +83,8 @@ def _disc_of(view, region, settings, background, row_time_s) -> FoundLed | None:
     cx, cy, r, _rms = fit
     bbox = (max(cx - r + 0.5, 0.0), max(cy - r + 0.5, 0.0),
             min(cx + r + 0.5, float(view.width)), min(cy + r + 0.5, float(view.height)))
-    return FoundLed(bbox, (cx, cy, r), visible_fraction((cx, cy, r), view.width, view.height), m.profile)
+    return FoundLed(bbox, (cx, cy, r), visible_fraction((cx, cy, r), view.width, view.height), m.profile,
+                    measurement=m)
 
 
 def _same_disc(a: FoundLed, b: FoundLed) -> bool:
@@ -115,36 +127,97 @@ def name_by_pose(found: list[FoundLed], view: FrameView, room: Room, camera: Cam
 
     Each found disc is renamed after the room LED whose centre the pose projects inside it (within
     a third of its radius). `missed` are the room LEDs the pose puts at least `min_visible` in the
-    frame where no disc was found (mostly discs cut by the border): each boxed as its projected
-    outline, scaled by how large the found discs of this frame are against their projections
-    (a lit face smaller than the housing), clipped to the frame; they carry no row profile."""
+    frame where no disc was found (mostly discs cut by the border). Those, and the found discs cut
+    by the border, are boxed as the visible part of their projected outline, scaled by how large
+    the found discs of this frame are against their projections (a lit face smaller than the
+    housing), clipped to the frame; the missed carry no row profile."""
     camera = camera.scaled_to(view.width, view.height)
-    result = Locator(room, camera).locate_view(view)
-    if not result.ok or sum(f.used for f in result.leds) < 3:
+    result = _frame_pose(found, view, room, camera)
+    if result is None:
         return found, []
     rims = _projected_rims(result, room, camera)
+    matched = _rename(found, rims)
+    ratios = [led.circle[2] / _radius(rims[led_id]) for led, led_id in matched]
+    scale = float(np.median(ratios)) if ratios else 1.0
+    for led, led_id in matched:
+        if led.cut:
+            box, fraction = _visible_box(rims[led_id], scale, view.width, view.height)
+            if box is not None:
+                led.bbox, led.visible_fraction = box, fraction
+    missed = []
     centres = {led_id: rim.mean(0) for led_id, rim in rims.items()}
-    ratios = []
+    for led_id, rim in rims.items():
+        c, r = centres[led_id], _radius(rim) * scale
+        if any(np.hypot(*(c - f.circle[:2])) < max(r, f.circle[2]) for f in found):
+            continue
+        box, fraction = _visible_box(rim, scale, view.width, view.height)
+        if box is not None and fraction >= min_visible:
+            missed.append(FoundLed(box, (float(c[0]), float(c[1]), r), fraction, None, led_id, 0.0))
+    return found, missed
+
+
+def _frame_pose(found: list[FoundLed], view: FrameView, room: Room, camera: CameraModel):
+    """The Locator's pose of the frame, resting on three luminaires or more, or None. When the
+    Locator finds none, a wrong name on a cut disc may be why: the whole discs alone give a first
+    pose (from their outlines when there are two), every disc is renamed under it, and the pose is
+    kept only if all of them, so renamed, solve to one resting on three or more."""
+    locator = Locator(room, camera)
+    result = locator.locate_view(view)
+    if result.ok and sum(f.used for f in result.leds) >= 3:
+        return result
+    index = {led.id: n for n, led in enumerate(room.leds)}
+    usable = [f for f in found if f.measurement is not None and f.led_id in index]
+    whole = [f for f in usable if not f.cut]
+    if len(whole) < 2 or len(whole) == len(usable):
+        return None
+    first = locator.solve_identified(view, [IdentifiedRegion(f.measurement, index[f.led_id], f.score)
+                                            for f in whole])
+    if not first.ok:
+        return None
+    names = dict((id(led), led_id) for led, led_id in _rename(usable, _projected_rims(first, room, camera),
+                                                              apply=False))
+    if len(set(names.values())) < len(names):
+        return None                                  # two discs where one LED should be
+    renamed = [IdentifiedRegion(f.measurement, index[names[id(f)]], f.score) for f in usable if id(f) in names]
+    confirmed = locator.solve_identified(view, renamed)
+    if not confirmed.ok or sum(f.used for f in confirmed.leds) < 3:
+        return None
+    _rename(usable, _projected_rims(confirmed, room, camera))
+    return confirmed
+
+
+def _rename(found: list[FoundLed], rims: dict[str, np.ndarray], apply: bool = True) -> list[tuple[FoundLed, str]]:
+    """(disc, room LED) for each disc whose centre lies within a third of its radius of where
+    `rims` (projected outlines) put a room LED's centre; the discs are renamed unless `apply` is false."""
+    centres = {led_id: rim.mean(0) for led_id, rim in rims.items()}
+    matched = []
     for led in found:
         cx, cy, r = led.circle
         dist = {led_id: float(np.hypot(*(c - (cx, cy)))) for led_id, c in centres.items()}
         nearest = min(dist, key=dist.get, default=None)
         if nearest is not None and dist[nearest] < r / 3:
-            led.led_id = nearest
-            ratios.append(r / _radius(rims[nearest]))
-    scale = float(np.median(ratios)) if ratios else 1.0
-    missed = []
-    for led_id, rim in rims.items():
-        c, r = centres[led_id], _radius(rims[led_id]) * scale
-        if any(np.hypot(*(c - f.circle[:2])) < max(r, f.circle[2]) for f in found):
-            continue
-        circle = (float(c[0]), float(c[1]), r)
-        fraction = visible_fraction(circle, view.width, view.height)
-        if fraction >= min_visible:
-            bbox = (max(c[0] - r + 0.5, 0.0), max(c[1] - r + 0.5, 0.0),
-                    min(c[0] + r + 0.5, float(view.width)), min(c[1] + r + 0.5, float(view.height)))
-            missed.append(FoundLed(tuple(map(float, bbox)), circle, fraction, None, led_id, 0.0))
-    return found, missed
+            if apply:
+                led.led_id = nearest
+            matched.append((led, nearest))
+    return matched
+
+
+def _visible_box(rim: np.ndarray, scale: float, width: int, height: int):
+    """(box, visible fraction) of a projected outline scaled about its centre by `scale`: its part
+    inside the frame [-0.5, W-0.5] x [-0.5, H-0.5], as the simulator's truth box (bench IoU), in
+    pixel edges (+0.5, as every label box); (None, 0) when none of it is inside."""
+    centre = rim.mean(0)
+    poly = (centre + scale * (rim - centre)).astype(np.float32)
+    frame = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]],
+                     np.float32)
+    full = abs(cv2.contourArea(poly))
+    area, inside = cv2.intersectConvexConvex(poly, frame)
+    if area <= 0 or inside is None or full <= 0:
+        return None, 0.0
+    inside = inside.reshape(-1, 2).astype(np.float64) + 0.5
+    box = (max(float(inside[:, 0].min()), 0.0), max(float(inside[:, 1].min()), 0.0),
+           min(float(inside[:, 0].max()), float(width)), min(float(inside[:, 1].max()), float(height)))
+    return box, float(min(area / full, 1.0))
 
 
 def _radius(rim: np.ndarray) -> float:
@@ -152,11 +225,11 @@ def _radius(rim: np.ndarray) -> float:
 
 
 def _projected_rims(result, room: Room, camera: CameraModel) -> dict[str, np.ndarray]:
-    """Every room LED's outline (36 points) in image pixels under the result's pose, for those in
+    """Every room LED's outline (120 points) in image pixels under the result's pose, for those in
     front of the camera, in the handedness (the file's or its mirror) under which the pose's own
     LEDs land where they were measured."""
     pose = result.pose
-    ang = np.linspace(0, 2 * np.pi, 36, endpoint=False)
+    ang = np.linspace(0, 2 * np.pi, 120, endpoint=False)
     best, best_err = {}, np.inf
     for geometry in (room, room.mirrored()):
         rims = {}

@@ -4,7 +4,9 @@
 `--count N` it renders that scenario's room, camera, appearance and delivery at N random poses
 over the room instead (a margin beyond the LEDs' footprint, so luminaires are cut by the border
 too): 8-bit PNG as the scenario hands them to the locator, plus truth.jsonl, room.toml and
-camera.yaml. This is how the detector's training data is made.
+camera.yaml. This is how the detector's training data is made. `--cut` keeps only poses where some
+luminaire is cut by the border, as the bench's border scenario picks them (border-heavy data; the
+frames are named VLP_<scenario>-cut_<n>).
 """
 
 from __future__ import annotations
@@ -51,6 +53,9 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true", help="with --scenario: its few-frame version")
     p.add_argument("--count", type=int, help="with --scenario: N random poses over the room instead of the "
                                              "scenario's own, written 8-bit (PNG) as delivered (training data)")
+    p.add_argument("--cut", action="store_true",
+                   help="with --count: only poses where some luminaire is cut by the border (34-85 %% of it "
+                        "inside the frame, as in the border scenario) and 3 more are at least a third inside")
     p.add_argument("--margin", type=float, default=0.3,
                    help="with --count: poses up to this far beyond the LEDs' footprint, m (default 0.3)")
     p.set_defaults(func=run)
@@ -158,9 +163,14 @@ def _run_random_poses(args) -> int:
         raise ConfigError("--count must be at least 1")
     scenario = sc.build(args.scenario, seed=args.seed)
     rng = np.random.default_rng(args.seed)
-    scenario.shots = sc.random_shots(rng, args.count, *sc.footprint(scenario.room, args.margin),
-                                     height_range=(args.height - 0.015, args.height + 0.015), tilt_deg=2.0,
-                                     point=args.scenario)
+    poses = {"height_range": (args.height - 0.015, args.height + 0.015), "tilt_deg": 2.0}
+    if args.cut:
+        scenario.shots = sc.cut_shots(scenario.room, scenario.camera, rng, args.count,
+                                      *sc.footprint(scenario.room, args.margin), point=f"{args.scenario}-cut",
+                                      **poses)
+    else:
+        scenario.shots = sc.random_shots(rng, args.count, *sc.footprint(scenario.room, args.margin),
+                                         point=args.scenario, **poses)
     started = time.perf_counter()
     bar = tqdm(total=args.count, unit="frame", disable=not sys.stderr.isatty(), file=sys.stderr)
     out = write_delivered(scenario, args.out, args.format if args.format != "tiff" else "png",

@@ -276,17 +276,29 @@ def _distractors(quick, full, rng) -> Scenario:
                     thesis_camera(), shots, SceneOptions(distractors=lamps), glare_per_frame=2)
 
 
-def _border(quick, full, rng) -> Scenario:
-    room, camera = thesis_room(), thesis_camera()
+CUT_FRACTIONS = (0.34, 0.85)     # "cut by the border": this share of a luminaire inside the frame
+
+
+def cut_shots(room: Room, camera: CameraModel, rng, count: int, x_range, y_range, point: str = "B",
+              min_shown: int = 4, **pose_options) -> list[ShotSpec]:
+    """`count` random poses (random_shots' options) where some luminaire is cut by the border
+    (CUT_FRACTIONS of it inside the frame) and at least `min_shown` are a third or more inside."""
     sim = Simulator(room, camera)
-    x0, x1, y0, y1 = _grid_span()
+    lo, hi = CUT_FRACTIONS
     shots = []
-    while len(shots) < _count(quick, 16):
-        shot = random_shots(rng, 1, (x0 - 0.3, x1 + 0.3), (y0 - 0.3, y1 + 0.3))[0]
+    while len(shots) < count:
+        shot = random_shots(rng, 1, x_range, y_range, **pose_options)[0]
         fractions = [t.visible_fraction for t in
                      (sim._led_truth(led, shot.pose, 0.0) for led in room.leds) if t is not None]
-        if any(0.34 <= f <= 0.85 for f in fractions) and sum(f >= 1 / 3 for f in fractions) >= 4:
-            shots.append(ShotSpec("B", len(shots) + 1, shot.pose, shot.servo_deg))
+        if any(lo <= f <= hi for f in fractions) and sum(f >= 1 / 3 for f in fractions) >= min_shown:
+            shots.append(ShotSpec(point, len(shots) + 1, shot.pose, shot.servo_deg))
+    return shots
+
+
+def _border(quick, full, rng) -> Scenario:
+    room, camera = thesis_room(), thesis_camera()
+    x0, x1, y0, y1 = _grid_span()
+    shots = cut_shots(room, camera, rng, _count(quick, 16), (x0 - 0.3, x1 + 0.3), (y0 - 0.3, y1 + 0.3))
     return Scenario("border", "some luminaire 34-85 % inside the frame", room, camera, shots)
 
 

@@ -35,6 +35,7 @@ class LocatorSpec:
     max_position_sigma_m: float = 0.0
     survey_sigma_m: float = 0.0
     intrinsics_sigma_px: tuple = (0.0, 0.0, 0.0, 0.0)
+    yolo_centres: str = "outline"
     token: str = field(default_factory=lambda: uuid.uuid4().hex)   # one locator per spec per worker
 
     def build(self):
@@ -42,7 +43,7 @@ class LocatorSpec:
         return make_locator(self.room, self.camera, model=self.model, id_mode=self.id_mode, yolo=self.yolo,
                             max_tilt_deg=self.max_tilt_deg, max_position_sigma_m=self.max_position_sigma_m,
                             survey_sigma_m=self.survey_sigma_m,
-                            intrinsics_sigma_px=self.intrinsics_sigma_px)
+                            intrinsics_sigma_px=self.intrinsics_sigma_px, yolo_centres=self.yolo_centres)
 
 
 _WORKER_LOCATORS: dict[str, object] = {}

@@ -54,6 +54,9 @@ def register(sub) -> None:
     learned.add_argument("--yolo", metavar="Y.onnx", help="YOLO detector ONNX: its boxes name the LEDs (no ROI + decoder)")
     p.add_argument("--id-mode", choices=("vote", "replace"),
                    help="with --model: vote with the frequency decoder (default) or replace it")
+    p.add_argument("--yolo-centres", choices=("outline", "box"),
+                   help="with --yolo: each luminaire's image is the outline measured in its box (default: the "
+                        "ROI path's centres, checks and covariance) or the box centre (the thesis's way)")
     p.set_defaults(func=run_locate)
 
     b = sub.add_parser("bench", help="accuracy and latency on simulated frames with ground truth",
@@ -74,12 +77,15 @@ def register(sub) -> None:
                         "(default: shared/real beside the source checkout), against what is known about it")
     learned = b.add_mutually_exclusive_group()
     learned.add_argument("--model", metavar="M.onnx", help="LED-ID classifier ONNX or builtin:NAME, as for locate")
-    learned.add_argument("--yolo", metavar="Y.onnx", help="YOLO detector ONNX or builtin:NAME: the detector + PnP path")
+    learned.add_argument("--yolo", metavar="Y.onnx", help="YOLO detector ONNX or builtin:NAME: the detector path (its boxes name the LEDs)")
     b.add_argument("--id-mode", choices=("vote", "replace"), default="vote",
                    help="with --model: vote with the frequency decoder (default) or replace it")
+    b.add_argument("--yolo-centres", choices=("outline", "box"), default="outline",
+                   help="with --yolo: the outlines in the boxes (default) or the box centres (the thesis's way)")
     b.add_argument("--compare", action="store_true",
                    help="one row per path on the same frames: ROI + decoder, + CNN vote, CNN replacing the "
-                        "decoder, detector + PnP (--model / --yolo name the models; default the builtin ones)")
+                        "decoder, detector + PnP (box centres) and detector + outlines (--model / --yolo name the "
+                        "models; default the builtin ones)")
     b.set_defaults(func=run_bench)
 
 
@@ -112,7 +118,8 @@ def run_locate(args) -> int:
         log.warning("--id-mode %s has no effect without an LED-ID classifier (--model)", args.id_mode)
     if args.jobs < 1:
         raise ConfigError(f"--jobs {args.jobs}: give 1 or more processes")
-    choice = choice_for_config(cfg, model=args.model, id_mode=args.id_mode, yolo=args.yolo)
+    choice = choice_for_config(cfg, model=args.model, id_mode=args.id_mode, yolo=args.yolo,
+                               yolo_centres=args.yolo_centres)
     locator = make_locator(room, camera, **choice, kalman=args.kalman)   # a bad model fails before any image
     results = _located(args, images, locator, room, camera, choice)
     bar = tqdm(zip(images, results), total=len(images), unit="image", file=sys.stderr,
@@ -204,7 +211,8 @@ def _track_bench(args) -> dict:
 
 
 def _run_compare(args) -> int:
-    """`bench --compare`: the four paths of the thesis comparison on the same rendered frames."""
+    """`bench --compare`: the paths of the thesis comparison on the same rendered frames (the
+    detector twice: box centres, the thesis's way, and the outlines measured in its boxes)."""
     from rig.sim import scenarios as sc
     from rig.vision import locator_bench as bench
     from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
@@ -219,7 +227,8 @@ def _run_compare(args) -> int:
     makers = {"roi+decoder": lambda r, c: make_locator(r, c),
               "roi+decoder+cnn-vote": lambda r, c: make_locator(r, c, model=model, id_mode="vote"),
               "roi+cnn (replaces decoder)": lambda r, c: make_locator(r, c, model=model, id_mode="replace"),
-              "detector+pnp": lambda r, c: make_locator(r, c, yolo=yolo)}
+              "detector+pnp": lambda r, c: make_locator(r, c, yolo=yolo, yolo_centres="box"),
+              "detector+outlines": lambda r, c: make_locator(r, c, yolo=yolo)}
     names = args.scenario or list(sc.QUICK_NAMES if args.quick else sc.NAMES)
     points = args.points.split(",") if args.points else None
     started = time.perf_counter()
@@ -246,8 +255,9 @@ def _bench_locator(args):
         load_classifier(model, Room.load(), args.id_mode)      # a wrong file fails before any frame
     if yolo is not None:
         load_yolo(yolo, Room.load())
+    centres = {"yolo_centres": args.yolo_centres} if yolo is not None else {}
     return lambda room, camera, **options: make_locator(room, camera, model=model, id_mode=args.id_mode, yolo=yolo,
-                                                        **options)
+                                                        **centres, **options)
 
 
 def run_bench(args) -> int:

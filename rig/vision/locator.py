@@ -30,6 +30,7 @@ from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import MIRROR_KEY, MIRROR_X, Room
 from rig.vision import centre as ctr
+from rig.vision.boxes import frame_background, measure_box
 from rig.vision.decode import FrequencyDecoder, IdClassifier, vote
 from rig.vision.detect import DetectorSettings, detect_regions
 from rig.vision.frames import FrameView, image_to_view, load_file
@@ -66,6 +67,18 @@ class LedFix:
     def to_json(self) -> dict:
         return {"id": self.id, "center_px": [round(self.center_px[0], 2), round(self.center_px[1], 2)],
                 "frequency_hz": round(self.frequency_hz, 1), "score": round(self.score, 3)}
+
+
+@dataclass
+class IdentifiedRegion:
+    """A luminaire region and the room LED it is, the input of the centre and pose stages: from
+    the ROI detector and the frequency decoder (`Locator`), or from a detector's box and name
+    (rig.vision.yolo_locate, through `Locator.measure_box`)."""
+    measurement: ctr.RegionMeasurement
+    index: int                              # into the room's LEDs
+    score: float
+    frequency_hz: float = float("nan")      # measured; nan when the name came without one
+    bbox: tuple | None = None               # the box to report (x0, y0, x1, y1); None: the region's
 
 
 @dataclass
@@ -221,14 +234,9 @@ class Locator:
         lap("detect")
         candidates, rejected, scale = self._identify(view, regions, settings, background, camera)
         lap("decode")
-        fixes = self._first_centres(view, candidates, camera, rejected)
-        lap("centre")
-        result = self._solve(fixes, camera, rejected)
-        lap("pose")
+        result = self._centres_and_pose(view, candidates, camera, rejected, lap)
         result.timings = timings
-        result.rejected = rejected
         result.row_time_us = camera.row_time_us * scale
-        result.border_px = camera.border_px if camera.bordered else None
         if abs(scale - 1) > ROW_TIME_WARN:
             result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
                                 f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")
@@ -237,6 +245,48 @@ class Locator:
         if self.filter is not None:
             apply_filter(self.filter, result, timestamp_s)
         result.elapsed_ms = (time.perf_counter() - started) * 1e3
+        return result
+
+    def solve_identified(self, view: FrameView, identified: list[IdentifiedRegion]) -> LocateResult:
+        """The centre and pose stages on regions named elsewhere (a detector's boxes): outlines and
+        circle fits, PnP whose candidates the outlines tell apart, the outlines re-fitted on their
+        planes, the outline pose for two luminaires or a line, and the covariance. Timed as
+        "centre" and "pose"; no row time (nothing was decoded) and no stream filter."""
+        timings: dict[str, float] = {}
+        clock = [time.perf_counter()]
+
+        def lap(name):
+            now = time.perf_counter()
+            timings[name] = (now - clock[0]) * 1e3
+            clock[0] = now
+
+        try:
+            camera, _ = self._for_size(view.width, view.height)
+        except RigError as exc:
+            return _failed(str(exc), clock[0])
+        result = self._centres_and_pose(view, identified, camera, [], lap)
+        result.timings = timings
+        if camera.bordered:
+            result.notes.append(camera.describe_border())
+        return result
+
+    def measure_box(self, view: FrameView, bbox, background: float | None = None) -> ctr.RegionMeasurement | None:
+        """The luminaire inside a detector's box (x0, y0, x1, y1 pixels of this frame), measured
+        as a ROI region (rig.vision.boxes); None when no disc is inside. `background`: the frame's
+        dark level, when the caller measures several boxes of one frame (boxes.frame_background)."""
+        camera, settings = self._for_size(view.width, view.height)
+        if background is None:
+            background = frame_background(view)
+        return measure_box(view, bbox, settings, background, (camera.row_time_us or 0.0) * 1e-6)
+
+    def _centres_and_pose(self, view, identified, camera, rejected, lap) -> LocateResult:
+        """The stages after identification, shared by both sources of identified regions."""
+        fixes = self._first_centres(view, identified, camera, rejected)
+        lap("centre")
+        result = self._solve(fixes, camera, rejected)
+        lap("pose")
+        result.rejected = rejected
+        result.border_px = camera.border_px if camera.bordered else None
         return result
 
     def _identify(self, view, regions, settings, background, camera):
@@ -267,16 +317,17 @@ class Locator:
             if not ok:
                 rejected.append(f"{where}: {self._unidentified_reason(decoded, scores)}")
                 continue
-            found.append((m, best, float(scores[best]), decoded))
+            freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
+            found.append(IdentifiedRegion(m, best, float(scores[best]), freq))
         # A room LED is seen once; a second region with its ID is a reflection or an error.
         # Keep the two most confident of each ID: the pose's consistency test picks between them.
-        found.sort(key=lambda f: -f[2])
+        found.sort(key=lambda f: -f.score)
         count: dict[int, int] = {}
         kept = []
         for item in found:
-            count[item[1]] = count.get(item[1], 0) + 1
-            if count[item[1]] > 2:
-                rejected.append(f"a third region decoded as {self.room.leds[item[1]].id}; dropped")
+            count[item.index] = count.get(item.index, 0) + 1
+            if count[item.index] > 2:
+                rejected.append(f"a third region decoded as {self.room.leds[item.index].id}; dropped")
                 continue
             kept.append(item)
         return kept, rejected, scale
@@ -292,9 +343,10 @@ class Locator:
             return decoded.reason
         return f"decoder says {self.room.leds[decoded.best].id}, the classifier disagrees"
 
-    def _first_centres(self, view, candidates, camera, rejected):
+    def _first_centres(self, view, candidates: list[IdentifiedRegion], camera, rejected):
         fixes = []
-        for m, best, score, decoded in candidates:
+        for named in candidates:
+            m, best, score = named.measurement, named.index, named.score
             led = self.geometry.leds[best]
             outline = ctr.find_outline(m, view)
             ideal = ctr.undistort_px(outline, camera.matrix, camera.distortion)
@@ -309,10 +361,10 @@ class Locator:
             if fraction < self.min_visible_fraction:
                 rejected.append(f"{led.id}: only {fraction:.0%} of the luminaire in the frame")
                 continue
-            freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
             cut = m.region.touches_border or fraction < 0.9
             sigma = centre_sigma_px(rms, len(ideal), fraction, cut)
-            fixes.append(_Fix(led, best, score, freq, m, ideal, np.array([cx, cy]), r, fraction, cut, sigma))
+            fixes.append(_Fix(led, best, score, named.frequency_hz, m, ideal, np.array([cx, cy]), r, fraction, cut,
+                              sigma, named.bbox or m.region.bbox))
         return fixes
 
     def _solve(self, fixes, camera, rejected) -> LocateResult:
@@ -513,11 +565,12 @@ class _Fix:
     fraction: float
     cut: bool                  # part of the disc is outside the frame
     sigma_px: float = float("inf")   # standard deviation of each centre coordinate (ideal pixels)
+    bbox: tuple = ()           # the box the result reports (the region's, or the detector's)
 
     def to_led_fix(self, camera: CameraModel) -> LedFix:
         c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0]
         return LedFix(self.led.id, (float(c[0]), float(c[1])), self.frequency_hz, self.score,
-                      self.measurement.region.bbox, self.fraction, sigma_px=self.sigma_px)
+                      self.bbox or self.measurement.region.bbox, self.fraction, sigma_px=self.sigma_px)
 
 
 def _in_file_frame(pose: Pose, room: Room) -> Pose:

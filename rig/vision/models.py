@@ -71,17 +71,23 @@ def load_yolo(path: Path, room):
 def make_locator(room, camera, *, model: Path | None = None, id_mode: str = "vote",
                  yolo: Path | None = None, kalman: bool = False, max_tilt_deg: float = 60.0,
                  max_position_sigma_m: float = 0.0, survey_sigma_m: float = 0.0,
-                 intrinsics_sigma_px=(0.0, 0.0, 0.0, 0.0)):
-    """A Locator (optionally with a learned classifier) or, with `yolo`, a YoloLocator.
-    max_position_sigma_m > 0 refuses fixes less certain than that (the ROI pipeline's covariance)."""
+                 intrinsics_sigma_px=(0.0, 0.0, 0.0, 0.0), yolo_centres: str = "outline"):
+    """A Locator (optionally with a learned classifier) or, with `yolo`, a YoloLocator whose
+    luminaire images are the outlines in its boxes (`yolo_centres` "outline") or the box centres
+    ("box", the thesis's way). max_position_sigma_m > 0 refuses fixes less certain than that
+    (the covariance of the ROI pipeline's centre and pose stages, which the outline way shares)."""
     if model is not None and yolo is not None:
         raise ConfigError(f"both an LED-ID classifier ({model}) and a YOLO detector ({yolo}) given; "
                           f"the YOLO path names the LEDs itself: choose one")
     if yolo is not None:
         if kalman:
             raise ConfigError("the stream filter (--kalman) works with the ROI pipeline, not with --yolo")
-        from rig.vision.yolo_locate import YoloLocator
-        return YoloLocator(load_yolo(yolo, room), room, camera)
+        from rig.vision.yolo_locate import CENTRES, YoloLocator
+        if yolo_centres not in CENTRES:
+            raise ConfigError(f"yolo_centres {yolo_centres!r}: one of {', '.join(CENTRES)}")
+        return YoloLocator(load_yolo(yolo, room), room, camera, max_tilt_deg, centres=yolo_centres,
+                           max_position_sigma_m=max_position_sigma_m or None, survey_sigma_m=survey_sigma_m,
+                           intrinsics_sigma_px=tuple(intrinsics_sigma_px))
     from rig.vision.locator import Locator
     classifier = load_classifier(model, room, id_mode) if model is not None else None
     return Locator(room, camera, classifier=classifier, kalman=kalman, max_tilt_deg=max_tilt_deg,
@@ -90,7 +96,7 @@ def make_locator(room, camera, *, model: Path | None = None, id_mode: str = "vot
 
 
 def choice_for_config(cfg, *, model: str | None = None, id_mode: str | None = None,
-                      yolo: str | None = None) -> dict:
+                      yolo: str | None = None, yolo_centres: str | None = None) -> dict:
     """make_locator's options from rig.toml's [positioning]: the models (paths relative to the
     config's folder; the keyword values, when given - command-line flags, relative to the working
     directory - win), the mounting tilt and the uncertainty keys."""
@@ -102,7 +108,7 @@ def choice_for_config(cfg, *, model: str | None = None, id_mode: str | None = No
     if yolo and not model:
         model_path = None
     return {"model": model_path, "id_mode": id_mode or pos.id_mode, "yolo": yolo_path,
-            "max_tilt_deg": float(pos.max_tilt_deg),
+            "yolo_centres": yolo_centres or pos.yolo_centres, "max_tilt_deg": float(pos.max_tilt_deg),
             "max_position_sigma_m": float(pos.max_position_sigma_m), "survey_sigma_m": float(pos.survey_sigma_m),
             "intrinsics_sigma_px": (float(pos.focal_sigma_px),) * 2 + (float(pos.principal_point_sigma_px),) * 2}
 

@@ -1,14 +1,23 @@
-"""Positioning the thesis's way: a YOLO detector boxes and names the LEDs, box centres go to PnP.
+"""Positioning from a YOLO detector's boxes: the detector boxes and names the LEDs, then a pose.
 
-An alternative to the Locator's ROI + frequency decoder (rig.vision.locator): `YoloLocator`
-takes the detections of a `YoloDetector`, keeps the most confident box per LED id, uses each box
-centre as the luminaire's image (the thesis's choice; it is biased for discs cut by the border,
-so those are left out when enough whole ones remain; the other detections of a room LED go to
-the result's `dropped`), undistorts them and solves the pose with
-the pipeline's robust PnP. The result is the pipeline's LocateResult, so `locate --json` output
-and `vlp-rig eval` treat both paths alike. It has the Locator's entry points (`locate_image`,
-`locate_bayer` for the capture session, `locate_file` for `vlp-rig locate --yolo`); a mosaic is
-demosaiced to 8-bit RGB first, as the network sees colour images.
+An alternative to the Locator's ROI + frequency decoder (rig.vision.locator): `YoloLocator` takes
+the detections of a `YoloDetector` and keeps the most confident box per LED id (the other
+detections of a room LED go to the result's `dropped`). Two ways to turn boxes into a pose:
+
+- centres="outline" (the default): the pixels inside each box are measured as the ROI path
+  measures a region (rig.vision.boxes) and handed, with the detector's name, to the Locator's
+  own centre and pose stages (`Locator.solve_identified`): sub-pixel outline, circle fit, PnP
+  whose ambiguous P3P candidates the outlines tell apart, outlines re-fitted on their planes
+  (cut discs too), the outline pose for two luminaires or a line, and the covariance;
+- centres="box": the box centre is the luminaire's image (the thesis's choice; it is biased for
+  discs cut by the border, so those are left out when enough whole ones remain), undistorted and
+  solved with the pipeline's robust PnP, nothing more: "detector + PnP (the thesis's way)".
+
+The result is the pipeline's LocateResult, so `locate --json` output and `vlp-rig eval` treat both
+paths alike; each luminaire reports the detector's box. It has the Locator's entry points
+(`locate_image`, `locate_bayer` for the capture session, `locate_file` for `vlp-rig locate
+--yolo`); the network sees 8-bit RGB (a mosaic is demosaiced for it), the outlines are measured
+on the frame as given (a raw mosaic stays raw).
 """
 
 from __future__ import annotations
@@ -22,28 +31,39 @@ from rig.errors import RigError
 from rig.vision.yolo import Detection, YoloDetector
 from rig.model.camera import CameraModel
 from rig.model.room import Room
-from rig.vision.frames import FrameView, load_file
-from rig.vision.locator import LedFix, LocateResult
+from rig.vision.boxes import frame_background
+from rig.vision.frames import FrameView, image_to_view, load_file
+from rig.vision.locator import IdentifiedRegion, LedFix, LocateResult, Locator
 from rig.vision.pnp import collinear, solve_pose
 
 _BAYER_TO_RGB = {"BGGR": cv2.COLOR_BayerBGGR2RGB, "RGGB": cv2.COLOR_BayerRGGB2RGB,
                  "GRBG": cv2.COLOR_BayerGRBG2RGB, "GBRG": cv2.COLOR_BayerGBRG2RGB}
 
 
+CENTRES = ("outline", "box")
+
+
 class YoloLocator:
-    def __init__(self, detector: YoloDetector, room: Room, camera: CameraModel, max_tilt_deg: float = 60.0):
+    def __init__(self, detector: YoloDetector, room: Room, camera: CameraModel, max_tilt_deg: float = 60.0,
+                 *, centres: str = "outline", **locator_options):
+        if centres not in CENTRES:
+            raise ValueError(f"centres {centres!r}: one of {', '.join(CENTRES)}")
         self.detector, self.room, self.camera, self.max_tilt_deg = detector, room, camera, max_tilt_deg
+        self.centres = centres
         self.ids = {led.id: led for led in room.leds}
+        self.index = {led.id: n for n, led in enumerate(room.leds)}
+        # the ROI path's centre and pose stages, with its options (outline check, uncertainty)
+        self.locator = Locator(room, camera, max_tilt_deg=max_tilt_deg, **locator_options)
 
     def locate_bayer(self, bayer: np.ndarray, pattern: str = "BGGR", black_level: float = 64,
                      timestamp_s: float | None = None, white_level: float | None = None) -> LocateResult:
         started = time.perf_counter()
         try:
-            image = mosaic_to_rgb(FrameView(np.asarray(bayer), pattern=pattern, black_level=black_level), white_level)
+            view = FrameView(np.asarray(bayer), pattern=pattern, black_level=black_level)
+            image = mosaic_to_rgb(view, white_level)
         except RigError as exc:
             return LocateResult(False, str(exc), elapsed_ms=(time.perf_counter() - started) * 1e3)
-        result = self.locate_image(image)
-        return _with_stage(result, "demosaic", started)
+        return _with_stage(self._locate(image, view), "demosaic", started)
 
     def locate_file(self, path, timestamp_s: float | None = None) -> LocateResult:
         started = time.perf_counter()
@@ -52,48 +72,90 @@ class YoloLocator:
             image = mosaic_to_rgb(view) if view.is_mosaic else np.asarray(view.data)
         except RigError as exc:
             return LocateResult(False, str(exc), elapsed_ms=(time.perf_counter() - started) * 1e3)
-        return _with_stage(self.locate_image(image), "load", started)
+        return _with_stage(self._locate(image, view), "load", started)
 
     def locate_image(self, image: np.ndarray, timestamp_s: float | None = None) -> LocateResult:
+        try:
+            view = image_to_view(image)
+        except RigError as exc:
+            return LocateResult(False, str(exc))
+        return self._locate(np.asarray(image), view)
+
+    def _locate(self, image: np.ndarray, view: FrameView) -> LocateResult:
+        """The detector on `image` (what the network reads), the centres on `view` (the same frame)."""
         started = time.perf_counter()
         try:
-            self.camera.scaled_to(image.shape[1], image.shape[0])
+            camera = self.camera.scaled_to(image.shape[1], image.shape[0])
         except RigError as exc:
             return LocateResult(False, str(exc), elapsed_ms=(time.perf_counter() - started) * 1e3)
-        detections = self.detector.detect(image)
+        detections = [d for d in self.detector.detect(image) if d.led_id in self.ids]
         detected = time.perf_counter()
-        h, w = image.shape[:2]
-        camera = self.camera.scaled_to(w, h)
         best: dict[str, Detection] = {}
         for det in detections:
-            if det.led_id in self.ids and (det.led_id not in best or det.score > best[det.led_id].score):
+            if det.led_id not in best or det.score > best[det.led_id].score:
                 best[det.led_id] = det
-        chosen = _prefer_whole(list(best.values()), w, h, lambda d: self.ids[d.led_id].position)
+        if self.centres == "box":
+            result = self._from_box_centres(list(best.values()), detections, camera, image.shape)
+        else:
+            result = self._from_outlines(view, list(best.values()), detections)
+        result.timings = {"detect": (detected - started) * 1e3, **result.timings}
+        result.elapsed_ms = (time.perf_counter() - started) * 1e3
+        return result
+
+    def _from_outlines(self, view: FrameView, chosen: list[Detection], detections: list[Detection]) -> LocateResult:
+        """Each chosen box measured as a ROI region and solved by the Locator's own stages."""
+        started = time.perf_counter()
+        background = frame_background(view)
+        identified, unmeasured = [], []
+        for det in sorted(chosen, key=lambda d: -d.score):
+            m = self.locator.measure_box(view, det.bbox, background)
+            if m is None:
+                unmeasured.append(det)
+                continue
+            identified.append(IdentifiedRegion(m, self.index[det.led_id], det.score, bbox=_int_box(det)))
+        measured = (time.perf_counter() - started) * 1e3
+        result = self.locator.solve_identified(view, identified)
+        result.timings = {"measure": measured, **result.timings}
+        result.rejected = [f"{d.led_id}: no disc inside its box" for d in unmeasured] + result.rejected
+        # every detection stays in the result with its box: the other boxes of an LED, and the
+        # chosen ones the centre stage could not use (no disc, too little of it in the frame)
+        kept = {f.id for f in result.leds + result.dropped}
+        result.dropped += [self._fix(d) for d in detections
+                           if not any(d is c for c in chosen) or d.led_id not in kept]
+        return result
+
+    def _from_box_centres(self, chosen: list[Detection], detections: list[Detection], camera: CameraModel,
+                          shape) -> LocateResult:
+        """The thesis's way: box centres, undistorted, robust PnP."""
+        h, w = shape[:2]
+        started = time.perf_counter()
+        chosen = _prefer_whole(chosen, w, h, lambda d: self.ids[d.led_id].position)
         fixes = [self._fix(d) for d in chosen]
-        dropped = [self._fix(d) for d in detections if d.led_id in self.ids and not any(d is c for c in chosen)]
-        timings = {"detect": (detected - started) * 1e3}
+        dropped = [self._fix(d) for d in detections if not any(d is c for c in chosen)]
         if len(fixes) < 3:
-            return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3", leds=fixes,
-                                elapsed_ms=(time.perf_counter() - started) * 1e3, timings=timings, dropped=dropped)
+            return LocateResult(False, f"{len(fixes)} identified LED(s); a pose needs 3", leds=fixes, dropped=dropped)
         obj = np.array([self.ids[f.id].position for f in fixes])
         pix = np.array([f.center_px for f in fixes], np.float64).reshape(-1, 1, 2)
         ideal = cv2.undistortPoints(pix, camera.matrix, camera.distortion, P=camera.matrix).reshape(-1, 2)
         sol = solve_pose(obj, ideal, camera.matrix, max_residual_px=max(3.0, 2e-3 * camera.fx),
                          max_tilt_deg=self.max_tilt_deg)
-        timings["pose"] = (time.perf_counter() - detected) * 1e3
-        elapsed = (time.perf_counter() - started) * 1e3
+        timings = {"pose": (time.perf_counter() - started) * 1e3}
         if not sol.ok:
-            return LocateResult(False, sol.reason, leds=fixes, elapsed_ms=elapsed, timings=timings, dropped=dropped)
+            return LocateResult(False, sol.reason, leds=fixes, timings=timings, dropped=dropped)
         for fix, used, res in zip(fixes, sol.inliers, sol.residuals_px):
             fix.used, fix.residual_px = bool(used), float(res)
         rpy = cv2.RQDecomp3x3(sol.pose.rotation)[0]
         return LocateResult(True, position_m=tuple(float(v) for v in sol.pose.position),
                             rpy_deg=tuple(float(v) for v in rpy), rotation=sol.pose.rotation, leds=fixes,
-                            reprojection_rms_px=sol.rms_px, elapsed_ms=elapsed, timings=timings, dropped=dropped)
+                            reprojection_rms_px=sol.rms_px, timings=timings, dropped=dropped)
 
     def _fix(self, d: Detection) -> LedFix:
         return LedFix(d.led_id, ((d.bbox[0] + d.bbox[2]) / 2 - 0.5, (d.bbox[1] + d.bbox[3]) / 2 - 0.5),
-                      self.ids[d.led_id].frequency_hz, d.score, tuple(int(round(v)) for v in d.bbox))
+                      self.ids[d.led_id].frequency_hz, d.score, _int_box(d))
+
+
+def _int_box(d: Detection) -> tuple[int, int, int, int]:
+    return tuple(int(round(v)) for v in d.bbox)
 
 
 def _prefer_whole(dets: list[Detection], width: int, height: int, position=None,
