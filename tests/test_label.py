@@ -176,3 +176,65 @@ def test_the_pose_renames_a_wrong_disc_and_boxes_a_missed_one():
     assert wrong.led_id == right_name
     assert [m.led_id for m in missed] == [left_out.led_id]
     assert iou(missed[0].bbox, truth[left_out.led_id]) >= 0.7
+
+
+def _training_frame(name: str, count: int, seed: int, index: int):
+    """Frame `index` of `vlp-rig simulate --scenario NAME --count COUNT --seed SEED`, rendered
+    alone, as it is written (8-bit), with its truth."""
+    from rig.model.points import CAMERA_HEIGHT_M
+    from rig.sim import scenarios as sc
+    from rig.vision.frames import FrameView
+
+    scenario = sc.build(name, seed=seed)
+    rng = np.random.default_rng(seed)
+    scenario.shots = sc.random_shots(rng, count, *sc.footprint(scenario.room, 0.3),
+                                     height_range=(CAMERA_HEIGHT_M - 0.015, CAMERA_HEIGHT_M + 0.015),
+                                     tilt_deg=2.0, point=name)
+    frame = scenario.render(index)
+    image = scenario.deliver(frame)
+    if image is None:
+        image = (frame.demosaic() >> 8).astype(np.uint8)
+    return scenario, FrameView(image), scenario.truth_json(frame, "frame")
+
+
+def test_a_cut_disc_decoded_as_its_neighbour_is_named_and_boxed_by_the_whole_discs_pose():
+    """thesis-ring training frame 38: LED13, cut by the top border, decodes as LED7, and LED7, cut
+    by the right border, shows no stripes; so the Locator finds no pose. The two whole discs give
+    one from their outlines, under which LED13 is renamed and LED7 boxed; every cut disc's box is
+    its projected outline's visible part, as the bench's truth box."""
+    from rig.learn.regions import find_leds, identify, name_by_pose
+    from rig.vision.locator import Locator
+
+    scenario, view, truth = _training_frame("thesis-ring", 80, 12, 37)
+    room, camera = scenario.locator_room, scenario.locator_camera
+    assert not Locator(room, camera).locate_view(view).ok      # else this frame no longer tests the fallback
+    found, missed = name_by_pose(identify(find_leds(view, room, camera), view, room), view, room, camera)
+    labels = found + missed
+    for led in truth["leds"]:
+        if led["visible_fraction"] < 1 / 3:
+            continue
+        ref = [v + 0.5 for v in led["bbox"]]
+        best = max(labels, key=lambda f: iou(f.bbox, ref))
+        assert best.led_id == led["id"] and iou(best.bbox, ref) >= 0.7, (led["id"], best.led_id, best.bbox, ref)
+
+
+def test_a_disc_cut_by_the_border_is_boxed_as_its_visible_outline():
+    """On the ideal diffusers the lit disc is the room's: a cut disc's label box is the truth box."""
+    from rig.learn.regions import find_leds, identify, name_by_pose
+    from rig.vision.frames import FrameView
+
+    from rig.sim import scenarios as sc
+
+    camera = CameraModel.load()
+    camera = camera.scaled_to(camera.width // 2, camera.height // 2)
+    room = Room.load()
+    shots = sc.build("border").shots                  # each: some luminaire 34-85 % in the frame
+    frame = Simulator(room, camera).render(shots[0].pose, seed=3)
+    view = FrameView(frame.bayer, pattern=frame.sensor.pattern, black_level=frame.sensor.black_level)
+    found, missed = name_by_pose(identify(find_leds(view, room, camera), view, room), view, room, camera)
+    cut = [led for led in frame.leds if 1 / 3 <= led.visible_fraction < 0.95]
+    assert cut
+    for led in cut:
+        ref = [v + 0.5 for v in led.bbox]
+        best = max(found + missed, key=lambda f: iou(f.bbox, ref))
+        assert best.led_id == led.id and iou(best.bbox, ref) >= 0.95, (led.id, best.bbox, ref)

@@ -62,6 +62,8 @@ def _region(view: FrameView, box) -> Region | None:
     x0, y0 = x0 - x0 % 4, y0 - y0 % 4
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None
+    # the centre stage reads a region's box and whether it touches the border (set once measured);
+    # the coarse mask and peak are the ROI detector's own bookkeeping, which a box does not have
     return Region((x0, y0, x1, y1), (x0, y0, x1, y1), np.ones((1, 1), bool), 1, False, 1.0, 0.0)
 
 
