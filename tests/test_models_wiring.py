@@ -138,7 +138,13 @@ def test_locate_with_a_yolo_detector_gives_the_pose(tmp_path, sim_folder, room, 
     docs = locate_json(capsys, "--yolo", str(detector), "--timings", str(sim_folder / "VLP_6_10.tiff"))
     assert docs[0]["ok"], docs[0]["reason"]
     assert np.linalg.norm(np.subtract(docs[0]["position_m"], frame.pose.position)) < 0.03
-    assert {"load", "detect", "pose"} == set(docs[0]["timings_ms"])
+    assert {"load", "detect", "measure", "centre", "pose"} == set(docs[0]["timings_ms"])
+    assert "position_sigma_m" in docs[0]                  # the ROI path's covariance
+    thesis = locate_json(capsys, "--yolo", str(detector), "--yolo-centres", "box", "--timings",
+                         str(sim_folder / "VLP_6_10.tiff"))
+    assert thesis[0]["ok"], thesis[0]["reason"]
+    assert np.linalg.norm(np.subtract(thesis[0]["position_m"], frame.pose.position)) < 0.03
+    assert {"load", "detect", "pose"} == set(thesis[0]["timings_ms"])
     assert main(["locate", "--yolo", str(detector), "--kalman", str(sim_folder)]) == 2
     assert "--kalman" in capsys.readouterr().err
 
@@ -183,7 +189,11 @@ def test_locate_follows_the_config_and_its_flags_win(tmp_path, sim_folder, room,
     image = str(sim_folder / "VLP_6_10.tiff")
     room_camera = ["--room", str(sim_folder / "room.toml"), "--camera", str(sim_folder / "camera.yaml")]
     by_config = locate_json(capsys, "--config", str(cfg), "--timings", *room_camera, image)[0]
-    assert by_config["ok"] and set(by_config["timings_ms"]) == {"load", "detect", "pose"}   # the YOLO path
+    assert by_config["ok"] and "detect" in by_config["timings_ms"]                       # the YOLO path
+    assert "decode" not in by_config["timings_ms"] and "measure" in by_config["timings_ms"]  # its outlines
+    thesis_cfg = write_config(tmp_path, 'yolo = "det.onnx"\nyolo_centres = "box"')
+    by_box = locate_json(capsys, "--config", str(thesis_cfg), "--timings", *room_camera, image)[0]
+    assert by_box["ok"] and set(by_box["timings_ms"]) == {"load", "detect", "pose"}        # box centres
     by_flag = locate_json(capsys, "--config", str(cfg), "--timings", "--model", "builtin:led_id_small",
                           *room_camera, image)[0]
     assert by_flag["ok"] and "decode" in by_flag["timings_ms"]                            # ROI + CNN
@@ -218,7 +228,10 @@ def test_the_yolo_locator_takes_the_sessions_raw_mosaic(tmp_path, room, camera, 
     result = make_locator(room, camera, yolo=detector).locate_bayer(frame.bayer, "BGGR", 64)
     assert result.ok, result.reason
     assert np.linalg.norm(np.subtract(result.position_m, frame.pose.position)) < 0.03
-    assert list(result.timings) == ["demosaic", "detect", "pose"]
+    assert list(result.timings) == ["demosaic", "detect", "measure", "centre", "pose"]
+    assert result.covariance is not None
+    thesis = make_locator(room, camera, yolo=detector, yolo_centres="box").locate_bayer(frame.bayer, "BGGR", 64)
+    assert thesis.ok and list(thesis.timings) == ["demosaic", "detect", "pose"]
 
 
 # --- eval's latency figures from locate --timings ---------------------------------------------------

@@ -241,7 +241,7 @@ def _rows(records: list[FrameRecord]) -> list[dict]:
 
 
 def _stage_order(stage: str) -> int:
-    order = ["load", "detect", "decode", "centre", "pose"]
+    order = ["load", "detect", "measure", "decode", "centre", "pose"]
     return order.index(stage) if stage in order else len(order)
 
 
