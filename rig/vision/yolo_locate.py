@@ -44,6 +44,11 @@ CENTRES = ("outline", "box")
 
 
 class YoloLocator:
+    """Locates the camera from a YOLO detector's boxes and names (module docstring). centres:
+    "outline" (the Locator's centre and pose stages on the pixels in each box) or "box" (the box
+    centres to PnP, the thesis's way); locator_options go to that Locator (max_position_sigma_m,
+    survey_sigma_m, intrinsics_sigma_px: its covariance and refusals)."""
+
     def __init__(self, detector: YoloDetector, room: Room, camera: CameraModel, max_tilt_deg: float = 60.0,
                  *, centres: str = "outline", **locator_options):
         if centres not in CENTRES:
