@@ -109,3 +109,19 @@ def test_bench_real_runs_the_known_real_frames(capsys):
     results = run_real(FRAME.parents[1])
     thesis = next(r for r in results if r.frame.image == "thesis/VLP_11_8.tiff")
     assert thesis.found and thesis.passed, thesis.reason
+
+
+def test_the_shipped_detector_locates_the_thesis_frame_through_the_outlines_in_its_boxes(capsys):
+    """`locate --yolo builtin:led_detector` names all four (LED11 cut by the left border) and, with
+    the outlines measured in its boxes, gives the ROI path's pose within a centimetre; box centres
+    alone (the thesis's way) leave the cut LED11 out and cannot tell three luminaires' poses apart."""
+    pytest.importorskip("onnxruntime")
+    roi, _ = _locate(capsys, "--room", "builtin:thesis-from-below")
+    doc, _ = _locate(capsys, "--room", "builtin:thesis-from-below", "--yolo", "builtin:led_detector")
+    assert doc["ok"], doc["reason"]
+    assert {led["id"] for led in doc["leds"]} == IN_VIEW
+    assert np.linalg.norm(np.subtract(doc["position_m"], roi["position_m"])) < 0.01
+    assert "covariance" in doc
+    thesis, _ = _locate(capsys, "--room", "builtin:thesis-from-below", "--yolo", "builtin:led_detector",
+                        "--yolo-centres", "box")
+    assert not thesis["ok"]
