@@ -239,3 +239,18 @@ def test_track_streams_the_picamera2_binned_mode_and_locates_its_frames(twin, tm
     assert all(g >= 1 and g == pytest.approx(round(g), abs=1e-4) for g in _gaps_in_frames(stamps, 100_000_000))
     # rendering a frame here takes longer than the 100 ms frame: the camera's misses are counted
     assert stats["camera_dropped"] >= 1 and stats["received"] == stats["located"] + stats["dropped"]
+
+
+def test_the_simulated_camera_streams_buffers_and_keeps_dngs_for_stills(room, camera):
+    """A video stream hands over raw buffers: no DNG is encoded per streamed frame, while a
+    still capture still comes with its DNG."""
+    from rig.devices.camera.sim import SimCamera
+
+    sim = SimCamera(room, camera, [1.623, 1.010, 0.256], binning=8)
+    frames = sim.stream(binning=8, fps=100.0)
+    streamed = [next(frames) for _ in range(2)]
+    frames.close()
+    assert all(f.dng is None and f.bayer.shape == (camera.height // 8, camera.width // 8) for f in streamed)
+    still = sim.capture()
+    assert still.dng is not None and still.dng[:4] in (b"II*\x00", b"MM\x00*")
+    sim.close()

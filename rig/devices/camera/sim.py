@@ -96,6 +96,11 @@ class SimCamera(Camera):
             self.position_m = [float(where[0]), float(where[1]), float(where[2]) + self.height_m]
 
     def capture(self) -> RawFrame:
+        return self._take(with_dng=True)
+
+    def _take(self, with_dng: bool) -> RawFrame:
+        """One rendered frame at the rig's current angle; its DNG only for a still capture (a
+        video stream hands over buffers, and encoding a DNG per frame would cost every frame)."""
         with self._lock:
             if self._closed:
                 raise CameraError("the simulated camera is closed")
@@ -105,7 +110,7 @@ class SimCamera(Camera):
             self._count += 1
         started_ns = time.monotonic_ns()
         if self.board is not None:
-            return self._board_frame(seed, started_ns)
+            return self._board_frame(seed, started_ns, with_dng)
         frame = self.simulator.render(pose, seed=seed)
         sim_meta = frame.metadata
         colour_gains = tuple(float(g) for g in sim_meta["ColourGains"])
@@ -124,7 +129,8 @@ class SimCamera(Camera):
             "SimPose": pose.to_json(),
             "SimLeds": [led.to_json() for led in frame.leds],
         }
-        dng = dng_bytes(frame.bayer, self.sensor.pattern, black, self.sensor.white_level, colour_gains)
+        dng = dng_bytes(frame.bayer, self.sensor.pattern, black, self.sensor.white_level, colour_gains) \
+            if with_dng else None
         return RawFrame(frame.bayer, self.sensor.pattern, black, self.sensor.white_level, metadata, dng)
 
     def stream(self, *, binning: int = 1, fps: float = 30.0):
@@ -145,13 +151,12 @@ class SimCamera(Camera):
             if wait_s > 0:
                 time.sleep(wait_s)
             last = n
-            frame = self.capture()
-            frame.dng = None
+            frame = self._take(with_dng=False)
             frame.metadata["SensorTimestamp"] = start_ns + int(self.exposure_us * 1000)
             frame.metadata["FrameDuration"] = int(round(period_ns / 1000))
             yield frame
 
-    def _board_frame(self, seed: int, started_ns: int) -> RawFrame:
+    def _board_frame(self, seed: int, started_ns: int, with_dng: bool = True) -> RawFrame:
         """The checkerboard held somewhere new for each view, as a person calibrating moves it
         (a pose that keeps the whole board in frame, tilted up to 40°)."""
         from rig.sim.checkerboard import random_board_poses, render_board
@@ -164,7 +169,8 @@ class SimCamera(Camera):
                     "ColourGains": (1.0, 1.0), "SensorBlackLevels": [black << (16 - BIT_DEPTH)] * 4,
                     "FrameDuration": FRAME_DURATION_US, "RowTime": self.camera.row_time_us,
                     "SimBoard": {"board": str(self.board), "rvec": view.rvec.tolist(), "tvec": view.tvec.tolist()}}
-        dng = dng_bytes(view.bayer, self.sensor.pattern, black, self.sensor.white_level, (1.0, 1.0))
+        dng = dng_bytes(view.bayer, self.sensor.pattern, black, self.sensor.white_level, (1.0, 1.0)) \
+            if with_dng else None
         return RawFrame(view.bayer, self.sensor.pattern, black, self.sensor.white_level, metadata, dng)
 
     def close(self) -> None:
