@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from rig.model.pose import Pose
+from rig.stats import median
 from rig.vision.decode import RowProfile
 from rig.vision.detect import DetectorSettings, Region
 from rig.vision.frames import FrameView
@@ -73,10 +74,11 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     lit = (crop > support_threshold(crop, peak)).astype(np.uint8)
     close_rows = max(3, int(math.ceil(settings.gap_rows / scale)) | 1)
     lit = cv2.morphologyEx(lit, cv2.MORPH_CLOSE, np.ones((close_rows, 1), np.uint8))
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(lit, connectivity=8)
+    # The labels alone, areas counted here: OpenCV's statistics cost several times the labelling.
+    count, labels = cv2.connectedComponents(lit, connectivity=8)
     if count < 2:
         return None
-    biggest = 1 + int(np.argmax(stats[1:, 4]))
+    biggest = 1 + int(np.argmax(np.bincount(labels.ravel(), minlength=count)[1:]))
     support = labels == biggest
     rows = np.flatnonzero(support.any(axis=1))
     left = np.argmax(support[rows], axis=1)
@@ -97,7 +99,7 @@ def support_threshold(crop: np.ndarray, peak: float) -> float:
     with a saturated hotspot or a bright ring it is the dim face, which must stay inside."""
     lit = crop[::2, ::2]                       # every fourth pixel is plenty for a median
     lit = lit[lit > 0.1 * peak]
-    typical = float(np.median(lit)) if lit.size else peak
+    typical = median(lit) if lit.size else peak
     return 0.25 * min(peak, typical)
 
 
@@ -225,7 +227,7 @@ def prune_outline(points: np.ndarray, sigmas: float = 3.0, floor_px: float = 0.7
         dist = _ellipse_distance(pts, pts[keep])
         if dist is None:
             break
-        sigma = 1.4826 * float(np.median(np.abs(dist[keep])))
+        sigma = 1.4826 * median(np.abs(dist[keep]))
         new = np.abs(dist) <= max(sigmas * sigma, floor_px)
         if new.sum() < 8 or np.array_equal(new, keep):
             keep = new if new.sum() >= 8 else keep
@@ -287,45 +289,44 @@ def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int 
         return None
     mean = pts.mean(axis=0)
     p = pts - mean
-    sq = (p ** 2).sum(axis=1)
-    # normal equations of [2x 2y 1] . [cx cy k] = x^2 + y^2, written out (3x3, symmetric)
-    sx, sy = p[:, 0], p[:, 1]
-    ata = np.array([[4 * sx @ sx, 4 * sx @ sy, 2 * sx.sum()],
-                    [4 * sx @ sy, 4 * sy @ sy, 2 * sy.sum()],
-                    [2 * sx.sum(), 2 * sy.sum(), len(p)]])
-    atb = np.array([2 * sx @ sq, 2 * sy @ sq, sq.sum()])
-    sol = _solve3(ata, atb)
+    sq = np.einsum("ij,ij->i", p, p)
+    # normal equations of [2x 2y 1] . [cx cy k] = x^2 + y^2, written out (3x3, symmetric), their
+    # sums taken as two small products: the outline's scatter matrix and its moments of sq
+    (sxx, sxy), (_, syy) = (p.T @ p).tolist()
+    bx, by = (p.T @ sq).tolist()
+    sx, sy = p.sum(axis=0).tolist()
+    sol = _solve3_floats(4 * sxx, 4 * sxy, 2 * sx, 4 * sxy, 4 * syy, 2 * sy, 2 * sx, 2 * sy, float(len(p)),
+                         2 * bx, 2 * by, float(sq.sum()))
     if sol is None:
         return None
-    c = np.array(sol[:2])
+    cx, cy = sol[0], sol[1]
     if radius is None:
-        r = math.sqrt(max(sol[2] + c @ c, 1e-12))
+        r = math.sqrt(max(sol[2] + cx * cx + cy * cy, 1e-12))
     else:
         r = float(radius)
+        x, y = p[:, 0], p[:, 1]
         for _ in range(iterations):
-            d = p - c
-            dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
-            ux, uy = d[:, 0] / dist, d[:, 1] / dist
+            dx, dy = x - cx, y - cy
+            dist = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-12)
+            ux, uy = dx / dist, dy / dist
             res = dist - r                      # d res / d c = -u
-            a11, a12, a22 = ux @ ux, ux @ uy, uy @ uy
-            b1, b2 = ux @ res, uy @ res
+            a11, a12, a22 = float(ux @ ux), float(ux @ uy), float(uy @ uy)
+            b1, b2 = float(ux @ res), float(uy @ res)
             det = a11 * a22 - a12 * a12
             if det <= 1e-12:
                 break
-            step = np.array([(a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det])
-            c += step
-            if np.abs(step).max() < 1e-7 * r:
+            step_x, step_y = (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
+            cx, cy = cx + step_x, cy + step_y
+            if max(abs(step_x), abs(step_y)) < 1e-7 * r:
                 break
-    d = p - c
-    res = np.hypot(d[:, 0], d[:, 1]) - r
-    return float(c[0] + mean[0]), float(c[1] + mean[1]), float(abs(r)), float(np.sqrt(np.mean(res ** 2)))
+    dx, dy = p[:, 0] - cx, p[:, 1] - cy
+    res = np.sqrt(dx * dx + dy * dy) - r
+    return float(cx + mean[0]), float(cy + mean[1]), float(abs(r)), float(math.sqrt(float(res @ res) / len(res)))
 
 
-def _solve3(a: np.ndarray, b: np.ndarray):
-    """A 3x3 linear system by Cramer's rule in plain floats (numpy's solver costs more than the
-    whole fit at this size)."""
-    (a0, a1, a2), (a3, a4, a5), (a6, a7, a8) = a.tolist()
-    b0, b1, b2 = b.tolist()
+def _solve3_floats(a0, a1, a2, a3, a4, a5, a6, a7, a8, b0, b1, b2):
+    """A 3x3 linear system (its nine entries row by row, then the right-hand side) by Cramer's
+    rule in plain floats: numpy's solver costs more than the whole fit at this size."""
 
     def det(m0, m1, m2, m3, m4, m5, m6, m7, m8):
         return m0 * (m4 * m8 - m5 * m7) - m1 * (m3 * m8 - m5 * m6) + m2 * (m3 * m7 - m4 * m6)
@@ -352,7 +353,12 @@ def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_pla
 def refine_on_plane(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane: float,
                     radius_m: float | None = None):
     """The luminaire's centre on its own plane from its outline: ((X, Y), radius_m, rms_m)."""
-    plane = back_project(points_ideal, matrix, pose, z_plane)
+    return circle_on_plane(back_project(points_ideal, matrix, pose, z_plane), radius_m)
+
+
+def circle_on_plane(plane: np.ndarray, radius_m: float | None = None):
+    """refine_on_plane from the outline already back-projected (`back_project`): for a caller
+    that needs the plane points too."""
     if not np.all(np.isfinite(plane)):
         return None
     fit = fit_circle(plane, radius_m)

@@ -46,14 +46,16 @@ class RowProfile:
     def envelope(self, degree: int = 2) -> np.ndarray:
         """The slowly varying level under the stripes: a weighted polynomial of `degree`, never
         below half the mean (a polynomial fitted to one or two stripes can dip to zero)."""
-        mean = max(float(np.average(self.values, weights=self.weights)), 1e-9)
+        mean = max(float(np.dot(self.values, self.weights) / self.weights.sum()), 1e-9)
         if len(self.rows) <= degree + 2:
             return np.full_like(self.values, mean)
         span = max(float(self.rows[-1] - self.rows[0]), 1.0)
         x = (self.rows - self.rows[0]) / span * 2 - 1
         basis = np.vander(x, degree + 1)
-        sw = np.sqrt(self.weights)[:, None]
-        coeffs, *_ = np.linalg.lstsq(basis * sw, self.values * sw[:, 0], rcond=None)
+        # weighted least squares by its normal equations: a (degree + 1)-square system, well
+        # conditioned on [-1, 1] (lstsq's general machinery costs more than the whole fit)
+        weighted = basis * self.weights[:, None]
+        coeffs = np.linalg.solve(weighted.T @ basis, weighted.T @ self.values)
         return np.maximum(basis @ coeffs, 0.5 * mean)
 
 
@@ -91,17 +93,24 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     # Coarse search: the FFT of the weighted profile (4x zero padding) over the band; then the
     # exact weighted fit on a fine grid around its three highest peaks decides.
     step = 1.0 / (duration * oversample)
-    best = (-1.0, f_lo)
+    offsets = step * np.arange(-oversample // 2, oversample // 2 + 1)
+    grids, phasors = [], []
     for f_c in _fft_peaks(q, w, profile.row_time_s, f_lo, f_hi, count=3, within=0.3):
-        grid = f_c + step * np.arange(-oversample // 2, oversample // 2 + 1)
-        grid = grid[(grid >= f_lo) & (grid <= f_hi)]
-        if grid.size == 0:
-            continue
-        fraction, a, b, total = _sinusoid_fit(grid, t, q, w)
-        k = int(np.argmax(fraction))
-        f_peak, frac = _parabolic_peak(grid, fraction, k)
-        if frac > best[0]:
-            best = (frac, f_peak)
+        grid = f_c + offsets
+        keep = (grid >= f_lo) & (grid <= f_hi)
+        if keep.any():
+            grids.append(grid[keep])
+            phasors.append(_grid_phasors(grid[0], step, grid.size, t)[keep])
+    best = (-1.0, f_lo)
+    if grids:
+        fraction = _phasor_fit(np.concatenate(phasors), q, w)[0]      # all grids in one fit
+        at = 0
+        for grid in grids:
+            part = fraction[at:at + grid.size]
+            at += grid.size
+            f_peak, frac = _parabolic_peak(grid, part, int(np.argmax(part)))
+            if frac > best[0]:
+                best = (frac, f_peak)
     f_peak = best[1]
     frac_peak, a, b, total = _sinusoid_fit(np.array([f_peak]), t, q, w)
     amplitude = float(np.hypot(a[0], b[0]))
@@ -155,23 +164,43 @@ def _fft_peaks(q: np.ndarray, w: np.ndarray, row_time_s: float, f_lo: float, f_h
     if inside.size == 0:
         return []
     sub = spectrum[inside]
-    peaks = [i for i in range(sub.size)
-             if (i == 0 or sub[i] >= sub[i - 1]) and (i == sub.size - 1 or sub[i] >= sub[i + 1])]
-    peaks.sort(key=lambda i: -sub[i])
+    rising = np.concatenate([[True], sub[1:] >= sub[:-1]])
+    falling = np.concatenate([sub[:-1] >= sub[1:], [True]])
+    peaks = np.flatnonzero(rising & falling)
+    peaks = peaks[np.argsort(-sub[peaks], kind="stable")]
     return [float(freqs[inside[i]]) for i in peaks[:count] if sub[i] >= within * sub[peaks[0]]]
 
 
 def _sinusoid_fit(freqs: np.ndarray, t: np.ndarray, q: np.ndarray, w: np.ndarray):
     """Weighted least-squares fit of c + a cos + b sin at each frequency (generalised Lomb-Scargle)."""
+    return _phasor_fit(np.exp(2j * np.pi * np.outer(freqs, t)), q, w)
+
+
+def _grid_phasors(f_first: float, step: float, count: int, t: np.ndarray) -> np.ndarray:
+    """e^(2 pi i f t) for f = f_first + k step, k < count, (count, len(t)): each row the one
+    before turned by e^(2 pi i step t), so two exponentials of len(t) make the whole grid (an
+    exponential per element costs several times a complex product here)."""
+    rows = np.empty((count, len(t)), np.complex128)
+    rows[0] = np.exp(2j * np.pi * f_first * t)
+    rows[1:] = np.exp(2j * np.pi * step * t)
+    return np.cumprod(rows, axis=0, out=rows)
+
+
+def _phasor_fit(turn: np.ndarray, q: np.ndarray, w: np.ndarray):
+    """_sinusoid_fit from the phasors e^(i phase), one row per frequency. The sums over rows are
+    taken on the phasor and its square (cos^2 = (1 + cos 2x) / 2, sin^2 = (1 - cos 2x) / 2,
+    cos sin = sin 2x / 2): three complex products instead of eight real ones."""
     qc = q - np.dot(w, q)
     total = float(np.dot(w, qc * qc))
-    phase = 2 * np.pi * np.outer(freqs, t)
-    cos, sin = np.cos(phase), np.sin(phase)
-    cm, sm = cos @ w, sin @ w
-    cc = (cos * cos) @ w - cm * cm
-    ss = (sin * sin) @ w - sm * sm
-    cs = (cos * sin) @ w - cm * sm
-    yc, ys = cos @ (w * qc), sin @ (w * qc)
+    wsum = float(w.sum())
+    first = turn @ w                            # cm + i sm
+    double = (turn * turn) @ w                  # sum w cos 2x + i sum w sin 2x
+    fitted = turn @ (w * qc)                    # yc + i ys
+    cm, sm = first.real, first.imag
+    cc = 0.5 * (wsum + double.real) - cm * cm
+    ss = 0.5 * (wsum - double.real) - sm * sm
+    cs = 0.5 * double.imag - cm * sm
+    yc, ys = fitted.real, fitted.imag
     det = np.maximum(cc * ss - cs * cs, 1e-18)
     a = (yc * ss - ys * cs) / det
     b = (ys * cc - yc * cs) / det

@@ -130,22 +130,35 @@ class FrameView:
     def row_means(self, y0: int, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean over columns [left[i], right[i]) of sensor row y0 + i, and the pixel count used."""
         n = len(left)
-        x0, x1 = int(left.min()), int(right.max())
+        left, right = np.asarray(left, np.int64), np.asarray(right, np.int64)
+        step = 2 if self.is_mosaic else 1
+        x0 = int(left.min())
+        x0 -= x0 % step                    # even, so column parity is the sensor's
+        x1 = max(int(right.max()), x0)
         part = self.data[y0:y0 + n, x0:x1]
         if part.ndim == 3:
             part = part[:, :, 1]            # green: the channel with the most signal
-        part = part.astype(np.float32) - np.float32(self.black_level)
-        use = np.ones(part.shape, dtype=np.float32)
+        offset = np.zeros(n, np.int64)      # per row: first used column of the block, from x0
         if self.is_mosaic:
+            # the green pixels only: in each row every other column, starting at its parity
             even, odd = _GREEN_COLUMN[self.pattern]
-            cols = np.arange(x0, x1)
-            parity = np.where((np.arange(y0, y0 + n) % 2 == 0)[:, None], even, odd)
-            use = (cols[None, :] % 2 == parity).astype(np.float32)
-        cols = np.arange(x0, x1)[None, :]
-        use = use * ((cols >= left[:, None]) & (cols < right[:, None]))
+            offset = np.where(np.arange(y0, y0 + n) % 2 == 0, even, odd)
+            width = (x1 - x0 + 1) // 2
+            part = np.where(offset[:, None] == 0, part[:, 0::2], _padded(part[:, 1::2], width))
+        lo = -((x0 + offset - left) // step)          # ceil((left - x0 - offset) / step)
+        hi = np.maximum(-((x0 + offset - right) // step), lo)
+        columns = np.arange(part.shape[1])
+        use = ((columns >= lo[:, None]) & (columns < hi[:, None])).astype(np.float32)
         counts = use.sum(axis=1)
-        sums = (part * use).sum(axis=1)
+        sums = np.einsum("ij,ij->i", part.astype(np.float32), use) - counts * np.float32(self.black_level)
         return sums / np.maximum(counts, 1), counts
+
+
+def _padded(a: np.ndarray, width: int) -> np.ndarray:
+    """`a` cut or zero-padded to `width` columns (a block's last odd column may be missing)."""
+    if a.shape[1] >= width:
+        return a[:, :width]
+    return np.pad(a, ((0, 0), (0, width - a.shape[1])))
 
 
 def _shifted(pattern: str, x0: int, y0: int) -> str:

@@ -85,6 +85,8 @@ class LocateResult:
     border_px: tuple[float, float] | None = None   # centred border against the camera file, if any
     notes: list[str] = field(default_factory=list)  # what the user should know (row time, border)
     covariance: np.ndarray | None = None    # 6x6: position (room m), rotation about room axes (rad)
+    background_level: float | None = None   # the frame's background (black removed), where detected
+    tracked: bool = False                   # located by the tracking fast path (rig.vision.tracking)
 
     @property
     def pose(self) -> Pose | None:
@@ -227,13 +229,8 @@ class Locator:
         lap("pose")
         result.timings = timings
         result.rejected = rejected
-        result.row_time_us = camera.row_time_us * scale
-        result.border_px = camera.border_px if camera.bordered else None
-        if abs(scale - 1) > ROW_TIME_WARN:
-            result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
-                                f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")
-        if camera.bordered:
-            result.notes.append(camera.describe_border())
+        result.background_level = background
+        _describe_frame(result, camera, scale)
         if self.filter is not None:
             apply_filter(self.filter, result, timestamp_s)
         result.elapsed_ms = (time.perf_counter() - started) * 1e3
@@ -359,6 +356,11 @@ class Locator:
         if cost > self.max_outline_cost:
             return LocateResult(False, f"the luminaires' outlines do not fit the pose (cost {cost:.3f} > "
                                        f"{self.max_outline_cost:g}): {detail}", leds=leds_out)
+        return self._pose_result(fixes, sol, camera, leds_out)
+
+    def _pose_result(self, fixes, sol, camera, leds_out) -> LocateResult:
+        """The fix of a consistent pose solution: its covariance from the inliers' centres, or
+        the refusal of a pose too uncertain (also the tracking fast path's last step)."""
         used = [f for f, ok in zip(fixes, sol.inliers) if ok]
         scale = camera.width / self.camera.width          # the intrinsics' sigmas scale with the frame
         cov = pose_covariance([f.led.position for f in used], sol.pose, camera.matrix, [f.sigma_px for f in used],
@@ -443,10 +445,8 @@ class Locator:
         """Re-fit every outline on its luminaire's plane under the current pose; returns how far
         the inliers' outlines are from circles of the room's diameters (see _outline_cost), and
         in words what is farthest off."""
-        free = {}
-        for i, (f, ok) in enumerate(zip(fixes, sol.inliers)):
-            if not f.cut:
-                free[i] = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
+        planes = [ctr.back_project(f.ideal, camera.matrix, sol.pose, f.led.position_m[2]) for f in fixes]
+        free = {i: ctr.circle_on_plane(planes[i]) for i, f in enumerate(fixes) if not f.cut}
         ratios = [free[i][1] / (0.5 * fixes[i].led.diameter_m) for i in free
                   if free[i] is not None and sol.inliers[i]]
         scale = float(np.median(ratios)) if ratios else 1.0
@@ -454,8 +454,7 @@ class Locator:
         for i, f in enumerate(fixes):
             fit = free.get(i)
             if i not in free:
-                fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2],
-                                          scale * 0.5 * f.led.diameter_m)
+                fit = ctr.circle_on_plane(planes[i], scale * 0.5 * f.led.diameter_m)
             if fit is None:
                 if sol.inliers[i]:
                     errors.append(float("inf"))
@@ -464,8 +463,7 @@ class Locator:
             (x, y), radius_m, rms = fit
             noise_m, shape_m = rms, 0.0         # a cut disc's arc cannot tell its shape from its centre
             if not f.cut:
-                plane = ctr.back_project(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
-                noise_m, shape_m = outline_residual_parts(plane, (x, y), radius_m)
+                noise_m, shape_m = outline_residual_parts(planes[i], (x, y), radius_m)
             to_px = f.radius_px / max(radius_m, 1e-9)
             f.sigma_px = centre_sigma_px(noise_m * to_px, len(f.ideal), f.fraction, f.cut, shape_px=shape_m * to_px)
             if sol.inliers[i]:
@@ -481,6 +479,17 @@ class Locator:
                               for i in free if free[i] is not None and sol.inliers[i])
             detail = f"the luminaires' sizes disagree by {100 * spread:.0f} % (radius against the room file: {sizes})"
         return cost, detail
+
+
+def _describe_frame(result: LocateResult, camera: CameraModel, scale: float) -> None:
+    """The frame's row time, border and the notes they call for, on its result."""
+    result.row_time_us = camera.row_time_us * scale
+    result.border_px = camera.border_px if camera.bordered else None
+    if abs(scale - 1) > ROW_TIME_WARN:
+        result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
+                            f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")
+    if camera.bordered:
+        result.notes.append(camera.describe_border())
 
 
 def _outline_cost(fixes, pose, camera) -> float:

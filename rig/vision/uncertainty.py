@@ -24,6 +24,8 @@ variances: the order and meaning of ROS's PoseWithCovariance.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from rig.model.pose import Pose
@@ -93,14 +95,25 @@ def _project(points_room: np.ndarray, pose: Pose, matrix: np.ndarray) -> np.ndar
 
 def reprojection_jacobian(points_room: np.ndarray, pose: Pose, matrix: np.ndarray) -> np.ndarray:
     """(2N, 6): d(ideal pixels) / d(position x y z, rotation about room x y z)."""
-    jac = np.zeros((2 * len(points_room), 6))
-    for k in range(6):
-        step = np.zeros(6)
-        step[k] = STEP_M if k < 3 else STEP_RAD
-        plus = _project(points_room, moved(pose, step[:3], step[3:]), matrix)
-        minus = _project(points_room, moved(pose, -step[:3], -step[3:]), matrix)
-        jac[:, k] = (plus - minus).reshape(-1) / (2 * step[k])
-    return jac
+    points_room = np.asarray(points_room, np.float64)
+    steps = np.array([STEP_M] * 3 + [STEP_RAD] * 3)
+    # the twelve moved poses (each parameter stepped either way) projected at once
+    # (as `moved` moves them: a step of position keeps the rotation, a turn keeps the position)
+    camera_to_room = pose.rotation.T
+    position = np.asarray(pose.position, np.float64)
+    to_room, positions = [], []
+    for sign in (1.0, -1.0):
+        for k in range(6):
+            delta = np.zeros(3)
+            delta[k % 3] = sign * steps[k]
+            to_room.append(camera_to_room if k < 3 else rotation_matrix(delta) @ camera_to_room)
+            positions.append(position + delta if k < 3 else position)
+    # x_cam = (X - position) @ rotation.T, rotation = to_room.T
+    cam = np.einsum("mnj,mji->mni", points_room[None] - np.array(positions)[:, None], np.array(to_room))
+    uv = cam[..., :2] / cam[..., 2:3]
+    pixels = np.stack([matrix[0, 0] * uv[..., 0] + matrix[0, 2], matrix[1, 1] * uv[..., 1] + matrix[1, 2]], -1)
+    plus, minus = pixels[:6].reshape(6, -1), pixels[6:].reshape(6, -1)
+    return ((plus - minus) / (2 * steps[:, None])).T
 
 
 def pose_covariance(points_room, pose: Pose, matrix: np.ndarray, sigmas_px, *, survey_sigma_m: float = 0.0,
@@ -137,14 +150,21 @@ def residual_inflation(residuals_px, variances_px2, parameters: int = 6, p_value
     residuals fit them (chi-square within its 1 - p_value quantile), else chi-square / degrees of
     freedom. Errors the noise model leaves out (a survey, a calibration, a luminaire's shape
     worse than its outline shows) show up here as residuals larger than the centres' noise."""
-    from scipy.stats import chi2
-
     residuals = np.asarray(residuals_px, np.float64)
     dof = 2 * len(residuals) - parameters
     if dof <= 0 or not np.all(np.isfinite(residuals)):
         return 1.0
     statistic = float(np.sum(residuals ** 2 / np.asarray(variances_px2, np.float64)))
-    return statistic / dof if statistic > chi2.ppf(1.0 - p_value, dof) else 1.0
+    return statistic / dof if statistic > _chi2_quantile(1.0 - p_value, dof) else 1.0
+
+
+@lru_cache(maxsize=64)
+def _chi2_quantile(probability: float, dof: int) -> float:
+    """scipy's chi-square quantile, kept per (probability, dof): each call costs more than a
+    whole covariance, and a stream asks for the same few again and again."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(probability, dof))
 
 
 def _intrinsics_jacobian(points_room, pose: Pose, matrix: np.ndarray) -> np.ndarray:

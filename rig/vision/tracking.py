@@ -1,0 +1,323 @@
+"""The tracking fast path: a stream's frame located from the pose its predecessors predict.
+
+    stream = StreamLocator(Locator(room, camera))
+    result = stream.locate_bayer(bayer, "BGGR", 64, timestamp_s=t)   # result.tracked: which path
+
+A live stream (`vlp-rig track`) knows where the camera was a frame ago and how it moved. The
+pose at the next frame is predicted (constant velocity and turn rate from the last two fixes)
+and the frame is located with what that prediction spares, in place of the full pipeline:
+- regions: every room luminaire's disc projected under the predicted pose, with a margin, in
+  place of detecting luminaires over the whole frame;
+- IDs: each region's blink frequency decoded as the full pipeline decodes it, with the stream's
+  row time (the factor the last full locate fitted), and required to name the luminaire
+  predicted there;
+- pose: Levenberg-Marquardt from the prediction on all luminaires, in place of the search over
+  subsets and solvers; every luminaire must fit within the full pipeline's consistency limit.
+  The outlines are then re-fitted on their planes, checked and turned into a covariance
+  exactly as in the full pipeline (rig.vision.locator).
+Whatever the fast path cannot vouch for goes to the full pipeline, so a wrong ID or a lost track
+never becomes a pose: a region decoded as another luminaire than predicted, a luminaire
+predicted inside the frame and not found or not named there, a disc that reaches the edge of its
+predicted region, fewer than 4 luminaires, one off the pose, a failed outline check, a pose
+farther than `max_jump_m` from the prediction. Every `refresh_every` frames the full pipeline
+runs anyway: it refreshes the background level and the row time, and it sees what a prediction
+cannot (a light that is not in the room file, a luminaire the prediction left out).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from rig.errors import RigError
+from rig.model.pose import Pose
+from rig.vision import centre as ctr
+from rig.vision.detect import Region
+from rig.vision.frames import FrameView
+from rig.vision.locator import LocateResult, Locator, _describe_frame, _in_file_frame, apply_filter
+from rig.vision.pnp import PoseSolution, _plausible, collinear, reprojection
+
+_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-8)   # as rig.vision.pnp's
+DISC_SAMPLES = 16            # points on each luminaire's rim projected to find its region
+MUST_FIND = 0.95             # a luminaire predicted this much inside the frame must be found there
+MIN_PREDICTED = 0.15         # less than this inside the frame: not looked for
+MAX_TURN_RAD = np.radians(5.0)   # a faster turn between two frames is not extrapolated (a jump)
+MAX_SPEED_M_S = 3.0              # nor a faster move
+
+
+@dataclass(frozen=True)
+class Prior:
+    """What the stream knows before it looks at a frame."""
+    pose: Pose                 # the predicted pose, in the room's right-handed frame
+    scale: float               # the stream's row time over the camera file's
+    background: float          # the frames' background level (black removed)
+
+
+@dataclass(frozen=True)
+class _Predicted:
+    index: int                 # into the room's LEDs
+    region: Region
+    inside: float              # share of the predicted disc inside the frame
+
+
+class StreamLocator:
+    """A Locator for a stream of frames: the fast path where the previous fixes predict the
+    frame, the full pipeline where they do not (see the module). `counts` says how many frames
+    took which path, `fallbacks` why the fast path handed frames on."""
+
+    def __init__(self, locator: Locator, *, refresh_every: int = 30, max_jump_m: float = 0.05,
+                 max_gap_s: float = 0.5, margin_fraction: float = 0.08, margin_px: float = 6.0):
+        self.locator = locator
+        self.refresh_every = refresh_every
+        self.max_jump_m = max_jump_m
+        self.max_gap_s = max_gap_s
+        self.margin_fraction = margin_fraction
+        self.margin_px = margin_px
+        self.counts = Counter({"fast": 0, "full": 0})
+        self.fallbacks: Counter = Counter()
+        self._history: list[tuple[float, Pose]] = []     # the last two fixes (time, right-handed pose)
+        self._scale = 1.0
+        self._background: float | None = None
+        self._since_full = 0
+        self._frames = 0
+
+    def reset(self) -> None:
+        """Forget the track: the next frame goes through the full pipeline."""
+        self._history.clear()
+        self._background = None
+
+    def locate_bayer(self, bayer: np.ndarray, pattern: str = "BGGR", black_level: float = 64,
+                     timestamp_s: float | None = None) -> LocateResult:
+        started = time.perf_counter()
+        self._frames += 1
+        t = float(timestamp_s) if timestamp_s is not None else float(self._frames)
+        try:
+            view = FrameView(np.asarray(bayer), pattern=pattern, black_level=black_level)
+        except RigError:
+            return self.locator.locate_bayer(bayer, pattern, black_level, timestamp_s)
+        prior = self._prior(t)
+        if prior is not None and self._since_full < self.refresh_every and self.locator.classifier is None:
+            result = locate_predicted(self.locator, view, prior, margin_fraction=self.margin_fraction,
+                                      margin_px=self.margin_px, max_jump_m=self.max_jump_m)
+            if isinstance(result, LocateResult):
+                self.counts["fast"] += 1
+                self._since_full += 1
+                self._remember(t, result)
+                if self.locator.filter is not None:
+                    apply_filter(self.locator.filter, result, timestamp_s)
+                result.elapsed_ms = (time.perf_counter() - started) * 1e3
+                return result
+            self.fallbacks[result] += 1
+        result = self.locator.locate_view(view, timestamp_s)
+        self.counts["full"] += 1
+        self._since_full = 0
+        if result.row_time_us is not None and result.ok:
+            self._scale = result.row_time_us / self.locator._for_size(view.width, view.height)[0].row_time_us
+        if result.background_level is not None:
+            self._background = result.background_level
+        self._remember(t, result)
+        result.elapsed_ms = (time.perf_counter() - started) * 1e3
+        return result
+
+    def _remember(self, t: float, result: LocateResult) -> None:
+        if not result.ok:
+            return
+        pose = _in_file_frame(Pose(np.asarray(result.rotation), np.asarray(result.position_m)), self.locator.room)
+        self._history = (self._history + [(t, pose)])[-2:]
+
+    def _prior(self, t: float) -> Prior | None:
+        """The pose predicted at time t from the last two fixes; None when there is no recent one."""
+        if not self._history or self._background is None:
+            return None
+        t1, last = self._history[-1]
+        if not 0 <= t - t1 <= self.max_gap_s:
+            return None
+        if len(self._history) < 2:
+            return Prior(last, self._scale, self._background)
+        t0, before = self._history[0]
+        if t1 <= t0:
+            return Prior(last, self._scale, self._background)
+        ahead = (t - t1) / (t1 - t0)
+        velocity = (last.position - before.position) / (t1 - t0)
+        position = last.position + (velocity * (t - t1) if np.linalg.norm(velocity) <= MAX_SPEED_M_S else 0.0)
+        # the turn from the fix before to the last, in room axes (camera-to-room C1 = D C0)
+        turn, _ = cv2.Rodrigues(last.rotation.T @ before.rotation)
+        rotation = last.rotation
+        if np.linalg.norm(turn) <= MAX_TURN_RAD:
+            ahead_turn, _ = cv2.Rodrigues(turn * ahead)
+            rotation = (ahead_turn @ last.rotation.T).T
+        return Prior(Pose(rotation, position), self._scale, self._background)
+
+
+def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_fraction: float = 0.08,
+                     margin_px: float = 6.0, max_jump_m: float = 0.05) -> LocateResult | str:
+    """The frame located from `prior` (see the module): a LocateResult, or why the full pipeline
+    must locate it instead."""
+    timings: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def lap(name):
+        now = time.perf_counter()
+        timings[name] = (now - clock[0]) * 1e3
+        clock[0] = now
+
+    try:
+        camera, settings = locator._for_size(view.width, view.height)
+    except RigError as exc:
+        return str(exc)
+    if not camera.row_time_us:
+        return "no row time"
+    predicted = predict_regions(locator, camera, prior.pose, view.width, view.height, settings.coarse_factor,
+                                margin_fraction, margin_px)
+    lap("detect")
+    row_time_s = camera.row_time_us * 1e-6
+    candidates, rejected = [], []
+    for p in predicted:
+        led = locator.geometry.leds[p.index]
+        m = ctr.measure_region(view, p.region, settings, prior.background, row_time_s)
+        if m is not None:
+            m.region = _with_border(p.region, m, view, settings.coarse_factor)
+            if m.region is None:
+                return f"{led.id} reaches the edge of its predicted region"
+        if m is None:
+            if p.inside >= MUST_FIND:
+                return f"{led.id} predicted in the frame, not found there"
+            rejected.append(f"{led.id}: predicted at the border, no disc there")
+            continue
+        decoded = locator.decoder.decode(m.profile, prior.scale, locator.decoder.estimate(m.profile))
+        if decoded.best >= 0 and decoded.best != p.index:
+            return f"{led.id} predicted, {locator.room.leds[decoded.best].id} decoded"
+        if decoded.best < 0:
+            if p.inside >= MUST_FIND:
+                return f"{led.id} predicted in the frame, not identified there ({decoded.reason})"
+            rejected.append(f"{led.id}: {decoded.reason}")
+            continue
+        candidates.append((m, p.index, decoded.score, decoded))
+    lap("decode")
+    fixes = locator._first_centres(view, candidates, camera, rejected)
+    lap("centre")
+    result = _solve_from_prior(locator, fixes, camera, prior.pose, max_jump_m)
+    if isinstance(result, str):
+        return result
+    lap("pose")
+    result.timings = timings
+    result.rejected = rejected
+    result.tracked = True
+    result.background_level = prior.background
+    _describe_frame(result, camera, prior.scale)
+    return result
+
+
+def predict_regions(locator: Locator, camera, pose: Pose, width: int, height: int, factor: int,
+                    margin_fraction: float, margin_px: float) -> list[_Predicted]:
+    """Every room luminaire whose disc, projected under `pose`, is enough inside the frame: its
+    region (the projected disc's box with a margin for the prediction's error)."""
+    leds = locator.geometry.leds
+    angles = np.linspace(0.0, 2 * np.pi, DISC_SAMPLES, endpoint=False)
+    rim = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], 1)
+    centres = np.array([led.position for led in leds], np.float64)
+    radii = np.array([0.5 * led.diameter_m for led in leds])
+    points = (centres[:, None, :] + radii[:, None, None] * rim[None]).reshape(-1, 3)
+    cam = pose.to_camera(points)
+    if np.any(cam[:, 2] <= 1e-6):
+        in_front = (cam[:, 2] > 1e-6).reshape(len(leds), DISC_SAMPLES).all(axis=1)
+    else:
+        in_front = np.ones(len(leds), bool)
+    cam[:, 2] = np.maximum(cam[:, 2], 1e-6)
+    pixels = cv2.projectPoints(cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.matrix,
+                               camera.distortion)[0].reshape(len(leds), DISC_SAMPLES, 2)
+    out = []
+    for i in np.flatnonzero(in_front):
+        lo, hi = pixels[i].min(axis=0), pixels[i].max(axis=0)
+        size = hi - lo
+        clipped = np.clip(hi, 0, [width, height]) - np.clip(lo, 0, [width, height])
+        inside = float(np.prod(clipped) / max(np.prod(size), 1e-9))
+        if inside < MIN_PREDICTED:
+            continue
+        margin = margin_fraction * float(size.max()) + margin_px
+        x0, y0 = (int(max(np.floor(v - margin), 0)) for v in lo)
+        x1 = int(min(np.ceil(hi[0] + margin), width))
+        y1 = int(min(np.ceil(hi[1] + margin), height))
+        x0, y0 = x0 - x0 % 4, y0 - y0 % 4          # the Bayer phase and block alignment, as detect's
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            continue
+        f = factor
+        region = Region((x0, y0, x1, y1), (x0 // f, y0 // f, -(-x1 // f), -(-y1 // f)),
+                        np.ones((-(-(y1 - y0) // f), -(-(x1 - x0) // f)), bool), f, False, inside, 0.0)
+        out.append(_Predicted(int(i), region, inside))
+    return out
+
+
+def _with_border(region: Region, m, view: FrameView, factor: int) -> Region | None:
+    """The region with `touches_border` as the detector would set it (the disc within a coarse
+    pixel of the frame's edge); None when the disc reaches a side of its region that is not the
+    frame's edge: the prediction cut it, and its outline would be read wrong. Rows are read from
+    the lit pixels, not the support: closing the stripes vertically fills a support out to the
+    crop's top and bottom whenever a stripe is near them."""
+    lit = m.crop > ctr.support_threshold(m.crop, float(m.crop.max()))
+    rows = np.flatnonzero(lit.any(axis=1))
+    cols = np.flatnonzero(m.support.any(axis=0))
+    if rows.size == 0 or cols.size == 0:
+        return None
+    s = m.scale
+    h, w = m.support.shape
+    x0, y0, _, _ = region.bbox
+    cut_by_region = ((cols[0] == 0 and x0 > 0) or (rows[0] == 0 and y0 > 0)
+                     or (cols[-1] == w - 1 and x0 + w * s < view.width)
+                     or (rows[-1] == h - 1 and y0 + h * s < view.height))
+    if cut_by_region:
+        return None
+    top, bottom = y0 + rows[0] * s, y0 + (rows[-1] + 1) * s
+    left, right = x0 + cols[0] * s, x0 + (cols[-1] + 1) * s
+    touches = left < factor or top < factor or right > view.width - factor or bottom > view.height - factor
+    return replace(region, touches_border=bool(touches))
+
+
+def _solve_from_prior(locator: Locator, fixes, camera, predicted: Pose, max_jump_m: float) -> LocateResult | str:
+    """The full pipeline's pose steps (rig.vision.locator._solve) from the prediction: LM in place
+    of the search, the same limits, outline re-fits, outline check and covariance."""
+    if len(fixes) < 4:
+        return f"{len(fixes)} luminaires identified; the fast path needs 4"
+    obj = np.array([f.led.position for f in fixes])
+    if collinear(obj):
+        return "the luminaires lie on one line"
+    threshold = max(1.5, locator.consistency_rad * camera.fx)
+
+    def refine(start: Pose, loose: bool) -> PoseSolution | None:
+        img = np.array([f.centre for f in fixes])
+        limit = np.array([max(threshold, 0.12 * f.radius_px) if loose and f.cut else threshold for f in fixes])
+        try:
+            rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.matrix, None, start.rvec.reshape(3, 1).copy(),
+                                              start.tvec.reshape(3, 1).copy(), criteria=_LM)
+        except cv2.error:
+            return None
+        pose = Pose.from_opencv(rvec, tvec)
+        res = np.linalg.norm(reprojection(pose, obj, camera.matrix) - img, axis=1)
+        if not np.all(res <= limit) or not _plausible(pose, obj, locator.max_tilt_deg):
+            return None
+        return PoseSolution(pose, np.ones(len(fixes), bool), res, float(np.sqrt(np.mean(res ** 2))))
+
+    sol = refine(predicted, loose=True)
+    cost, detail = float("inf"), ""
+    for _ in range(2 if any(f.cut for f in fixes) else 1):
+        if sol is None:
+            break
+        cost, detail = locator._refine_centres(fixes, sol, camera)
+        sol = refine(sol.pose, loose=False)
+    if sol is None:
+        return "a luminaire is off the pose predicted"
+    if cost > locator.max_outline_cost:
+        return f"outline check failed ({detail})"
+    if np.linalg.norm(sol.pose.position - predicted.position) > max_jump_m:
+        return "the pose is far from the prediction"
+    leds_out = []
+    for i, f in enumerate(fixes):
+        fix = f.to_led_fix(camera)
+        fix.residual_px, fix.used = float(sol.residuals_px[i]), True
+        leds_out.append(fix)
+    result = locator._pose_result(fixes, sol, camera, leds_out)
+    return result if result.ok else result.reason
