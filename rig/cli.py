@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from rig import __version__
@@ -56,6 +57,10 @@ def _modules_for(argv: list[str] | None) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # The pipeline's matrices are tiny: a BLAS thread pool costs more than it saves there, and
+    # keeps a second core spinning (a Pi's cores are the stream's). Set before numpy loads;
+    # OPENBLAS_NUM_THREADS in the environment wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser(argv)
     args, extra = parser.parse_known_args(argv)
     # -v works after the subcommand too (`vlp-rig locate -v DIR`): count it, refuse anything else.

@@ -5,7 +5,9 @@ overwritten frames counted), the stream filter, and one pose message per located
     stats = tracker.run(source.frames())       # blocks until the source ends or stop()
 
 The source runs in its own thread and puts each frame in the slot as it arrives; the loop takes
-the newest one, locates it, filters it and hands the message to every sink. Latency is from the
+the newest one, locates it (rig.vision.tracking's StreamLocator: the fast path from the pose the
+last fixes predict, the full pipeline where that cannot vouch for the frame), filters it and
+hands the message to every sink. Latency is from the
 frame's sensor timestamp (time.monotonic_ns's clock, as libcamera's SensorTimestamp) to the
 moment the message is handed to the sinks.
 """
@@ -21,6 +23,7 @@ import numpy as np
 
 from rig.vision.kalman import ConstantVelocityFilter
 from rig.vision.locator import apply_filter
+from rig.vision.tracking import StreamLocator
 
 Sink = Callable[[dict], None]
 
@@ -82,6 +85,8 @@ class TrackStats:
     last_ns: int = 0
     latencies_ms: list = field(default_factory=list)
     locate_ms: list = field(default_factory=list)
+    fast: int = 0                  # frames located by the tracking fast path (rig.vision.tracking)
+    full: int = 0                  # frames the full pipeline located
 
     @property
     def rate_hz(self) -> float:
@@ -91,7 +96,8 @@ class TrackStats:
     def to_json(self) -> dict:
         lat = np.asarray(self.latencies_ms or [np.nan])
         return {"received": self.received, "located": self.located, "fixes": self.fixes,
-                "dropped": self.dropped, "camera_dropped": self.camera_dropped, "late": self.late, "rate_hz": round(self.rate_hz, 2),
+                "dropped": self.dropped, "camera_dropped": self.camera_dropped, "late": self.late,
+                "fast_path": self.fast, "full_path": self.full, "rate_hz": round(self.rate_hz, 2),
                 "latency_ms_p50": round(float(np.median(lat)), 2),
                 "latency_ms_p95": round(float(np.percentile(lat, 95)), 2)}
 
@@ -108,6 +114,15 @@ class Tracker:
         self.slot = LatestFrame()
         self.stats = TrackStats()
         self._stop = threading.Event()
+
+    @property
+    def locator(self):
+        return self.stream.locator
+
+    @locator.setter
+    def locator(self, locator) -> None:
+        """A new locator (the camera's mode decides it at the first frame) starts a new track."""
+        self.stream = StreamLocator(locator)
 
     def stop(self) -> None:
         self._stop.set()
@@ -140,7 +155,7 @@ class Tracker:
     def locate(self, frame: StreamFrame) -> dict:
         """One frame -> its pose message (design: sensor timestamp, pose, covariance, latency)."""
         started = time.perf_counter()
-        result = self.locator.locate_bayer(frame.bayer, frame.pattern, frame.black_level)
+        result = self.stream.locate_bayer(frame.bayer, frame.pattern, frame.black_level, frame.sensor_ns * 1e-9)
         fix = result.position_m if result.ok else None
         apply_filter(self.filter, result, frame.sensor_ns * 1e-9)
         self.stats.locate_ms.append((time.perf_counter() - started) * 1e3)
@@ -152,6 +167,8 @@ class Tracker:
         st = self.stats
         st.located += 1
         st.fixes += bool(result.ok)
+        st.fast += bool(result.tracked)
+        st.full += not result.tracked
         st.late += latency_ms > 1e3 * self.frame_period_s
         st.latencies_ms.append(latency_ms)
         st.first_ns = st.first_ns or now

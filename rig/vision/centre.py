@@ -46,6 +46,7 @@ class RegionMeasurement:
     profile: RowProfile
     outline: np.ndarray | None = None  # (n, 2) full-resolution pixel coordinates
     support_area_px: float = 0.0
+    lit_threshold: float = 0.0         # crop pixels above this are lit (before the stripes are closed)
 
     def to_full(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         s = self.scale
@@ -65,13 +66,15 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     """Support and row profile of one region; None when nothing disc-like is inside."""
     scale = fine_scale(settings, view)
     x0, y0, x1, y1 = region.bbox
-    crop = view.crop(x0, y0, x1, y1, scale) - np.float32(background)
+    crop = view.crop(x0, y0, x1, y1, scale)
+    crop -= np.float32(background)             # in place: the crop is this call's own array
     if crop.size == 0 or min(crop.shape) < 3:
         return None
     peak = float(cv2.blur(crop, (3, 3)).max())     # robust to a hot pixel
     if peak <= 0:
         return None
-    lit = (crop > support_threshold(crop, peak)).astype(np.uint8)
+    threshold = support_threshold(crop, peak)
+    lit = (crop > threshold).astype(np.uint8)
     close_rows = max(3, int(math.ceil(settings.gap_rows / scale)) | 1)
     lit = cv2.morphologyEx(lit, cv2.MORPH_CLOSE, np.ones((close_rows, 1), np.uint8))
     # The labels alone, areas counted here: OpenCV's statistics cost several times the labelling.
@@ -81,8 +84,9 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     biggest = 1 + int(np.argmax(np.bincount(labels.ravel(), minlength=count)[1:]))
     support = labels == biggest
     rows = np.flatnonzero(support.any(axis=1))
-    left = np.argmax(support[rows], axis=1)
-    right = support.shape[1] - np.argmax(support[rows][:, ::-1], axis=1)
+    chords = support[rows[0]:rows[-1] + 1]     # a connected component's rows are contiguous
+    left = np.argmax(chords, axis=1)
+    right = support.shape[1] - np.argmax(chords[:, ::-1], axis=1)
     inner = (right - left) > 4                 # keep clear of the rim where rows are short
     left = np.where(inner, left + 1, left)
     right = np.where(inner, right - 1, right)
@@ -90,7 +94,8 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     if profile is None:
         return None
     area = float(support.sum()) * scale * scale
-    return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area)
+    return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area,
+                             lit_threshold=threshold)
 
 
 def support_threshold(crop: np.ndarray, peak: float) -> float:
@@ -105,11 +110,14 @@ def support_threshold(crop: np.ndarray, peak: float) -> float:
 
 def _row_profile(view, rows, left, right, origin, scale, row_time_s) -> RowProfile | None:
     x0, y0 = origin
-    full_rows = (y0 + rows[:, None] * scale + np.arange(scale)[None, :]).reshape(-1)
-    keep = full_rows < view.height
-    l_full = np.repeat(x0 + left * scale, scale)[keep]
-    r_full = np.repeat(x0 + right * scale, scale)[keep]
-    full_rows = full_rows[keep]
+    if scale == 1:                             # the crop's rows are the sensor's (and inside it)
+        full_rows, l_full, r_full = y0 + rows, x0 + left, x0 + right
+    else:
+        full_rows = (y0 + rows[:, None] * scale + np.arange(scale)[None, :]).reshape(-1)
+        keep = full_rows < view.height
+        l_full = np.repeat(x0 + left * scale, scale)[keep]
+        r_full = np.repeat(x0 + right * scale, scale)[keep]
+        full_rows = full_rows[keep]
     if full_rows.size < 8:
         return None
     # Rows of the support are contiguous; read them as one block.
@@ -153,27 +161,25 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     depth = EDGE_BAND_CUT if m.region.touches_border else EDGE_BAND
     band = max(2, int(round(depth * max(chord.max(), rows.size))))   # a cut disc: its height
     vals = smooth[rows]
+    # Both sides at once: rows 0..n-1 are the left edges (walking right), n..2n-1 the right ones.
+    n = rows.size
+    edges = np.concatenate([left_edge, right_edge])
+    signs = np.repeat(np.array([1, -1]), n)
+    row_of = np.concatenate([np.arange(n), np.arange(n)])
+    levels = _band_max(vals, edges, signs, band, sub, row_of)
     # A side that reaches the crop's edge is the image border, not the disc's edge.
-    level_left = _band_max(vals, left_edge, 1, band, sub)
-    level_right = _band_max(vals, right_edge, -1, band, sub)
-    level_left[left_edge == 0] = -np.inf
-    level_right[right_edge == w - 1] = -np.inf
-    levels = np.concatenate([level_left, level_right])
+    levels[np.concatenate([left_edge == 0, right_edge == w - 1])] = -np.inf
     finite = levels[np.isfinite(levels)]
     usual = float(np.partition(finite, int(0.9 * (finite.size - 1)))[int(0.9 * (finite.size - 1))]) if finite.size else 0.0
     if usual <= 0:
         m.outline = empty
         return m.outline
-    demod = m.crop[rows]
-    xs, ys = [], []
-    for level, edge, sign in ((level_left, left_edge, 1), (level_right, right_edge, -1)):
-        thr = EDGE_FRACTION * level
-        ok = np.isfinite(level) & (level >= 0.35 * usual) & (chord >= 3)
-        # From outside in: the first pixel at or above the threshold within the band.
-        xs_side = _edge_crossings(demod, edge, sign, band + 2, thr, ok)
-        good = np.isfinite(xs_side)
-        xs.append(xs_side[good]); ys.append(rows[good].astype(np.float64))
-    pts = m.to_full(np.concatenate(xs), np.concatenate(ys))
+    thr = EDGE_FRACTION * levels
+    ok = np.isfinite(levels) & (levels >= 0.35 * usual) & np.tile(chord >= 3, 2)
+    # From outside in: the first pixel at or above the threshold within the band.
+    xs = _edge_crossings(m.crop[rows], edges, signs, band + 2, thr, ok, row_of)
+    good = np.isfinite(xs)
+    pts = m.to_full(xs[good], np.tile(rows, 2)[good].astype(np.float64))
     margin = 1.5 * s
     inside = ((pts[:, 0] > margin) & (pts[:, 0] < view.width - 1 - margin)
               & (pts[:, 1] > margin) & (pts[:, 1] < view.height - 1 - margin))
@@ -181,29 +187,27 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     return m.outline
 
 
-def _band_max(vals, edge, sign, band, inside) -> np.ndarray:
-    """Per row, the brightest of the `band` pixels from `edge` inward (direction `sign`) that are
-    inside the support; -inf where none is."""
-    n, w = vals.shape
-    cols = np.minimum(np.maximum(edge[:, None] + sign * np.arange(band)[None, :], 0), w - 1)
-    r = np.arange(n)[:, None]
+def _band_max(vals, edge, sign, band, inside, row_of) -> np.ndarray:
+    """Per edge, the brightest of the `band` pixels from `edge` inward (direction `sign`) in row
+    `row_of` that are inside the support; -inf where none is."""
+    w = vals.shape[1]
+    cols = np.minimum(np.maximum(edge[:, None] + sign[:, None] * np.arange(band)[None, :], 0), w - 1)
+    r = row_of[:, None]
     return np.where(inside[r, cols], vals[r, cols], -np.inf).max(axis=1)
 
 
-def _edge_crossings(demod, edge, sign, reach, thr, ok) -> np.ndarray:
-    """Per row, the sub-pixel column where the row, walking inward from 2 px outside `edge`
-    (direction `sign`), first reaches `thr`; nan where it does not or `ok` is false."""
-    n, w = demod.shape
+def _edge_crossings(demod, edge, sign, reach, thr, ok, row_of) -> np.ndarray:
+    """Per edge, the sub-pixel column where row `row_of`, walking inward from 2 px outside
+    `edge` (direction `sign`), first reaches `thr`; nan where it does not or `ok` is false."""
+    w = demod.shape[1]
     start = edge - 2 * sign
-    steps = np.arange(reach + 2)
-    cols = start[:, None] + sign * steps[None, :]
-    valid = (cols >= 0) & (cols < w)
-    vals = np.where(valid, demod[np.arange(n)[:, None], np.minimum(np.maximum(cols, 0), w - 1)], -np.inf)
+    cols = start[:, None] + sign[:, None] * np.arange(reach + 2)[None, :]
+    vals = demod[row_of[:, None], np.minimum(np.maximum(cols, 0), w - 1)]
+    vals[(cols < 0) | (cols >= w)] = -np.inf
     above = vals >= thr[:, None]
-    hit = above.any(axis=1) & ok
     k = np.argmax(above, axis=1)
-    out = np.full(n, np.nan)
-    idx = np.flatnonzero(hit & (k >= 1))
+    out = np.full(len(edge), np.nan)
+    idx = np.flatnonzero(above.any(axis=1) & ok & (k >= 1))
     if idx.size == 0:
         return out
     hi = vals[idx, k[idx]]
@@ -211,7 +215,7 @@ def _edge_crossings(demod, edge, sign, reach, thr, ok) -> np.ndarray:
     fine = np.isfinite(lo) & (lo < thr[idx])
     idx, hi, lo = idx[fine], hi[fine], lo[fine]
     frac = (thr[idx] - lo) / np.maximum(hi - lo, 1e-9)
-    out[idx] = cols[idx, k[idx] - 1] + sign * frac
+    out[idx] = cols[idx, k[idx] - 1] + sign[idx] * frac
     return out
 
 

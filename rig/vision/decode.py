@@ -114,7 +114,7 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     f_peak = best[1]
     frac_peak, a, b, total = _sinusoid_fit(np.array([f_peak]), t, q, w)
     amplitude = float(np.hypot(a[0], b[0]))
-    explained = float(np.clip(frac_peak[0], 0.0, 1.0))
+    explained = min(max(float(frac_peak[0]), 0.0), 1.0)
     residual_var = max(total * (1 - explained), 1e-12)
     sigma_omega = math.sqrt(12 * residual_var / (max(amplitude, 1e-6) ** 2 * n * (n * n - 1)))
     # Residuals are square-wave harmonics and envelope error, not white noise: inflate.
@@ -214,7 +214,7 @@ def _parabolic_peak(grid: np.ndarray, values: np.ndarray, k: int) -> tuple[float
     y0, y1, y2 = values[k - 1], values[k], values[k + 1]
     denom = y0 - 2 * y1 + y2
     shift = 0.0 if denom >= 0 else 0.5 * (y0 - y2) / denom
-    shift = float(np.clip(shift, -0.5, 0.5))
+    shift = min(max(float(shift), -0.5), 0.5)
     return float(grid[k] + shift * (grid[1] - grid[0])), float(y1 - 0.25 * (y0 - y2) * shift)
 
 

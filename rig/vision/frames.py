@@ -142,23 +142,23 @@ class FrameView:
         if self.is_mosaic:
             # the green pixels only: in each row every other column, starting at its parity
             even, odd = _GREEN_COLUMN[self.pattern]
-            offset = np.where(np.arange(y0, y0 + n) % 2 == 0, even, odd)
+            first = y0 % 2                 # the index of the block's first even sensor row
+            offset[first::2], offset[1 - first::2] = even, odd
             width = (x1 - x0 + 1) // 2
-            part = np.where(offset[:, None] == 0, part[:, 0::2], _padded(part[:, 1::2], width))
+            green = np.zeros((n, width), np.float32)
+            for parity in range(min(n, 2)):  # rows of one parity share their green columns
+                columns = part[parity::2, offset[parity]::2]
+                green[parity::2, :columns.shape[1]] = columns
+            part = green
+        else:
+            part = part.astype(np.float32)
         lo = -((x0 + offset - left) // step)          # ceil((left - x0 - offset) / step)
         hi = np.maximum(-((x0 + offset - right) // step), lo)
         columns = np.arange(part.shape[1])
-        use = ((columns >= lo[:, None]) & (columns < hi[:, None])).astype(np.float32)
-        counts = use.sum(axis=1)
-        sums = np.einsum("ij,ij->i", part.astype(np.float32), use) - counts * np.float32(self.black_level)
+        use = (columns >= lo[:, None]) & (columns < hi[:, None])
+        counts = (hi - lo).astype(np.float32)
+        sums = np.einsum("ij,ij->i", part, use.astype(np.float32)) - counts * np.float32(self.black_level)
         return sums / np.maximum(counts, 1), counts
-
-
-def _padded(a: np.ndarray, width: int) -> np.ndarray:
-    """`a` cut or zero-padded to `width` columns (a block's last odd column may be missing)."""
-    if a.shape[1] >= width:
-        return a[:, :width]
-    return np.pad(a, ((0, 0), (0, width - a.shape[1])))
 
 
 def _shifted(pattern: str, x0: int, y0: int) -> str:

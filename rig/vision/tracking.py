@@ -11,10 +11,11 @@ and the frame is located with what that prediction spares, in place of the full 
 - IDs: each region's blink frequency decoded as the full pipeline decodes it, with the stream's
   row time (the factor the last full locate fitted), and required to name the luminaire
   predicted there;
-- pose: Levenberg-Marquardt from the prediction on all luminaires, in place of the search over
-  subsets and solvers; every luminaire must fit within the full pipeline's consistency limit.
-  The outlines are then re-fitted on their planes, checked and turned into a covariance
-  exactly as in the full pipeline (rig.vision.locator).
+- pose: the outlines re-fitted on their luminaires' planes under the predicted pose (the full
+  pipeline fits them first under a pose solved from the plain circle centres, twice where a disc
+  is cut by the border), then Levenberg-Marquardt from the prediction on all luminaires in place
+  of the search over subsets and solvers; every luminaire must fit within the full pipeline's
+  consistency limit, and the outline check and the covariance are the full pipeline's.
 Whatever the fast path cannot vouch for goes to the full pipeline, so a wrong ID or a lost track
 never becomes a pose: a region decoded as another luminaire than predicted, a luminaire
 predicted inside the frame and not found or not named there, a disc that reaches the edge of its
@@ -258,7 +259,7 @@ def _with_border(region: Region, m, view: FrameView, factor: int) -> Region | No
     frame's edge: the prediction cut it, and its outline would be read wrong. Rows are read from
     the lit pixels, not the support: closing the stripes vertically fills a support out to the
     crop's top and bottom whenever a stripe is near them."""
-    lit = m.crop > ctr.support_threshold(m.crop, float(m.crop.max()))
+    lit = m.crop > m.lit_threshold
     rows = np.flatnonzero(lit.any(axis=1))
     cols = np.flatnonzero(m.support.any(axis=0))
     if rows.size == 0 or cols.size == 0:
@@ -287,9 +288,9 @@ def _solve_from_prior(locator: Locator, fixes, camera, predicted: Pose, max_jump
         return "the luminaires lie on one line"
     threshold = max(1.5, locator.consistency_rad * camera.fx)
 
-    def refine(start: Pose, loose: bool) -> PoseSolution | None:
+    def refine(start: Pose) -> PoseSolution | None:
+        """LM from `start` on every luminaire; None unless each fits within the limit."""
         img = np.array([f.centre for f in fixes])
-        limit = np.array([max(threshold, 0.12 * f.radius_px) if loose and f.cut else threshold for f in fixes])
         try:
             rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.matrix, None, start.rvec.reshape(3, 1).copy(),
                                               start.tvec.reshape(3, 1).copy(), criteria=_LM)
@@ -297,17 +298,15 @@ def _solve_from_prior(locator: Locator, fixes, camera, predicted: Pose, max_jump
             return None
         pose = Pose.from_opencv(rvec, tvec)
         res = np.linalg.norm(reprojection(pose, obj, camera.matrix) - img, axis=1)
-        if not np.all(res <= limit) or not _plausible(pose, obj, locator.max_tilt_deg):
+        if not np.all(res <= threshold) or not _plausible(pose, obj, locator.max_tilt_deg):
             return None
         return PoseSolution(pose, np.ones(len(fixes), bool), res, float(np.sqrt(np.mean(res ** 2))))
 
-    sol = refine(predicted, loose=True)
-    cost, detail = float("inf"), ""
-    for _ in range(2 if any(f.cut for f in fixes) else 1):
-        if sol is None:
-            break
-        cost, detail = locator._refine_centres(fixes, sol, camera)
-        sol = refine(sol.pose, loose=False)
+    # The prediction is as good a pose for re-fitting the outlines on their planes as the full
+    # pipeline's first solve (better, where discs cut by the border bias that one): one pass.
+    start = PoseSolution(predicted, np.ones(len(fixes), bool), np.zeros(len(fixes)), 0.0)
+    cost, detail = locator._refine_centres(fixes, start, camera)
+    sol = refine(predicted)
     if sol is None:
         return "a luminaire is off the pose predicted"
     if cost > locator.max_outline_cost:

@@ -54,15 +54,24 @@ def outline_residual_parts(points, centre, radius: float, harmonics: int = SHAPE
     shape is the part of the residual in the angle's harmonics 2..`harmonics` (0 and 1 are the
     fit's radius and centre), the noise what is left."""
     d = np.asarray(points, np.float64) - np.asarray(centre, np.float64)
-    residual = np.hypot(d[:, 0], d[:, 1]) - radius
-    angle = np.arctan2(d[:, 1], d[:, 0])
-    columns = [np.ones_like(angle)]
-    for k in range(1, harmonics + 1):
-        columns += [np.cos(k * angle), np.sin(k * angle)]
-    design = np.column_stack(columns)
-    if len(residual) < 2 * design.shape[1]:
+    distance = np.hypot(d[:, 0], d[:, 1])
+    residual = distance - radius
+    if len(residual) < 2 * (2 * harmonics + 1):
         return float(np.sqrt(np.mean(residual ** 2))), 0.0
-    coef = np.linalg.lstsq(design, residual, rcond=None)[0]
+    # cos(k angle), sin(k angle) as the powers of the unit phasor e^(i angle): one division and
+    # a few products instead of an arctan and 2 * harmonics trigonometric functions
+    phasor = (d[:, 0] + 1j * d[:, 1]) / np.maximum(distance, 1e-300)
+    powers = np.cumprod(np.broadcast_to(phasor, (harmonics, len(phasor))), axis=0)
+    design = np.empty((len(residual), 2 * harmonics + 1))
+    design[:, 0] = 1.0
+    design[:, 1::2] = powers.real.T
+    design[:, 2::2] = powers.imag.T
+    gram = design.T @ design
+    spread = np.linalg.eigvalsh(gram)
+    if spread[0] > 1e-6 * spread[-1]:          # a well-spread outline: the normal equations are exact enough
+        coef = np.linalg.solve(gram, design.T @ residual)
+    else:                                      # a short arc: the harmonics nearly alike
+        coef = np.linalg.lstsq(design, residual, rcond=None)[0]
     low = design[:, :3] @ coef[:3]
     shape = design[:, 3:] @ coef[3:]
     noise = residual - low - shape

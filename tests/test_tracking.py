@@ -1,0 +1,101 @@
+"""The tracking fast path (rig.vision.tracking): a smooth stream is located from the predicted
+pose and agrees with the full pipeline; a jump in the trajectory, a prediction that puts the
+luminaires' IDs in the wrong places, and luminaires leaving the view all end in the full
+pipeline's answer or the same one, never in a wrong pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.model.pose import Pose
+from rig.sim.trajectory import thesis_loop
+from rig.track.sources import SimTrajectory, binned_mode
+from rig.vision.frames import FrameView
+from rig.vision.locator import Locator
+from rig.vision.tracking import Prior, StreamLocator, locate_predicted
+
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def stream(room, camera):
+    """Seven binned frames 0.3 s into the thesis loop at 0.5 m/s, as LED13 leaves the view,
+    and one frame 2.5 s further on (a place 1.25 m away)."""
+    binned = binned_mode(camera, 2)
+    path = thesis_loop(0.5)
+    frames = SimTrajectory(room, binned, _shifted(path, 0.3), fps=FPS, duration_s=7 / FPS, seed=11).frames_rendered
+    far = SimTrajectory(room, binned, _shifted(path, 2.8), fps=FPS, duration_s=1 / FPS, seed=12).frames_rendered
+    return binned, frames, far[0]
+
+
+def _shifted(path, start_s):
+    class Later:
+        def pose_at(self, t):
+            return path.pose_at(start_s + t)
+    return Later()
+
+
+def _error_m(result, truth) -> float:
+    return float(np.linalg.norm(np.subtract(result.position_m, truth["position_m"])))
+
+
+def test_a_smooth_stream_takes_the_fast_path_and_agrees_with_the_full_pipeline(room, stream):
+    binned, frames, _ = stream
+    tracked, full = StreamLocator(Locator(room, binned)), Locator(room, binned)
+    for n, (bayer, pattern, black, truth) in enumerate(frames):
+        result = tracked.locate_bayer(bayer, pattern, black, timestamp_s=n / FPS)
+        reference = full.locate_bayer(bayer, pattern, black)
+        assert result.ok and reference.ok
+        assert result.tracked == (n > 0)            # the first frame has nothing to predict from
+        assert _error_m(result, truth) < 0.003
+        assert np.linalg.norm(np.subtract(result.position_m, reference.position_m)) < 0.002
+        # the same luminaires, LED13 leaving the view included (named in neither pose)
+        assert sorted(led.id for led in result.leds) == sorted(led.id for led in reference.leds)
+        assert result.covariance is not None and result.covariance.shape == (6, 6)
+    assert tracked.counts == {"fast": len(frames) - 1, "full": 1}
+
+
+def test_a_jump_in_the_trajectory_falls_back_to_the_full_pipeline(room, stream):
+    binned, frames, (bayer, pattern, black, truth) = stream
+    tracked = StreamLocator(Locator(room, binned))
+    for n, (b, p, bl, _) in enumerate(frames[:3]):
+        tracked.locate_bayer(b, p, bl, timestamp_s=n / FPS)
+    # the next frame in time shows a place 1.25 m away: the prediction cannot vouch for it
+    result = tracked.locate_bayer(bayer, pattern, black, timestamp_s=3 / FPS)
+    assert not result.tracked and sum(tracked.fallbacks.values()) == 1
+    assert result.ok and _error_m(result, truth) < 0.005
+    # and the track goes on from there (the prediction is the new place, standing still)
+    again = tracked.locate_bayer(bayer, pattern, black, timestamp_s=4 / FPS)
+    assert again.tracked and _error_m(again, truth) < 0.005
+
+
+def test_a_prediction_that_puts_the_ids_in_the_wrong_places_is_refused(room, stream):
+    """A predicted pose one luminaire spacing off: every region holds a neighbour, or nothing:
+    the fast path names the disagreement instead of a pose."""
+    binned, frames, _ = stream
+    locator = Locator(room, binned)
+    bayer, pattern, black, _ = frames[0]
+    right = locator.locate_bayer(bayer, pattern, black)
+    pose = Pose(np.asarray(right.rotation), np.asarray(right.position_m))   # thesis room: right-handed
+    a, b = (np.asarray(locator.geometry.leds[i].position) for i in (0, 1))
+    wrong = Pose(pose.rotation, pose.position + np.array([*(a - b)[:2], 0.0]))
+    view = FrameView(bayer, pattern=pattern, black_level=black)
+    answer = locate_predicted(locator, view, Prior(wrong, 1.0, right.background_level))
+    assert isinstance(answer, str) and "predicted" in answer and "decoded" in answer, answer
+    # the same pose a millimetre off is a fix, the full pipeline's
+    near = locate_predicted(locator, view, Prior(Pose(pose.rotation, pose.position + 0.001), 1.0,
+                                                 right.background_level))
+    assert not isinstance(near, str) and near.ok and near.tracked
+    assert np.linalg.norm(np.subtract(near.position_m, right.position_m)) < 0.002
+
+
+def test_a_stream_that_loses_its_frames_starts_again_from_the_full_pipeline(room, stream):
+    binned, frames, _ = stream
+    tracked = StreamLocator(Locator(room, binned), max_gap_s=0.5)
+    bayer, pattern, black, truth = frames[0]
+    tracked.locate_bayer(bayer, pattern, black, timestamp_s=0.0)
+    dark = np.full_like(bayer, black)                 # a covered lens: no fix, the track goes stale
+    assert not tracked.locate_bayer(dark, pattern, black, timestamp_s=1 / FPS).ok
+    late = tracked.locate_bayer(bayer, pattern, black, timestamp_s=2.0)     # 2 s later
+    assert late.ok and not late.tracked and _error_m(late, truth) < 0.003
