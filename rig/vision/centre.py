@@ -151,7 +151,7 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     if rows.size < 3:
         m.outline = empty
         return m.outline
-    sub = near[rows]
+    sub = near[rows[0]:rows[-1] + 1]           # the support's rows are contiguous, and so are these
     w = sub.shape[1]
     left_edge = np.argmax(sub, axis=1)
     right_edge = w - 1 - np.argmax(sub[:, ::-1], axis=1)
@@ -160,7 +160,7 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     # where a soft rim has reached its plateau, so that radius fits them.
     depth = EDGE_BAND_CUT if m.region.touches_border else EDGE_BAND
     band = max(2, int(round(depth * max(chord.max(), rows.size))))   # a cut disc: its height
-    vals = smooth[rows]
+    vals = smooth[rows[0]:rows[-1] + 1]
     # Both sides at once: rows 0..n-1 are the left edges (walking right), n..2n-1 the right ones.
     n = rows.size
     edges = np.concatenate([left_edge, right_edge])
@@ -177,7 +177,7 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     thr = EDGE_FRACTION * levels
     ok = np.isfinite(levels) & (levels >= 0.35 * usual) & np.tile(chord >= 3, 2)
     # From outside in: the first pixel at or above the threshold within the band.
-    xs = _edge_crossings(m.crop[rows], edges, signs, band + 2, thr, ok, row_of)
+    xs = _edge_crossings(m.crop[rows[0]:rows[-1] + 1], edges, signs, band + 2, thr, ok, row_of)
     good = np.isfinite(xs)
     pts = m.to_full(xs[good], np.tile(rows, 2)[good].astype(np.float64))
     margin = 1.5 * s
@@ -308,14 +308,18 @@ def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int 
         r = math.sqrt(max(sol[2] + cx * cx + cy * cy, 1e-12))
     else:
         r = float(radius)
-        x, y = p[:, 0], p[:, 1]
+        z = p[:, 0] + 1j * p[:, 1]              # the points as complex numbers: fewer array steps
+        n = float(len(z))
         for _ in range(iterations):
-            dx, dy = x - cx, y - cy
-            dist = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-12)
-            ux, uy = dx / dist, dy / dist
-            res = dist - r                      # d res / d c = -u
-            a11, a12, a22 = float(ux @ ux), float(ux @ uy), float(uy @ uy)
-            b1, b2 = float(ux @ res), float(uy @ res)
+            d = z - complex(cx, cy)
+            dist = np.maximum(np.abs(d), 1e-12)
+            u = d / dist                        # unit vectors from the centre; d res / d c = -u
+            res = dist - r
+            # sum u u^T from sum u^2 (|u| = 1): ux^2 = (1 + Re u^2) / 2, ux uy = Im u^2 / 2
+            square = complex(np.dot(u, u))
+            a11, a12, a22 = 0.5 * (n + square.real), 0.5 * square.imag, 0.5 * (n - square.real)
+            moment = complex(np.dot(u, res))
+            b1, b2 = moment.real, moment.imag
             det = a11 * a22 - a12 * a12
             if det <= 1e-12:
                 break

@@ -75,8 +75,10 @@ def frequency_band(room: Room, margin: float = 0.25) -> tuple[float, float]:
 
 
 def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
-                       oversample: int = 16) -> FrequencyEstimate | None:
-    """Blink frequency of a row profile within [f_lo, f_hi] Hz; None when too few rows."""
+                       oversample: int = 16, candidates: int = 3) -> FrequencyEstimate | None:
+    """Blink frequency of a row profile within [f_lo, f_hi] Hz; None when too few rows.
+    candidates: how many of the spectrum's highest peaks the exact fit tries (1: the highest
+    only, for a caller that checks the answer against what it expects)."""
     n = len(profile.rows)
     if n < 8:
         return None
@@ -95,7 +97,7 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     step = 1.0 / (duration * oversample)
     offsets = step * np.arange(-oversample // 2, oversample // 2 + 1)
     grids, phasors = [], []
-    for f_c in _fft_peaks(q, w, profile.row_time_s, f_lo, f_hi, count=3, within=0.3):
+    for f_c in _fft_peaks(q, w, profile.row_time_s, f_lo, f_hi, count=candidates, within=0.3):
         grid = f_c + offsets
         keep = (grid >= f_lo) & (grid <= f_hi)
         if keep.any():
@@ -272,9 +274,10 @@ class FrequencyDecoder:
         self.min_score = min_score
         self.none_likelihood = math.exp(-0.5 * none_sigmas ** 2)
 
-    def estimate(self, profile: RowProfile) -> FrequencyEstimate | None:
-        """The blink frequency with the profile's (the camera file's) row time."""
-        return estimate_frequency(profile, *self.band)
+    def estimate(self, profile: RowProfile, candidates: int = 3) -> FrequencyEstimate | None:
+        """The blink frequency with the profile's (the camera file's) row time (`candidates`:
+        see estimate_frequency)."""
+        return estimate_frequency(profile, *self.band, candidates=candidates)
 
     def decode(self, profile: RowProfile, scale: float = 1.0,
                estimate: FrequencyEstimate | None = None) -> Decoded:

@@ -37,6 +37,7 @@ import numpy as np
 from rig.errors import RigError
 from rig.model.pose import Pose
 from rig.vision import centre as ctr
+from rig.vision.decode import hann_frequency
 from rig.vision.detect import Region
 from rig.vision.frames import FrameView
 from rig.vision.locator import LocateResult, Locator, _describe_frame, _in_file_frame, apply_filter
@@ -56,6 +57,7 @@ class Prior:
     pose: Pose                 # the predicted pose, in the room's right-handed frame
     scale: float               # the stream's row time over the camera file's
     background: float          # the frames' background level (black removed)
+    moving: bool = True        # extrapolated from two fixes; False: the last fix held (one fix, or a jump)
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,7 @@ class StreamLocator:
     took which path, `fallbacks` why the fast path handed frames on."""
 
     def __init__(self, locator: Locator, *, refresh_every: int = 30, max_jump_m: float = 0.05,
-                 max_gap_s: float = 0.5, margin_fraction: float = 0.08, margin_px: float = 6.0):
+                 max_gap_s: float = 0.5, margin_fraction: float = 0.04, margin_px: float = 4.0):
         self.locator = locator
         self.refresh_every = refresh_every
         self.max_jump_m = max_jump_m
@@ -138,24 +140,23 @@ class StreamLocator:
         if not 0 <= t - t1 <= self.max_gap_s:
             return None
         if len(self._history) < 2:
-            return Prior(last, self._scale, self._background)
+            return Prior(last, self._scale, self._background, moving=False)
         t0, before = self._history[0]
         if t1 <= t0:
-            return Prior(last, self._scale, self._background)
+            return Prior(last, self._scale, self._background, moving=False)
         ahead = (t - t1) / (t1 - t0)
         velocity = (last.position - before.position) / (t1 - t0)
-        position = last.position + (velocity * (t - t1) if np.linalg.norm(velocity) <= MAX_SPEED_M_S else 0.0)
         # the turn from the fix before to the last, in room axes (camera-to-room C1 = D C0)
         turn, _ = cv2.Rodrigues(last.rotation.T @ before.rotation)
-        rotation = last.rotation
-        if np.linalg.norm(turn) <= MAX_TURN_RAD:
-            ahead_turn, _ = cv2.Rodrigues(turn * ahead)
-            rotation = (ahead_turn @ last.rotation.T).T
-        return Prior(Pose(rotation, position), self._scale, self._background)
+        if np.linalg.norm(velocity) > MAX_SPEED_M_S or np.linalg.norm(turn) > MAX_TURN_RAD:
+            return Prior(last, self._scale, self._background, moving=False)     # a jump: no rate to go on
+        ahead_turn, _ = cv2.Rodrigues(turn * ahead)
+        pose = Pose((ahead_turn @ last.rotation.T).T, last.position + velocity * (t - t1))
+        return Prior(pose, self._scale, self._background)
 
 
-def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_fraction: float = 0.08,
-                     margin_px: float = 6.0, max_jump_m: float = 0.05) -> LocateResult | str:
+def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_fraction: float = 0.04,
+                     margin_px: float = 4.0, max_jump_m: float = 0.05) -> LocateResult | str:
     """The frame located from `prior` (see the module): a LocateResult, or why the full pipeline
     must locate it instead."""
     timings: dict[str, float] = {}
@@ -172,8 +173,9 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
         return str(exc)
     if not camera.row_time_us:
         return "no row time"
+    widen = 1.0 if prior.moving else 2.0        # a pose held still is off by a frame's motion
     predicted = predict_regions(locator, camera, prior.pose, view.width, view.height, settings.coarse_factor,
-                                margin_fraction, margin_px)
+                                widen * margin_fraction, widen * margin_px)
     lap("detect")
     row_time_s = camera.row_time_us * 1e-6
     candidates, rejected = [], []
@@ -189,7 +191,7 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
                 return f"{led.id} predicted in the frame, not found there"
             rejected.append(f"{led.id}: predicted at the border, no disc there")
             continue
-        decoded = locator.decoder.decode(m.profile, prior.scale, locator.decoder.estimate(m.profile))
+        decoded = _decode_expecting(locator.decoder, m.profile, prior.scale, p.index)
         if decoded.best >= 0 and decoded.best != p.index:
             return f"{led.id} predicted, {locator.room.leds[decoded.best].id} decoded"
         if decoded.best < 0:
@@ -211,6 +213,20 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
     result.background_level = prior.background
     _describe_frame(result, camera, prior.scale)
     return result
+
+
+def _decode_expecting(decoder, profile, scale: float, expected: int):
+    """The region's ID as the frequency decoder reads it, the cheap way first: the plain Hann
+    spectrum's peak (hann_frequency, the decoder's own second reading), which settles it when it
+    names the LED predicted there. Otherwise the sinusoid fit on the spectrum's highest peak
+    decides, as the full pipeline's would: a luminaire whose strongest stripes are not the
+    predicted LED's is refused by the caller, whatever its weaker peaks say."""
+    quick = hann_frequency(profile, *decoder.band)
+    if quick is not None:
+        decoded = decoder.decode(profile, scale, quick)
+        if decoded.best == expected:
+            return decoded
+    return decoder.decode(profile, scale, decoder.estimate(profile, candidates=1))
 
 
 def predict_regions(locator: Locator, camera, pose: Pose, width: int, height: int, factor: int,
