@@ -47,6 +47,9 @@ class RegionMeasurement:
     outline: np.ndarray | None = None  # (n, 2) full-resolution pixel coordinates
     support_area_px: float = 0.0
     lit_threshold: float = 0.0         # crop pixels above this are lit (before the stripes are closed)
+    first_row: int = 0                 # the support's rows in the crop: first_row + i, i < len(chord_left)
+    chord_left: np.ndarray | None = None    # per support row, its first and last support column
+    chord_right: np.ndarray | None = None
 
     def to_full(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         s = self.scale
@@ -81,21 +84,23 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     count, labels = cv2.connectedComponents(lit, connectivity=8)
     if count < 2:
         return None
-    biggest = 1 + int(np.argmax(np.bincount(labels.ravel(), minlength=count)[1:]))
+    areas = np.bincount(labels.ravel(), minlength=count)
+    biggest = 1 + int(np.argmax(areas[1:]))
     support = labels == biggest
     rows = np.flatnonzero(support.any(axis=1))
     chords = support[rows[0]:rows[-1] + 1]     # a connected component's rows are contiguous
-    left = np.argmax(chords, axis=1)
-    right = support.shape[1] - np.argmax(chords[:, ::-1], axis=1)
+    first = np.argmax(chords, axis=1)
+    last = support.shape[1] - 1 - np.argmax(chords[:, ::-1], axis=1)
+    left, right = first, last + 1
     inner = (right - left) > 4                 # keep clear of the rim where rows are short
     left = np.where(inner, left + 1, left)
     right = np.where(inner, right - 1, right)
     profile = _row_profile(view, rows, left, right, (x0, y0), scale, row_time_s)
     if profile is None:
         return None
-    area = float(support.sum()) * scale * scale
+    area = float(areas[biggest]) * scale * scale
     return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area,
-                             lit_threshold=threshold)
+                             lit_threshold=threshold, first_row=int(rows[0]), chord_left=first, chord_right=last)
 
 
 def support_threshold(crop: np.ndarray, peak: float) -> float:
@@ -146,15 +151,21 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     s = m.scale
     near = _dilate_cols(m.support, 2)
     smooth = cv2.blur(m.crop, (3, 1))
-    rows = np.flatnonzero(near.any(axis=1))
     empty = np.empty((0, 2))
+    w = near.shape[1]
+    if m.chord_left is not None:               # the support's rows and chords, measured already
+        rows = m.first_row + np.arange(len(m.chord_left))
+        # the dilation by 2 columns moves each chord's ends 2 out, within the crop
+        left_edge, right_edge = np.maximum(m.chord_left - 2, 0), np.minimum(m.chord_right + 2, w - 1)
+    else:
+        rows = np.flatnonzero(near.any(axis=1))
     if rows.size < 3:
         m.outline = empty
         return m.outline
     sub = near[rows[0]:rows[-1] + 1]           # the support's rows are contiguous, and so are these
-    w = sub.shape[1]
-    left_edge = np.argmax(sub, axis=1)
-    right_edge = w - 1 - np.argmax(sub[:, ::-1], axis=1)
+    if m.chord_left is None:
+        left_edge = np.argmax(sub, axis=1)
+        right_edge = w - 1 - np.argmax(sub[:, ::-1], axis=1)
     chord = right_edge - left_edge + 1
     # A disc cut by the border is fitted with its radius fixed: its edges are read deeper inside,
     # where a soft rim has reached its plateau, so that radius fits them.
@@ -291,7 +302,7 @@ def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int 
     pts = np.asarray(points, np.float64)
     if len(pts) < 5:
         return None
-    mean = pts.mean(axis=0)
+    mean = pts.sum(axis=0) / len(pts)
     p = pts - mean
     sq = np.einsum("ij,ij->i", p, p)
     # normal equations of [2x 2y 1] . [cx cy k] = x^2 + y^2, written out (3x3, symmetric), their
@@ -347,8 +358,9 @@ def _solve3_floats(a0, a1, a2, a3, a4, a5, a6, a7, a8, b0, b1, b2):
             det(a0, a1, b0, a3, a4, b1, a6, a7, b2) / d]
 
 
-def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane: float) -> np.ndarray:
-    """Ideal pixels (n, 2) -> where their rays meet the room plane Z = z_plane, (n, 2) X, Y."""
+def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane) -> np.ndarray:
+    """Ideal pixels (n, 2) -> where their rays meet the room plane Z = z_plane, (n, 2) X, Y
+    (z_plane: one height, or one per point)."""
     pts = np.asarray(points_ideal, np.float64)
     y = (pts[:, 1] - matrix[1, 2]) / matrix[1, 1]
     x = (pts[:, 0] - matrix[0, 2] - matrix[0, 1] * y) / matrix[0, 0]
@@ -374,6 +386,12 @@ def circle_on_plane(plane: np.ndarray, radius_m: float | None = None):
         return None
     cx, cy, r, rms = fit
     return (cx, cy), r, rms
+
+
+def project_ideal_all(points_room: np.ndarray, matrix: np.ndarray, pose: Pose) -> np.ndarray:
+    """project_ideal of each of the room points (n, 3): their ideal pixels (n, 2)."""
+    uvw = pose.to_camera(np.asarray(points_room, np.float64).reshape(-1, 3)) @ matrix.T
+    return uvw[:, :2] / uvw[:, 2:3]
 
 
 def project_ideal(point_room: np.ndarray, matrix: np.ndarray, pose: Pose) -> np.ndarray:

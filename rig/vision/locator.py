@@ -29,6 +29,7 @@ from rig.errors import RigError
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import MIRROR_KEY, MIRROR_X, Room
+from rig.stats import median
 from rig.vision import centre as ctr
 from rig.vision.decode import FrequencyDecoder, IdClassifier, vote
 from rig.vision.detect import DetectorSettings, detect_regions
@@ -337,8 +338,7 @@ class Locator:
             cost, detail = self._refine_centres(fixes, sol, camera)
             sol = solve(fixes)
         leds_out = []
-        for i, f in enumerate(fixes):
-            fix = f.to_led_fix(camera)
+        for i, (f, fix) in enumerate(zip(fixes, _led_fixes(fixes, camera))):
             if sol.ok:
                 fix.residual_px = float(sol.residuals_px[i])
                 fix.used = bool(sol.inliers[i])
@@ -445,12 +445,12 @@ class Locator:
         """Re-fit every outline on its luminaire's plane under the current pose; returns how far
         the inliers' outlines are from circles of the room's diameters (see _outline_cost), and
         in words what is farthest off."""
-        planes = [ctr.back_project(f.ideal, camera.matrix, sol.pose, f.led.position_m[2]) for f in fixes]
+        planes = _back_projected(fixes, camera.matrix, sol.pose)
         free = {i: ctr.circle_on_plane(planes[i]) for i, f in enumerate(fixes) if not f.cut}
         ratios = [free[i][1] / (0.5 * fixes[i].led.diameter_m) for i in free
                   if free[i] is not None and sol.inliers[i]]
-        scale = float(np.median(ratios)) if ratios else 1.0
-        errors, named = [], []
+        scale = median(ratios) if ratios else 1.0
+        errors, named, moved = [], [], []
         for i, f in enumerate(fixes):
             fit = free.get(i)
             if i not in free:
@@ -470,7 +470,11 @@ class Locator:
                 errors.append(rms / (0.5 * f.led.diameter_m))
                 named.append(f"{f.led.id}'s outline is {100 * errors[-1]:.0f} % of its radius from a circle "
                              f"on its plane")
-            f.centre = ctr.project_ideal(np.array([x, y, f.led.position_m[2]]), camera.matrix, sol.pose)
+            moved.append((f, (x, y, f.led.position_m[2])))
+        if moved:                              # the centres found on the planes, back in the image
+            centres = ctr.project_ideal_all(np.array([where for _, where in moved]), camera.matrix, sol.pose)
+            for (f, _), centre in zip(moved, centres):
+                f.centre = centre
         spread = float(np.std(ratios) / np.mean(ratios)) if len(ratios) >= 2 else 0.0
         cost = (float(np.mean(errors)) if errors else float("inf")) + spread
         detail = named[int(np.argmax(errors))] if errors else "no outline to check"
@@ -479,6 +483,15 @@ class Locator:
                               for i in free if free[i] is not None and sol.inliers[i])
             detail = f"the luminaires' sizes disagree by {100 * spread:.0f} % (radius against the room file: {sizes})"
         return cost, detail
+
+
+def _back_projected(fixes, matrix: np.ndarray, pose: Pose) -> list[np.ndarray]:
+    """Each fix's outline back-projected onto its luminaire's plane (ctr.back_project), all in
+    one call."""
+    sizes = [len(f.ideal) for f in fixes]
+    points = np.concatenate([f.ideal for f in fixes]) if fixes else np.empty((0, 2))
+    heights = np.repeat([float(f.led.position_m[2]) for f in fixes], sizes)
+    return np.split(ctr.back_project(points, matrix, pose, heights), np.cumsum(sizes)[:-1])
 
 
 def _describe_frame(result: LocateResult, camera: CameraModel, scale: float) -> None:
@@ -523,10 +536,19 @@ class _Fix:
     cut: bool                  # part of the disc is outside the frame
     sigma_px: float = float("inf")   # standard deviation of each centre coordinate (ideal pixels)
 
-    def to_led_fix(self, camera: CameraModel) -> LedFix:
-        c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0]
+    def to_led_fix(self, camera: CameraModel, centre_px=None) -> LedFix:
+        """The LedFix of this fix; centre_px: its centre already distorted (see _led_fixes)."""
+        c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0] if centre_px is None else centre_px
         return LedFix(self.led.id, (float(c[0]), float(c[1])), self.frequency_hz, self.score,
                       self.measurement.region.bbox, self.fraction, sigma_px=self.sigma_px)
+
+
+def _led_fixes(fixes, camera: CameraModel) -> list[LedFix]:
+    """Every fix's LedFix, their centres distorted in one call."""
+    if not fixes:
+        return []
+    centres = ctr.distort_px(np.array([f.centre for f in fixes]), camera.matrix, camera.distortion)
+    return [f.to_led_fix(camera, c) for f, c in zip(fixes, centres)]
 
 
 def _in_file_frame(pose: Pose, room: Room) -> Pose:

@@ -40,7 +40,7 @@ from rig.vision import centre as ctr
 from rig.vision.decode import hann_frequency
 from rig.vision.detect import Region
 from rig.vision.frames import FrameView
-from rig.vision.locator import LocateResult, Locator, _describe_frame, _in_file_frame, apply_filter
+from rig.vision.locator import LocateResult, Locator, _describe_frame, _in_file_frame, _led_fixes, apply_filter
 from rig.vision.pnp import PoseSolution, _plausible, collinear, reprojection
 
 _LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-8)   # as rig.vision.pnp's
@@ -247,25 +247,24 @@ def predict_regions(locator: Locator, camera, pose: Pose, width: int, height: in
     cam[:, 2] = np.maximum(cam[:, 2], 1e-6)
     pixels = cv2.projectPoints(cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.matrix,
                                camera.distortion)[0].reshape(len(leds), DISC_SAMPLES, 2)
+    # every luminaire's projected box at once, then a region for each one enough inside
+    lo, hi = pixels.min(axis=1), pixels.max(axis=1)
+    size = hi - lo
+    frame = np.array([width, height], np.float64)
+    clipped = np.clip(hi, 0, frame) - np.clip(lo, 0, frame)
+    inside = np.prod(np.maximum(clipped, 0), axis=1) / np.maximum(np.prod(size, axis=1), 1e-9)
+    margin = margin_fraction * size.max(axis=1) + margin_px
+    start = np.maximum(np.floor(lo - margin[:, None]), 0).astype(int)
+    start -= start % 4                         # the Bayer phase and block alignment, as detect's
+    end = np.minimum(np.ceil(hi + margin[:, None]), frame).astype(int)
+    keep = in_front & (inside >= MIN_PREDICTED) & np.all(end - start >= 8, axis=1)
     out = []
-    for i in np.flatnonzero(in_front):
-        lo, hi = pixels[i].min(axis=0), pixels[i].max(axis=0)
-        size = hi - lo
-        clipped = np.clip(hi, 0, [width, height]) - np.clip(lo, 0, [width, height])
-        inside = float(np.prod(clipped) / max(np.prod(size), 1e-9))
-        if inside < MIN_PREDICTED:
-            continue
-        margin = margin_fraction * float(size.max()) + margin_px
-        x0, y0 = (int(max(np.floor(v - margin), 0)) for v in lo)
-        x1 = int(min(np.ceil(hi[0] + margin), width))
-        y1 = int(min(np.ceil(hi[1] + margin), height))
-        x0, y0 = x0 - x0 % 4, y0 - y0 % 4          # the Bayer phase and block alignment, as detect's
-        if x1 - x0 < 8 or y1 - y0 < 8:
-            continue
-        f = factor
+    f = factor
+    for i in np.flatnonzero(keep):
+        (x0, y0), (x1, y1) = start[i].tolist(), end[i].tolist()
         region = Region((x0, y0, x1, y1), (x0 // f, y0 // f, -(-x1 // f), -(-y1 // f)),
-                        np.ones((-(-(y1 - y0) // f), -(-(x1 - x0) // f)), bool), f, False, inside, 0.0)
-        out.append(_Predicted(int(i), region, inside))
+                        np.ones((-(-(y1 - y0) // f), -(-(x1 - x0) // f)), bool), f, False, float(inside[i]), 0.0)
+        out.append(_Predicted(int(i), region, float(inside[i])))
     return out
 
 
@@ -329,10 +328,8 @@ def _solve_from_prior(locator: Locator, fixes, camera, predicted: Pose, max_jump
         return f"outline check failed ({detail})"
     if np.linalg.norm(sol.pose.position - predicted.position) > max_jump_m:
         return "the pose is far from the prediction"
-    leds_out = []
-    for i, f in enumerate(fixes):
-        fix = f.to_led_fix(camera)
-        fix.residual_px, fix.used = float(sol.residuals_px[i]), True
-        leds_out.append(fix)
+    leds_out = _led_fixes(fixes, camera)
+    for fix, residual in zip(leds_out, sol.residuals_px):
+        fix.residual_px, fix.used = float(residual), True
     result = locator._pose_result(fixes, sol, camera, leds_out)
     return result if result.ok else result.reason
