@@ -203,8 +203,8 @@ def _band_max(vals, edge, sign, band, inside, row_of) -> np.ndarray:
     `row_of` that are inside the support; -inf where none is."""
     w = vals.shape[1]
     cols = np.minimum(np.maximum(edge[:, None] + sign[:, None] * np.arange(band)[None, :], 0), w - 1)
-    r = row_of[:, None]
-    return np.where(inside[r, cols], vals[r, cols], -np.inf).max(axis=1)
+    flat = row_of[:, None] * w + cols          # indices into the (contiguous) rows, read flat
+    return np.where(inside.ravel()[flat], vals.ravel()[flat], -np.inf).max(axis=1)
 
 
 def _edge_crossings(demod, edge, sign, reach, thr, ok, row_of) -> np.ndarray:
@@ -213,7 +213,7 @@ def _edge_crossings(demod, edge, sign, reach, thr, ok, row_of) -> np.ndarray:
     w = demod.shape[1]
     start = edge - 2 * sign
     cols = start[:, None] + sign[:, None] * np.arange(reach + 2)[None, :]
-    vals = demod[row_of[:, None], np.minimum(np.maximum(cols, 0), w - 1)]
+    vals = demod.ravel()[row_of[:, None] * w + np.minimum(np.maximum(cols, 0), w - 1)]
     vals[(cols < 0) | (cols >= w)] = -np.inf
     above = vals >= thr[:, None]
     k = np.argmax(above, axis=1)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
@@ -133,7 +134,7 @@ def hann_frequency(profile: RowProfile, f_lo: float, f_hi: float) -> FrequencyEs
     if n < 8:
         return None
     v = profile.values / max(float(profile.values.mean()), 1e-9) - 1.0
-    window = np.hanning(n)
+    window, window_sum = _hann_window(n)
     nfft = 1 << int(np.ceil(np.log2(16 * n)))
     spectrum = np.abs(np.fft.rfft((v - v.mean()) * window, nfft))
     freqs = np.arange(spectrum.size) / (nfft * profile.row_time_s)
@@ -145,13 +146,21 @@ def hann_frequency(profile: RowProfile, f_lo: float, f_hi: float) -> FrequencyEs
     if 0 < k < spectrum.size - 1:
         a, b, c = np.log(spectrum[k - 1:k + 2] + 1e-12)
         denom = a - 2 * b + c
-        shift = float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5)) if denom < 0 else 0.0
+        shift = min(max(float(0.5 * (a - c) / denom), -0.5), 0.5) if denom < 0 else 0.0
     f = (k + shift) / (nfft * profile.row_time_s)
-    amplitude = 2 * float(spectrum[k]) / float(window.sum())
+    amplitude = 2 * float(spectrum[k]) / window_sum
     variance = max(float(np.var(v)), 1e-12)
     duration = n * profile.row_time_s
     return FrequencyEstimate(float(f), 0.1 / duration, amplitude,
-                             float(np.clip(0.5 * amplitude ** 2 / variance, 0, 1)), n)
+                             min(max(0.5 * amplitude ** 2 / variance, 0.0), 1.0), n)
+
+
+@lru_cache(maxsize=256)
+def _hann_window(n: int) -> tuple[np.ndarray, float]:
+    """np.hanning(n) (read-only) and its sum: a stream asks for the same few lengths."""
+    window = np.hanning(n)
+    window.flags.writeable = False
+    return window, float(window.sum())
 
 
 def _fft_peaks(q: np.ndarray, w: np.ndarray, row_time_s: float, f_lo: float, f_hi: float,

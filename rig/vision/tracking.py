@@ -46,7 +46,7 @@ from rig.vision.pnp import PoseSolution, _plausible, collinear, reprojection
 _LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-8)   # as rig.vision.pnp's
 DISC_SAMPLES = 16            # points on each luminaire's rim projected to find its region
 MUST_FIND = 0.95             # a luminaire predicted this much inside the frame must be found there
-MIN_PREDICTED = 0.15         # less than this inside the frame: not looked for
+MIN_PREDICTED = 0.25         # less than this inside the frame: not looked for (a third is the least a fix uses)
 MAX_TURN_RAD = np.radians(5.0)   # a faster turn between two frames is not extrapolated (a jump)
 MAX_SPEED_M_S = 3.0              # nor a faster move
 
