@@ -175,22 +175,27 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     # Both sides at once: rows 0..n-1 are the left edges (walking right), n..2n-1 the right ones.
     n = rows.size
     edges = np.concatenate([left_edge, right_edge])
-    signs = np.repeat(np.array([1, -1]), n)
-    row_of = np.concatenate([np.arange(n), np.arange(n)])
+    signs = np.ones(2 * n, np.int64)
+    signs[n:] = -1
+    row_of = np.tile(np.arange(n), 2)
     levels = _band_max(vals, edges, signs, band, sub, row_of)
     # A side that reaches the crop's edge is the image border, not the disc's edge.
-    levels[np.concatenate([left_edge == 0, right_edge == w - 1])] = -np.inf
-    finite = levels[np.isfinite(levels)]
+    levels[:n][left_edge == 0] = -np.inf
+    levels[n:][right_edge == w - 1] = -np.inf
+    measured = np.isfinite(levels)
+    finite = levels[measured]
     usual = float(np.partition(finite, int(0.9 * (finite.size - 1)))[int(0.9 * (finite.size - 1))]) if finite.size else 0.0
     if usual <= 0:
         m.outline = empty
         return m.outline
     thr = EDGE_FRACTION * levels
-    ok = np.isfinite(levels) & (levels >= 0.35 * usual) & np.tile(chord >= 3, 2)
+    ok = measured & (levels >= 0.35 * usual)
+    ok[:n] &= chord >= 3
+    ok[n:] &= chord >= 3
     # From outside in: the first pixel at or above the threshold within the band.
     xs = _edge_crossings(m.crop[rows[0]:rows[-1] + 1], edges, signs, band + 2, thr, ok, row_of)
     good = np.isfinite(xs)
-    pts = m.to_full(xs[good], np.tile(rows, 2)[good].astype(np.float64))
+    pts = m.to_full(xs[good], (rows[0] + row_of[good]).astype(np.float64))
     margin = 1.5 * s
     inside = ((pts[:, 0] > margin) & (pts[:, 0] < view.width - 1 - margin)
               & (pts[:, 1] > margin) & (pts[:, 1] < view.height - 1 - margin))

@@ -274,21 +274,20 @@ def _with_border(region: Region, m, view: FrameView, factor: int) -> Region | No
     frame's edge: the prediction cut it, and its outline would be read wrong. Rows are read from
     the lit pixels, not the support: closing the stripes vertically fills a support out to the
     crop's top and bottom whenever a stripe is near them."""
-    lit = m.crop > m.lit_threshold
-    rows = np.flatnonzero(lit.any(axis=1))
-    cols = np.flatnonzero(m.support.any(axis=0))
-    if rows.size == 0 or cols.size == 0:
+    rows = np.flatnonzero((m.crop > m.lit_threshold).any(axis=1))
+    if rows.size == 0 or m.chord_left is None or m.chord_left.size == 0:
         return None
+    first_col, last_col = int(m.chord_left.min()), int(m.chord_right.max())
     s = m.scale
     h, w = m.support.shape
     x0, y0, _, _ = region.bbox
-    cut_by_region = ((cols[0] == 0 and x0 > 0) or (rows[0] == 0 and y0 > 0)
-                     or (cols[-1] == w - 1 and x0 + w * s < view.width)
+    cut_by_region = ((first_col == 0 and x0 > 0) or (rows[0] == 0 and y0 > 0)
+                     or (last_col == w - 1 and x0 + w * s < view.width)
                      or (rows[-1] == h - 1 and y0 + h * s < view.height))
     if cut_by_region:
         return None
     top, bottom = y0 + rows[0] * s, y0 + (rows[-1] + 1) * s
-    left, right = x0 + cols[0] * s, x0 + (cols[-1] + 1) * s
+    left, right = x0 + first_col * s, x0 + (last_col + 1) * s
     touches = left < factor or top < factor or right > view.width - factor or bottom > view.height - factor
     return replace(region, touches_border=bool(touches))
 

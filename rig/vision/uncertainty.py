@@ -24,6 +24,7 @@ variances: the order and meaning of ROS's PoseWithCovariance.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -75,8 +76,9 @@ def outline_residual_parts(points, centre, radius: float, harmonics: int = SHAPE
     low = design[:, :3] @ coef[:3]
     shape = design[:, 3:] @ coef[3:]
     noise = residual - low - shape
-    total = float(np.sqrt(np.mean(residual ** 2)))
-    return float(np.sqrt(np.mean(noise ** 2))), min(float(np.sqrt(np.mean(shape ** 2))), total)
+    count = len(residual)
+    total = math.sqrt(float(residual @ residual) / count)
+    return math.sqrt(float(noise @ noise) / count), min(math.sqrt(float(shape @ shape) / count), total)
 
 
 def moved(pose: Pose, delta_position, delta_rotation) -> Pose:
