@@ -23,6 +23,7 @@ import numpy as np
 
 from rig.model.camera import CameraModel
 from rig.model.room import Room
+from rig.stats import median
 from rig.vision.frames import FrameView
 
 
@@ -78,8 +79,8 @@ def detect_regions(view: FrameView, settings: DetectorSettings) -> tuple[list[Re
     coarse = view.coarse(factor)
     step = max(1, int(round(math.sqrt(coarse.size / 20_000))))
     sample = coarse[::step, ::step]            # ~20k pixels are plenty for two medians
-    background = float(np.median(sample))
-    noise = max(1.4826 * float(np.median(np.abs(sample - background))), _noise_floor(view))
+    background = median(sample)
+    noise = max(1.4826 * median(np.abs(sample - background)), _noise_floor(view))
     smooth = cv2.medianBlur(coarse, 3)
     peak = float(smooth.max()) - background
     if peak < 20 * noise:
@@ -87,7 +88,9 @@ def detect_regions(view: FrameView, settings: DetectorSettings) -> tuple[list[Re
     threshold = background + max(8 * noise, 0.05 * peak)
     mask = (smooth > threshold).astype(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    # BBDT labels and measures exactly as the default (Spaghetti) does, at a third of its cost
+    # with statistics on this OpenCV
+    count, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
     boxes = [tuple(int(v) for v in stats[i, :4]) for i in range(1, count) if stats[i, 4] >= 2]
     ids = [i for i in range(1, count) if stats[i, 4] >= 2]
     groups = _group_stripes(boxes, settings.gap_rows / factor + 1, coarse.shape)
@@ -166,7 +169,9 @@ def _make_region(labels_in_group, labels, stats, coarse, background, view, setti
     xe = [stats[i, 0] + stats[i, 2] for i in labels_in_group]
     ye = [stats[i, 1] + stats[i, 3] for i in labels_in_group]
     cx0, cy0, cx1, cy1 = min(xs), min(ys), max(xe), max(ye)
-    mask = np.isin(labels[cy0:cy1, cx0:cx1], labels_in_group)
+    member = np.zeros(stats.shape[0], bool)   # a lookup per label: cheaper than np.isin
+    member[labels_in_group] = True
+    mask = member[labels[cy0:cy1, cx0:cx1]]
     ch, cw = coarse.shape
     touches = cx0 == 0 or cy0 == 0 or cx1 >= cw or cy1 >= ch
     extent_px = max(cx1 - cx0, cy1 - cy0) * factor

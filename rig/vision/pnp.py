@@ -96,7 +96,10 @@ def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.n
                                         (best_pose, other[2]))
             res = found[0][3]
             inliers = res <= limit
-            pose = _sqpnp(obj[inliers], img[inliers], matrix, max_tilt_deg) or best_pose
+            if np.array_equal(np.flatnonzero(inliers), found[0][1]):
+                pose = best_pose                   # the same points: that solve again would be this one
+            else:
+                pose = _sqpnp(obj[inliers], img[inliers], matrix, max_tilt_deg) or best_pose
             twin = _planar_twin(pose, obj[inliers], img[inliers], matrix, limit[inliers], max_tilt_deg, agree_m)
             if twin is not None:
                 pose, why = _choose_by_outlines(pose, twin, verify, max_cost)
@@ -151,7 +154,9 @@ def collinear(obj: np.ndarray, min_ratio: float = 0.08) -> bool:
 
 def _repeats(obj: np.ndarray) -> bool:
     """True when one LED appears twice (a reflection decoded with the LED's own ID)."""
-    return len(np.unique(np.round(obj, 6), axis=0)) < len(obj)
+    rounded = np.round(obj, 6)
+    same = (rounded[:, None, :] == rounded[None, :, :]).all(axis=2)   # a few points: all pairs at once
+    return bool(np.triu(same, 1).any())
 
 
 def _sqpnp(obj: np.ndarray, img: np.ndarray, matrix: np.ndarray, max_tilt_deg: float = 90.0) -> Pose | None:
