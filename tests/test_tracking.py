@@ -99,3 +99,19 @@ def test_a_stream_that_loses_its_frames_starts_again_from_the_full_pipeline(room
     assert not tracked.locate_bayer(dark, pattern, black, timestamp_s=1 / FPS).ok
     late = tracked.locate_bayer(bayer, pattern, black, timestamp_s=2.0)     # 2 s later
     assert late.ok and not late.tracked and _error_m(late, truth) < 0.003
+
+
+def test_the_prediction_carries_the_last_motion_on_and_holds_still_after_a_jump(room, camera):
+    """Constant velocity and turn rate from the last two fixes; a turn or a move too fast for
+    one frame (a jump) is not carried on."""
+    stream = StreamLocator(Locator(room, binned_mode(camera, 2)))
+    stream._background = 2.0
+    stream._history = [(0.0, Pose.upward([1.0, 1.0, 0.25], 10.0)), (0.1, Pose.upward([1.02, 1.0, 0.25], 11.0))]
+    prior = stream._prior(0.2)
+    expected = Pose.upward([1.04, 1.0, 0.25], 12.0)
+    assert prior.moving and np.allclose(prior.pose.position, expected.position)
+    assert prior.pose.angle_to(expected) < 1e-6
+    stream._history[1] = (0.1, Pose.upward([1.02, 1.0, 0.25], 100.0))      # 90 degrees in a frame
+    prior = stream._prior(0.2)
+    assert not prior.moving and prior.pose.angle_to(Pose.upward([1.02, 1.0, 0.25], 100.0)) < 1e-9
+    assert stream._prior(0.7) is None                                         # 0.6 s without a fix
