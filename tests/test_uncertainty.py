@@ -13,7 +13,8 @@ from rig.sim import Simulator
 from rig.vision.locator import Locator
 from rig.vision.models import locator_for_config
 from rig.vision.pnp import reprojection, solve_pose
-from rig.vision.uncertainty import pose_covariance, pose_error, position_sigma_m
+from rig.vision.uncertainty import (POSTERIOR_PRIOR_DOF, pose_covariance, pose_error,
+                                    position_sigma_m, shared_sigmas)
 
 
 def test_covariance_matches_the_spread_of_poses_from_noisy_centres(room, camera, rng):
@@ -103,11 +104,35 @@ def test_a_ring_luminaires_position_sigma_covers_its_error():
 def test_residuals_larger_than_the_centres_noise_widen_the_covariance(room, camera, rng):
     truth = Pose.upward([1.9, 1.2, 0.3], 35.0)
     leds = np.array([room.by_id(i).position for i in ("LED3", "LED4", "LED7", "LED8", "LED12")])
-    ideal = reprojection(truth, leds, camera.matrix)
     told = pose_covariance(leds, truth, camera.matrix, [0.1] * len(leds))
-    fitting = np.linalg.norm(rng.normal(0, 0.1, ideal.shape), axis=1)
+    fitting = np.full(len(leds), 0.1 * np.sqrt(4 / 5))      # chi-square = dof: what the noise explains
     assert pose_covariance(leds, truth, camera.matrix, [0.1] * len(leds), residuals_px=fitting) == \
-        pytest.approx(told, rel=1e-6)             # residuals the noise explains change nothing
+        pytest.approx(told, rel=1e-6)
     off = np.full(len(leds), 1.0)                 # ten times what the centres claim
     widened = pose_covariance(leds, truth, camera.matrix, [0.1] * len(leds), residuals_px=off)
-    assert position_sigma_m(widened) == pytest.approx(position_sigma_m(told) * np.sqrt(5 * 100 / 4), rel=1e-3)
+    # the posterior scale of the variances: (prior dof + chi-square) / (prior dof + dof)
+    scale = (POSTERIOR_PRIOR_DOF + 5 * 100) / (POSTERIOR_PRIOR_DOF + 4)
+    assert position_sigma_m(widened) == pytest.approx(position_sigma_m(told) * np.sqrt(scale), rel=1e-3)
+
+
+def test_errors_shared_by_every_centre_are_in_the_covariance(room, camera, rng):
+    """Many luminaires average their own noise down, not a shift and a scale that all their
+    centres share: with those in the model, the normalised error of poses from such centres is
+    about 1; without, the covariance claims several times too much."""
+    truth = Pose.upward([1.9, 1.2, 0.3], 35.0)
+    leds = np.array([led.position for led in room.leds])
+    ideal = reprojection(truth, leds, camera.matrix)
+    sigma = 0.03
+    shift_px, fx_px, fy_px = shared_sigmas(leds, truth, camera.matrix, [sigma ** 2] * len(leds))[[2, 0, 1]]
+    principal = camera.matrix[:2, 2]
+    errors = []
+    for _ in range(300):
+        scale = rng.normal(0, [fx_px / camera.matrix[0, 0], fy_px / camera.matrix[1, 1]])
+        centres = ideal + rng.normal(0, shift_px, 2) + (ideal - principal) * scale + rng.normal(0, sigma, ideal.shape)
+        sol = solve_pose(leds, centres, camera.matrix, max_residual_px=1.0)
+        assert sol.ok
+        errors.append(pose_error(sol.pose, truth))
+    nees = lambda cov: np.mean([e @ np.linalg.solve(cov, e) for e in errors]) / 6
+    assert nees(pose_covariance(leds, truth, camera.matrix, [sigma] * len(leds), shared_errors=True)) == \
+        pytest.approx(1.0, abs=0.3)
+    assert nees(pose_covariance(leds, truth, camera.matrix, [sigma] * len(leds))) > 2.0

@@ -37,3 +37,21 @@ def test_a_swapped_pair_of_leds_in_the_room_file_is_dropped(room, half_camera):
     assert result.ok, result.reason           # six good LEDs of eight still agree...
     assert {"LED13", "LED8"}.isdisjoint(led.id for led in result.leds)   # ...the swapped two do not
     assert np.linalg.norm(np.asarray(result.position_m) - pose.position) < 0.04
+
+
+def test_four_leds_and_a_survey_error_do_not_give_a_steep_wrong_pose():
+    """Four LEDs, two of them close together, surveyed to a few mm: a pose tilted 48° and 1.3 m
+    up fits their centres better than the true one. The outlines tell them apart, also when the
+    solve jumps to that minimum after the centres were refined (it once came out as the fix)."""
+    from rig.sim.scenarios import build
+
+    scenario = build("survey-error", seed=1)
+    locator = Locator(scenario.locator_room, scenario.locator_camera, max_tilt_deg=scenario.mount_tilt_deg,
+                      **scenario.told_uncertainty)
+    for index in (1, 8):
+        frame = scenario.render(index)
+        result = locator.locate_bayer(frame.bayer, frame.sensor.pattern, frame.sensor.black_level)
+        assert result.ok, result.reason
+        assert len(result.leds) == 4
+        assert np.linalg.norm(np.asarray(result.position_m) - frame.pose.position) < 0.03
+        assert abs(result.rpy_deg[0]) < 3 and abs(result.rpy_deg[1]) < 3

@@ -47,6 +47,7 @@ ROW_TIME_WARN = 0.01        # a frame's row time this far from the camera file's
 # in the median, 0.007-0.067 at the 5th percentile, 0.18 and more on the real frame. They overlap
 # only in the wrong poses' low tail, which the 3x ratio between candidates (pnp) handles.
 MAX_OUTLINE_COST = 0.05
+RESOLVE_JUMP_M = 0.02         # a re-solve moving the pose farther than this has jumped
 OUTLINE_MAX_SIGMA_M = 0.05     # an outline pose (two luminaires, a line) less certain than this is no pose
 
 
@@ -338,7 +339,13 @@ class Locator:
             if not sol.ok:
                 break
             cost, detail = self._refine_centres(fixes, sol, camera)
-            sol = solve(fixes)
+            checked, sol = sol.pose, solve(fixes)
+            if sol.ok and np.linalg.norm(sol.pose.position - checked.position) > RESOLVE_JUMP_M:
+                # refined centres move a pose by millimetres: a jump is another minimum of the
+                # solve, which the outlines have not judged yet
+                cost = _outline_cost([f for f, ok in zip(fixes, sol.inliers) if ok], sol.pose, camera)
+                detail = (f"the re-solved pose is {100 * np.linalg.norm(sol.pose.position - checked.position):.0f} cm "
+                          f"from the one the outlines fitted")
         leds_out = []
         for i, f in enumerate(fixes):
             fix = f.to_led_fix(camera)
@@ -364,7 +371,7 @@ class Locator:
         cov = pose_covariance([f.led.position for f in used], sol.pose, camera.matrix, [f.sigma_px for f in used],
                               survey_sigma_m=self.survey_sigma_m,
                               intrinsics_sigma_px=[scale * v for v in self.intrinsics_sigma_px],
-                              residuals_px=sol.residuals_px[sol.inliers])
+                              residuals_px=sol.residuals_px[sol.inliers], shared_errors=True)
         refusal = self._uncertainty_refusal(cov)
         if refusal:
             return LocateResult(False, refusal, leds=leds_out)

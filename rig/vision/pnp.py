@@ -26,6 +26,7 @@ import numpy as np
 
 from rig.model.pose import Pose
 
+NEARLY_PLANAR = 0.02     # height spread / extent below which LEDs count as one ceiling plane
 _LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-8)   # ~1 µm: far below any survey
 
 
@@ -112,10 +113,12 @@ def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.n
 def _planar_twin(pose: Pose, obj, img, matrix, limit, max_tilt_deg: float, agree_m: float) -> Pose | None:
     """The other planar solution when it too fits every LED within its limit (IPPE's second
     pose, refined), is physically plausible and is elsewhere; None when there is no such rival."""
-    for rvec, tvec in _ippe_candidates(obj, img, matrix):
+    seeds = [(rvec, tvec, True) for rvec, tvec in _ippe_candidates(obj, img, matrix)]
+    seeds += [(rvec, tvec, False) for rvec, tvec in _level_candidates(obj, img, matrix)]
+    for rvec, tvec, screened in seeds:
         raw = Pose.from_opencv(rvec, tvec)
-        if (np.linalg.norm(raw.position - pose.position) <= agree_m
-                or np.any(np.linalg.norm(reprojection(raw, obj, matrix) - img, axis=1) > 4 * limit)):
+        if screened and (np.linalg.norm(raw.position - pose.position) <= agree_m
+                         or np.any(np.linalg.norm(reprojection(raw, obj, matrix) - img, axis=1) > 4 * limit)):
             continue                           # the pose itself, or a twin far outside the noise
         try:
             rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec.copy(), tvec.copy(), criteria=_LM)
@@ -161,7 +164,7 @@ def _sqpnp(obj: np.ndarray, img: np.ndarray, matrix: np.ndarray, max_tilt_deg: f
     a plane, and IPPE gives both planar solutions, so taking the best of all is cheap insurance.
     """
     best, best_err = None, float("inf")
-    for solver in (_sqpnp_candidates, _ippe_candidates):
+    for solver in (_sqpnp_candidates, _ippe_candidates, _level_candidates):
         for rvec, tvec in solver(obj, img, matrix):
             try:
                 rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec.copy(), tvec.copy(), criteria=_LM)
@@ -188,13 +191,40 @@ def _sqpnp_candidates(obj, img, matrix):
 
 
 def _ippe_candidates(obj, img, matrix):
-    if np.ptp(obj[:, 2]) >= 1e-3 * max(np.ptp(obj[:, 0]), np.ptp(obj[:, 1]), 1e-6):
+    """IPPE's two planar poses, as starting points. A surveyed ceiling is a plane to within its
+    survey (a few mm over metres): such points are flattened onto their mean height for IPPE,
+    and the refinement that follows uses the surveyed heights."""
+    extent = max(np.ptp(obj[:, 0]), np.ptp(obj[:, 1]), 1e-6)
+    if np.ptp(obj[:, 2]) >= NEARLY_PLANAR * extent:
         return []                              # IPPE is for coplanar points
+    flat = obj.copy()
+    flat[:, 2] = obj[:, 2].mean()
     try:
-        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, matrix, None, flags=cv2.SOLVEPNP_IPPE)
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(flat, img, matrix, None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
         return []
     return list(zip(rvecs[:count], tvecs[:count]))
+
+
+def _level_candidates(obj, img, matrix):
+    """The pose of a camera looking straight up that best maps the LEDs' plan onto the image: a
+    2-D similarity between room x, y and the image's ray directions (scale = 1 / height, angle =
+    heading). A seed for the refinement where SQPnP settles in a steep wrong minimum that fits
+    the centres about as well (four LEDs, two of them close, a few mm of survey error)."""
+    rays = np.linalg.solve(matrix, np.column_stack([img, np.ones(len(img))]).T).T
+    w = rays[:, 0] / rays[:, 2] + 1j * rays[:, 1] / rays[:, 2]
+    z = obj[:, 0] + 1j * obj[:, 1]
+    dz = z - z.mean()
+    if np.sum(np.abs(dz) ** 2) < 1e-12:
+        return []
+    a = np.sum((w - w.mean()) * np.conj(dz)) / np.sum(np.abs(dz) ** 2)
+    if abs(a) < 1e-9:
+        return []
+    b = w.mean() - a * z.mean()
+    centre = -b / a
+    height = 1.0 / abs(a)
+    pose = Pose.upward([centre.real, centre.imag, float(obj[:, 2].mean()) - height], -np.degrees(np.angle(a)))
+    return [(pose.rvec.reshape(3, 1), pose.tvec.reshape(3, 1))]
 
 
 def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost) -> PoseSolution:

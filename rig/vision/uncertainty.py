@@ -4,22 +4,34 @@ pose solve to a 6x6 covariance of position and rotation.
 Each centre is the centre of a circle fitted to its outline: with N outline points scattered by
 rms r about the circle, each coordinate of the centre has a standard deviation of about
 r * sqrt(2 / N) (a full outline); an outline cut by the frame border constrains the centre less,
-in proportion to the share of the disc seen. A floor stands for what the fit cannot see (the
-outline's pixel quantisation and the stripes' shading of the edge).
+in proportion to the share of the disc seen. A small floor stands for what the fit cannot see.
 
 Only the outline's pixel noise averages down with N. A real luminaire's outline is not a perfect
 circle (a ring, a hotspot, a diffuser that glows unevenly): its residual has a smooth part, the
 low harmonics of the angle (2nd to 4th), that is the same in every frame and does not average
 down. Its first harmonic would move the centre and cannot be seen in the residual (the fit
-absorbs it), so the smooth part the fit leaves, beyond what a sharp disc's outline shows from
-the pixel grid and the stripes' shading (SHAPE_SHARP_PX, in quadrature), is taken as the measure
-of that unseen shift: a per-luminaire floor from its own residual. A disc cut by the border has
-no full turn to tell its shape from its centre; its own factor stands for it.
+absorbs it), so the smooth part the fit leaves is taken as the measure of that unseen shift: a
+per-luminaire floor from its own residual. Not all of the smooth part is shape: a sharp disc
+shows some from the pixel grid (SHAPE_SHARP_PX), and the outline's own noise leaves some in the
+low harmonics too, more than white noise would, because neighbouring edge points share a row's
+stripe phase (NOISE_SHAPE_POINTS: the outline points one noise sample spans); both are taken off
+in quadrature. A disc cut by the border has no full turn to tell its shape from its centre; its
+own factor stands for it.
 
 The covariance is the Gauss-Newton one at the solution, (J^T W J)^-1, J the Jacobian of the
 ideal-pixel reprojection of the luminaires used with respect to the camera's position (room x,
 y, z) and a small rotation of the camera about the room's x, y, z axes, W the inverse centre
-variances: the order and meaning of ROS's PoseWithCovariance.
+variances: the order and meaning of ROS's PoseWithCovariance. Two things widen it:
+- the residuals: where the centres reproject farther off than their variances say, the
+  variances grow by the posterior estimate of their scale (a scaled inverse chi-square with
+  POSTERIOR_PRIOR_DOF degrees of freedom of prior on the variances' own value);
+- errors shared by all centres of a frame, which no residual shows because the pose absorbs
+  them: one shift of every centre (the stripes' shading of the edges, a blur that is the same
+  everywhere) and one radial scale about the image centre (recessed parts of a luminaire seen
+  in parallax, the lens), of the order of the centres' own noise. They move the centres as the
+  principal point and the focal length do, and are propagated the same way.
+The constants are set from the bench's simulated scenarios (`vlp-rig bench`, normalised errors
+per scenario; docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -28,10 +40,16 @@ import numpy as np
 
 from rig.model.pose import Pose
 
-CENTRE_FLOOR_PX = 0.05          # below this the outline fit's scatter says nothing about the centre
+CENTRE_FLOOR_PX = 0.01          # below this the outline fit's scatter says nothing about the centre
 SHAPE_HARMONICS = 4            # the outline's residual up to this harmonic of the angle is its shape
 SHAPE_SHARE = 1.0              # unseen centre shift per coordinate / rms of the smooth residual
-SHAPE_SHARP_PX = 0.15          # the smooth residual a sharp disc shows (pixel grid, stripes): no shift
+SHAPE_SHARP_PX = 0.10          # the smooth residual a sharp disc shows from the pixel grid: no shift
+NOISE_SHAPE_POINTS = 20        # outline points one noise sample spans (stripe-correlated edges)
+POSTERIOR_PRIOR_DOF = 4        # how much the centres' own variances count against the residuals
+COMMON_SHIFT_FLOOR_PX = 0.05   # a shift of every centre of a frame together, at least this
+COMMON_SHIFT_SHARE = 0.6       # ... plus this share of the centres' mean variance
+COMMON_SCALE_SHARE = 0.65      # a radial scale of the centres: this times their rms sigma at their
+                               # median distance from the image centre
 CUT_FACTOR = 1.5               # a cut disc's centre rests on the room's diameter, not on its whole outline
 STEP_M, STEP_RAD = 1e-6, 1e-6   # central differences of the reprojection
 
@@ -42,8 +60,11 @@ def centre_sigma_px(rms_px: float, points: int, visible_fraction: float = 1.0, c
     pixel noise (the part that averages down); shape_px: rms of its smooth, systematic part."""
     if points < 5 or not np.isfinite(rms_px):
         return float("inf")
-    systematic = SHAPE_SHARE * max(shape_px ** 2 - SHAPE_SHARP_PX ** 2, 0.0) if np.isfinite(shape_px) else 0.0
-    sigma = float(np.sqrt((rms_px ** 2) * 2.0 / points + systematic + floor_px ** 2))
+    random = rms_px ** 2 * 2.0 / points
+    from_noise = 3.0 * NOISE_SHAPE_POINTS * random          # 6 coefficients, correlated points
+    systematic = SHAPE_SHARE * max(shape_px ** 2 - SHAPE_SHARP_PX ** 2 - from_noise, 0.0) \
+        if np.isfinite(shape_px) else 0.0
+    sigma = float(np.sqrt(random + systematic + floor_px ** 2))
     return sigma * CUT_FACTOR / max(min(visible_fraction, 1.0), 0.2) if cut else sigma
 
 
@@ -104,7 +125,8 @@ def reprojection_jacobian(points_room: np.ndarray, pose: Pose, matrix: np.ndarra
 
 
 def pose_covariance(points_room, pose: Pose, matrix: np.ndarray, sigmas_px, *, survey_sigma_m: float = 0.0,
-                    intrinsics_sigma_px=(0.0, 0.0, 0.0, 0.0), residuals_px=None) -> np.ndarray | None:
+                    intrinsics_sigma_px=(0.0, 0.0, 0.0, 0.0), residuals_px=None,
+                    shared_errors: bool = False) -> np.ndarray | None:
     """6x6 covariance of (position, rotation) from the centres' standard deviations; None when
     the luminaires do not determine the pose (a singular information matrix).
 
@@ -112,39 +134,57 @@ def pose_covariance(points_room, pose: Pose, matrix: np.ndarray, sigmas_px, *, s
     noise on its centre. intrinsics_sigma_px: (fx, fy, cx, cy) of the camera file, errors that
     move every centre together; propagated through the solve (the implicit function theorem).
     residuals_px: each centre's distance from its reprojection under the pose; where they are
-    too large for the variances (see residual_inflation), the covariance widens by as much."""
+    too large for the variances (see posterior_scale), the variances grow by as much.
+    shared_errors: add the shift and scale common to all centres of a frame (shared_sigmas)."""
     points_room = np.asarray(points_room, np.float64)
     depth = pose.to_camera(points_room)[:, 2]
     survey_px = survey_sigma_m * float(np.sqrt(matrix[0, 0] * matrix[1, 1])) / np.maximum(depth, 1e-6)
-    variances = np.square(np.asarray(sigmas_px, np.float64)) + np.square(survey_px)
+    centre_var = np.square(np.asarray(sigmas_px, np.float64))
+    if residuals_px is not None:
+        centre_var = centre_var * posterior_scale(residuals_px, centre_var + np.square(survey_px))
+    variances = centre_var + np.square(survey_px)
     weights = np.repeat(1.0 / variances, 2)
     jac = reprojection_jacobian(points_room, pose, matrix)
     information = jac.T @ (jac * weights[:, None])
     if not np.all(np.isfinite(information)) or np.linalg.cond(information) > 1e14:
         return None
     cov = np.linalg.inv(information)
-    if residuals_px is not None:
-        cov = cov * residual_inflation(residuals_px, variances)
     intrinsics = np.asarray(intrinsics_sigma_px, np.float64)
+    if shared_errors:
+        intrinsics = np.hypot(intrinsics, shared_sigmas(points_room, pose, matrix, centre_var))
     if np.any(intrinsics > 0):
         gain = -cov @ (jac.T * weights) @ _intrinsics_jacobian(points_room, pose, matrix)
         cov = cov + gain @ np.diag(intrinsics ** 2) @ gain.T
     return 0.5 * (cov + cov.T)
 
 
-def residual_inflation(residuals_px, variances_px2, parameters: int = 6, p_value: float = 0.01) -> float:
-    """How much wider the covariance must be than the centres' variances say: 1 while the
-    residuals fit them (chi-square within its 1 - p_value quantile), else chi-square / degrees of
-    freedom. Errors the noise model leaves out (a survey, a calibration, a luminaire's shape
-    worse than its outline shows) show up here as residuals larger than the centres' noise."""
-    from scipy.stats import chi2
-
+def posterior_scale(residuals_px, variances_px2, parameters: int = 6,
+                    prior_dof: float = POSTERIOR_PRIOR_DOF) -> float:
+    """How much larger the centres' variances are than they claim, as the residuals tell it: the
+    posterior mean of their common scale, (prior_dof + chi-square) / (prior_dof + dof), never
+    below 1 (a few luminaires' residuals are too few to narrow what each outline shows). Errors
+    the noise model leaves out (a survey, a calibration, a luminaire's shape worse than its
+    outline shows) appear here as residuals larger than the centres' noise."""
     residuals = np.asarray(residuals_px, np.float64)
     dof = 2 * len(residuals) - parameters
     if dof <= 0 or not np.all(np.isfinite(residuals)):
         return 1.0
     statistic = float(np.sum(residuals ** 2 / np.asarray(variances_px2, np.float64)))
-    return statistic / dof if statistic > chi2.ppf(1.0 - p_value, dof) else 1.0
+    return max(1.0, (prior_dof + statistic) / (prior_dof + dof))
+
+
+def shared_sigmas(points_room, pose: Pose, matrix: np.ndarray, centre_variances) -> np.ndarray:
+    """(fx, fy, cx, cy) sigmas that stand for the errors every centre of a frame shares: one shift
+    (COMMON_SHIFT_*), and one radial scale about the principal point (COMMON_SCALE_SHARE of the
+    centres' rms sigma at their median distance from it), which moves them as the focal length does."""
+    variances = np.asarray(centre_variances, np.float64)
+    variances = variances[np.isfinite(variances)]
+    mean_var = float(np.mean(variances)) if len(variances) else 0.0
+    shift = np.sqrt(COMMON_SHIFT_FLOOR_PX ** 2 + COMMON_SHIFT_SHARE * mean_var)
+    cam = pose.to_camera(np.asarray(points_room, np.float64))
+    off_axis = np.hypot(matrix[0, 0] * cam[:, 0] / cam[:, 2], matrix[1, 1] * cam[:, 1] / cam[:, 2])
+    scale = COMMON_SCALE_SHARE * np.sqrt(mean_var) / max(float(np.median(off_axis)), 1.0)
+    return np.array([matrix[0, 0] * scale, matrix[1, 1] * scale, shift, shift])
 
 
 def _intrinsics_jacobian(points_room, pose: Pose, matrix: np.ndarray) -> np.ndarray:
