@@ -136,7 +136,8 @@ def hann_frequency(profile: RowProfile, f_lo: float, f_hi: float) -> FrequencyEs
     v = profile.values / max(float(profile.values.mean()), 1e-9) - 1.0
     window, window_sum = _hann_window(n)
     nfft = 1 << int(np.ceil(np.log2(16 * n)))
-    spectrum = np.abs(np.fft.rfft((v - v.mean()) * window, nfft))
+    centred = v - v.mean()
+    spectrum = np.abs(np.fft.rfft(centred * window, nfft))
     freqs = np.arange(spectrum.size) / (nfft * profile.row_time_s)
     inside = np.flatnonzero((freqs >= f_lo) & (freqs <= min(f_hi, 0.98 * freqs[-1])))
     if inside.size == 0:
@@ -149,7 +150,7 @@ def hann_frequency(profile: RowProfile, f_lo: float, f_hi: float) -> FrequencyEs
         shift = min(max(float(0.5 * (a - c) / denom), -0.5), 0.5) if denom < 0 else 0.0
     f = (k + shift) / (nfft * profile.row_time_s)
     amplitude = 2 * float(spectrum[k]) / window_sum
-    variance = max(float(np.var(v)), 1e-12)
+    variance = max(float(centred @ centred) / n, 1e-12)        # np.var(v), without its machinery
     duration = n * profile.row_time_s
     return FrequencyEstimate(float(f), 0.1 / duration, amplitude,
                              min(max(0.5 * amplitude ** 2 / variance, 0.0), 1.0), n)

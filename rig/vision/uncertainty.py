@@ -37,6 +37,7 @@ per scenario; docs/benchmarks.md).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -137,7 +138,7 @@ def reprojection_jacobian(points_room: np.ndarray, pose: Pose, matrix: np.ndarra
         for k in range(6):
             delta = np.zeros(3)
             delta[k % 3] = sign * steps[k]
-            to_room.append(camera_to_room if k < 3 else rotation_matrix(delta) @ camera_to_room)
+            to_room.append(camera_to_room if k < 3 else _step_turn(sign * steps[k], k - 3) @ camera_to_room)
             positions.append(position + delta if k < 3 else position)
     # x_cam = (X - position) @ rotation.T, rotation = to_room.T
     cam = np.einsum("mnj,mji->mni", points_room[None] - np.array(positions)[:, None], np.array(to_room))
@@ -145,6 +146,17 @@ def reprojection_jacobian(points_room: np.ndarray, pose: Pose, matrix: np.ndarra
     pixels = np.stack([matrix[0, 0] * uv[..., 0] + matrix[0, 2], matrix[1, 1] * uv[..., 1] + matrix[1, 2]], -1)
     plus, minus = pixels[:6].reshape(6, -1), pixels[6:].reshape(6, -1)
     return ((plus - minus) / (2 * steps[:, None])).T
+
+
+@lru_cache(maxsize=16)
+def _step_turn(angle: float, axis: int) -> np.ndarray:
+    """rotation_matrix of a turn by `angle` about one room axis: the Jacobian's six steps, the
+    same every time."""
+    delta = np.zeros(3)
+    delta[axis] = angle
+    turn = rotation_matrix(delta)
+    turn.flags.writeable = False
+    return turn
 
 
 def pose_covariance(points_room, pose: Pose, matrix: np.ndarray, sigmas_px, *, survey_sigma_m: float = 0.0,
