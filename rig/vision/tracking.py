@@ -8,9 +8,9 @@ pose at the next frame is predicted (constant velocity and turn rate from the la
 and the frame is located with what that prediction spares, in place of the full pipeline:
 - regions: every room luminaire's disc projected under the predicted pose, with a margin, in
   place of detecting luminaires over the whole frame;
-- IDs: each region's blink frequency decoded as the full pipeline decodes it, with the stream's
-  row time (the factor the last full locate fitted), and required to name the luminaire
-  predicted there;
+- IDs: each region's blink frequency read by the decoder's own Hann reading (its sinusoid fit
+  where that does not settle it) with the stream's row time (the factor the last full locate
+  fitted, in place of fitting it again), and required to name the luminaire predicted there;
 - pose: the outlines re-fitted on their luminaires' planes under the predicted pose (the full
   pipeline fits them first under a pose solved from the plain circle centres, twice where a disc
   is cut by the border), then Levenberg-Marquardt from the prediction on all luminaires in place
@@ -70,7 +70,12 @@ class _Predicted:
 class StreamLocator:
     """A Locator for a stream of frames: the fast path where the previous fixes predict the
     frame, the full pipeline where they do not (see the module). `counts` says how many frames
-    took which path, `fallbacks` why the fast path handed frames on."""
+    took which path, `fallbacks` why the fast path handed frames on.
+
+    max_jump_m: the farthest a fast-path pose may be from its prediction; max_gap_s: the oldest
+    fix a prediction may rest on; margin_fraction, margin_px: a predicted region's margin around
+    the projected disc (its size times the fraction, plus the pixels), doubled when the last
+    motion is not known (one fix, or a jump)."""
 
     def __init__(self, locator: Locator, *, refresh_every: int = 30, max_jump_m: float = 0.05,
                  max_gap_s: float = 0.5, margin_fraction: float = 0.04, margin_px: float = 4.0):
