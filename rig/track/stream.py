@@ -7,9 +7,9 @@ overwritten frames counted), the stream filter, and one pose message per located
 The source runs in its own thread and puts each frame in the slot as it arrives; the loop takes
 the newest one, locates it (rig.vision.tracking's StreamLocator: the fast path from the pose the
 last fixes predict, the full pipeline where that cannot vouch for the frame), filters it and
-hands the message to every sink. Latency is from the
-frame's sensor timestamp (time.monotonic_ns's clock, as libcamera's SensorTimestamp) to the
-moment the message is handed to the sinks.
+hands the message to every sink. Latency is from the frame's sensor timestamp
+(time.monotonic_ns's clock, as libcamera's SensorTimestamp) to the moment the message is handed
+to the sinks.
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ the principal point shifted when it differs by a centred border of a few pixels 
 log and in every result's `border_px`), else refused. The row time is the frame's own: fitted as
 one common frequency scale over all its luminaires with their IDs (`row_time_us` in the result; a
 note when it is more than 1 % from the camera file's). Any failure is a LocateResult with ok
-False and a reason; only programming errors raise.
+False and a reason; only programming errors raise. A stream's frames take a fast path where the
+last fixes predict them (rig.vision.tracking's StreamLocator, what `vlp-rig track` uses).
 """
 
 from __future__ import annotations
