@@ -150,7 +150,7 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     """
     s = m.scale
     near = _dilate_cols(m.support, 2)
-    smooth = cv2.blur(m.crop, (3, 1))
+    smooth = cv2.blur(m.crop, (3, 1))          # along rows only
     empty = np.empty((0, 2))
     w = near.shape[1]
     if m.chord_left is not None:               # the support's rows and chords, measured already

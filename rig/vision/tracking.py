@@ -49,6 +49,8 @@ MUST_FIND = 0.95             # a luminaire predicted this much inside the frame 
 MIN_PREDICTED = 0.25         # less than this inside the frame: not looked for (a third is the least a fix uses)
 MAX_TURN_RAD = np.radians(5.0)   # a faster turn between two frames is not extrapolated (a jump)
 MAX_SPEED_M_S = 3.0              # nor a faster move
+_ANGLES = np.linspace(0.0, 2 * np.pi, DISC_SAMPLES, endpoint=False)
+_RIM = np.stack([np.cos(_ANGLES), np.sin(_ANGLES), np.zeros_like(_ANGLES)], 1)   # a unit circle, flat
 
 
 @dataclass(frozen=True)
@@ -239,8 +241,7 @@ def predict_regions(locator: Locator, camera, pose: Pose, width: int, height: in
     """Every room luminaire whose disc, projected under `pose`, is enough inside the frame: its
     region (the projected disc's box with a margin for the prediction's error)."""
     leds = locator.geometry.leds
-    angles = np.linspace(0.0, 2 * np.pi, DISC_SAMPLES, endpoint=False)
-    rim = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], 1)
+    rim = _RIM
     centres = np.array([led.position for led in leds], np.float64)
     radii = np.array([0.5 * led.diameter_m for led in leds])
     points = (centres[:, None, :] + radii[:, None, None] * rim[None]).reshape(-1, 3)
@@ -256,7 +257,7 @@ def predict_regions(locator: Locator, camera, pose: Pose, width: int, height: in
     lo, hi = pixels.min(axis=1), pixels.max(axis=1)
     size = hi - lo
     frame = np.array([width, height], np.float64)
-    clipped = np.clip(hi, 0, frame) - np.clip(lo, 0, frame)
+    clipped = np.minimum(np.maximum(hi, 0), frame) - np.minimum(np.maximum(lo, 0), frame)
     inside = np.prod(np.maximum(clipped, 0), axis=1) / np.maximum(np.prod(size, axis=1), 1e-9)
     margin = margin_fraction * size.max(axis=1) + margin_px
     start = np.maximum(np.floor(lo - margin[:, None]), 0).astype(int)
@@ -279,7 +280,7 @@ def _with_border(region: Region, m, view: FrameView, factor: int) -> Region | No
     frame's edge: the prediction cut it, and its outline would be read wrong. Rows are read from
     the lit pixels, not the support: closing the stripes vertically fills a support out to the
     crop's top and bottom whenever a stripe is near them."""
-    rows = np.flatnonzero((m.crop > m.lit_threshold).any(axis=1))
+    rows = np.flatnonzero(m.crop.max(axis=1) > m.lit_threshold)
     if rows.size == 0 or m.chord_left is None or m.chord_left.size == 0:
         return None
     first_col, last_col = int(m.chord_left.min()), int(m.chord_right.max())
