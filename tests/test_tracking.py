@@ -83,6 +83,12 @@ def test_a_prediction_that_puts_the_ids_in_the_wrong_places_is_refused(room, str
     view = FrameView(bayer, pattern=pattern, black_level=black)
     answer = locate_predicted(locator, view, Prior(wrong, 1.0, right.background_level))
     assert isinstance(answer, str) and "predicted" in answer and "decoded" in answer, answer
+    # a stream that knows every luminaire reads only a few IDs a frame, in turn: whichever
+    # turn it is, the luminaires it reads name the shift
+    known = {i: (led.frequency_hz, 1.0) for i, led in enumerate(locator.room.leds)}
+    for turn in range(len(known)):
+        answer = locate_predicted(locator, view, Prior(wrong, 1.0, right.background_level, known=known, turn=turn))
+        assert isinstance(answer, str) and "decoded" in answer, (turn, answer)
     # the same pose a millimetre off is a fix, the full pipeline's
     near = locate_predicted(locator, view, Prior(Pose(pose.rotation, pose.position + 0.001), 1.0,
                                                  right.background_level))
@@ -115,3 +121,25 @@ def test_the_prediction_carries_the_last_motion_on_and_holds_still_after_a_jump(
     prior = stream._prior(0.2)
     assert not prior.moving and prior.pose.angle_to(Pose.upward([1.02, 1.0, 0.25], 100.0)) < 1e-9
     assert stream._prior(0.7) is None                                         # 0.6 s without a fix
+
+
+def test_the_fast_path_reads_every_luminaires_id_within_a_few_frames(room, stream):
+    """Reading two IDs a frame in turn: each luminaire in view is read at least every
+    ceil(n / 2) frames, one new to the stream at once, and all of them after a jump."""
+    from rig.vision.tracking import ID_READS, _ids_to_read
+
+    class Seen:
+        def __init__(self, index):
+            self.index = index
+
+    predicted = [Seen(i) for i in (0, 2, 3, 5, 6, 7)]
+    known = {i: (1000.0, 1.0) for i in (0, 2, 3, 5, 6, 7)}
+    pose = Pose.upward([1.0, 1.0, 0.3])
+    reads = [_ids_to_read(predicted, Prior(pose, 1.0, 0.0, known=known, turn=t)) for t in range(6)]
+    assert all(len(r) == ID_READS for r in reads)
+    every = -(-len(predicted) // ID_READS)
+    for start in range(len(reads) - every + 1):
+        assert set().union(*reads[start:start + every]) == set(known)
+    newcomer = _ids_to_read(predicted + [Seen(1)], Prior(pose, 1.0, 0.0, known=known, turn=0))
+    assert 1 in newcomer
+    assert _ids_to_read(predicted, Prior(pose, 1.0, 0.0, moving=False, known=known)) == set(known)

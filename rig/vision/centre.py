@@ -43,7 +43,7 @@ class RegionMeasurement:
     scale: int                         # full-resolution pixels per crop pixel
     crop: np.ndarray                   # grey, background removed, float32
     support: np.ndarray                # bool, the disc with its dark stripes closed
-    profile: RowProfile
+    profile: RowProfile | None         # None when measured without it (measure_region)
     outline: np.ndarray | None = None  # (n, 2) full-resolution pixel coordinates
     support_area_px: float = 0.0
     lit_threshold: float = 0.0         # crop pixels above this are lit (before the stripes are closed)
@@ -65,8 +65,9 @@ def fine_scale(settings: DetectorSettings, view: FrameView) -> int:
 
 
 def measure_region(view: FrameView, region: Region, settings: DetectorSettings, background: float,
-                   row_time_s: float) -> RegionMeasurement | None:
-    """Support and row profile of one region; None when nothing disc-like is inside."""
+                   row_time_s: float, with_profile: bool = True) -> RegionMeasurement | None:
+    """Support and row profile of one region; None when nothing disc-like is inside.
+    with_profile False: the support alone (profile None), for a disc whose ID is not read."""
     scale = fine_scale(settings, view)
     x0, y0, x1, y1 = region.bbox
     crop = view.crop(x0, y0, x1, y1, scale)
@@ -95,9 +96,14 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     inner = (right - left) > 4                 # keep clear of the rim where rows are short
     left = np.where(inner, left + 1, left)
     right = np.where(inner, right - 1, right)
-    profile = _row_profile(view, rows, left, right, (x0, y0), scale, row_time_s)
-    if profile is None:
-        return None
+    if not with_profile:
+        profile = None
+        if rows.size * scale < 8:              # as _row_profile: too few rows to be a disc
+            return None
+    else:
+        profile = _row_profile(view, rows, left, right, (x0, y0), scale, row_time_s)
+        if profile is None:
+            return None
     area = float(areas[biggest]) * scale * scale
     return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area,
                              lit_threshold=threshold, first_row=int(rows[0]), chord_left=first, chord_right=last)

@@ -11,6 +11,10 @@ and the frame is located with what that prediction spares, in place of the full 
 - IDs: each region's blink frequency read by the decoder's own Hann reading (its sinusoid fit
   where that does not settle it) with the stream's row time (the factor the last full locate
   fitted, in place of fitting it again), and required to name the luminaire predicted there;
+  ID_READS luminaires a frame in turn (every one within a few frames, each new one at once, all
+  of them when the motion is not known): the pose cannot leave the last fix by more than
+  max_jump_m, so a wrong name can only come from a prediction shifted as a whole, which any one
+  read catches;
 - pose: the outlines re-fitted on their luminaires' planes under the predicted pose (the full
   pipeline fits them first under a pose solved from the plain circle centres, twice where a disc
   is cut by the border), then Levenberg-Marquardt from the prediction on all luminaires in place
@@ -29,7 +33,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -37,7 +41,7 @@ import numpy as np
 from rig.errors import RigError
 from rig.model.pose import Pose
 from rig.vision import centre as ctr
-from rig.vision.decode import hann_frequency
+from rig.vision.decode import Decoded, hann_frequency
 from rig.vision.detect import Region
 from rig.vision.frames import FrameView
 from rig.vision.locator import LocateResult, Locator, _describe_frame, _in_file_frame, _led_fixes, apply_filter
@@ -49,6 +53,8 @@ MUST_FIND = 0.95             # a luminaire predicted this much inside the frame 
 MIN_PREDICTED = 0.25         # less than this inside the frame: not looked for (a third is the least a fix uses)
 MAX_TURN_RAD = np.radians(5.0)   # a faster turn between two frames is not extrapolated (a jump)
 MAX_SPEED_M_S = 3.0              # nor a faster move
+ID_READS = 2                 # luminaires whose IDs the fast path reads in a frame, in turn (all when
+                             # the motion is not known or a luminaire is new to the stream)
 _ANGLES = np.linspace(0.0, 2 * np.pi, DISC_SAMPLES, endpoint=False)
 _RIM = np.stack([np.cos(_ANGLES), np.sin(_ANGLES), np.zeros_like(_ANGLES)], 1)   # a unit circle, flat
 
@@ -60,6 +66,8 @@ class Prior:
     scale: float               # the stream's row time over the camera file's
     background: float          # the frames' background level (black removed)
     moving: bool = True        # extrapolated from two fixes; False: the last fix held (one fix, or a jump)
+    known: dict = field(default_factory=dict)   # LED index -> (frequency Hz, score) last read in the stream
+    turn: int = 0              # which of the predicted luminaires have their IDs read this frame
 
 
 @dataclass(frozen=True)
@@ -94,11 +102,14 @@ class StreamLocator:
         self._background: float | None = None
         self._since_full = 0
         self._frames = 0
+        self._index = {led.id: i for i, led in enumerate(locator.room.leds)}
+        self._known: dict[int, tuple[float, float]] = {}   # the last fix's luminaires: (Hz, score)
 
     def reset(self) -> None:
         """Forget the track: the next frame goes through the full pipeline."""
         self._history.clear()
         self._background = None
+        self._known = {}
 
     def locate_bayer(self, bayer: np.ndarray, pattern: str = "BGGR", black_level: float = 64,
                      timestamp_s: float | None = None) -> LocateResult:
@@ -136,6 +147,7 @@ class StreamLocator:
     def _remember(self, t: float, result: LocateResult) -> None:
         if not result.ok:
             return
+        self._known = {self._index[led.id]: (led.frequency_hz, led.score) for led in result.leds}
         pose = _in_file_frame(Pose(np.asarray(result.rotation), np.asarray(result.position_m)), self.locator.room)
         self._history = (self._history + [(t, pose)])[-2:]
 
@@ -147,19 +159,19 @@ class StreamLocator:
         if not 0 <= t - t1 <= self.max_gap_s:
             return None
         if len(self._history) < 2:
-            return Prior(last, self._scale, self._background, moving=False)
+            return Prior(last, self._scale, self._background, moving=False, known=self._known, turn=self._frames)
         t0, before = self._history[0]
         if t1 <= t0:
-            return Prior(last, self._scale, self._background, moving=False)
+            return Prior(last, self._scale, self._background, moving=False, known=self._known, turn=self._frames)
         ahead = (t - t1) / (t1 - t0)
         velocity = (last.position - before.position) / (t1 - t0)
         # the turn from the fix before to the last, in room axes (camera-to-room C1 = D C0)
         turn, _ = cv2.Rodrigues(last.rotation.T @ before.rotation)
         if np.linalg.norm(velocity) > MAX_SPEED_M_S or np.linalg.norm(turn) > MAX_TURN_RAD:
-            return Prior(last, self._scale, self._background, moving=False)     # a jump: no rate to go on
+            return Prior(last, self._scale, self._background, moving=False, known=self._known, turn=self._frames)     # a jump: no rate to go on
         ahead_turn, _ = cv2.Rodrigues(turn * ahead)
         pose = Pose((ahead_turn @ last.rotation.T).T, last.position + velocity * (t - t1))
-        return Prior(pose, self._scale, self._background)
+        return Prior(pose, self._scale, self._background, known=self._known, turn=self._frames)
 
 
 def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_fraction: float = 0.04,
@@ -186,9 +198,11 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
     lap("detect")
     row_time_s = camera.row_time_us * 1e-6
     candidates, rejected = [], []
+    read = _ids_to_read(predicted, prior)
     for p in predicted:
         led = locator.geometry.leds[p.index]
-        m = ctr.measure_region(view, p.region, settings, prior.background, row_time_s)
+        m = ctr.measure_region(view, p.region, settings, prior.background, row_time_s,
+                               with_profile=p.index in read)
         if m is not None:
             m.region = _with_border(p.region, m, view, settings.coarse_factor)
             if m.region is None:
@@ -197,6 +211,9 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
             if p.inside >= MUST_FIND:
                 return f"{led.id} predicted in the frame, not found there"
             rejected.append(f"{led.id}: predicted at the border, no disc there")
+            continue
+        if p.index not in read:
+            candidates.append(_as_last_read(m, p.index, prior, len(locator.room.leds)))
             continue
         decoded = _decode_expecting(locator.decoder, m.profile, prior.scale, p.index)
         if decoded.best >= 0 and decoded.best != p.index:
@@ -209,6 +226,9 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
         candidates.append((m, p.index, decoded.score, decoded))
     lap("decode")
     fixes = locator._first_centres(view, candidates, camera, rejected)
+    for f in fixes:
+        if f.index not in read:                # its stripes were not read in this frame
+            f.frequency_hz = prior.known[f.index][0]
     lap("centre")
     result = _solve_from_prior(locator, fixes, camera, prior.pose, max_jump_m)
     if isinstance(result, str):
@@ -220,6 +240,28 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
     result.background_level = prior.background
     _describe_frame(result, camera, prior.scale)
     return result
+
+
+def _ids_to_read(predicted: list, prior: Prior) -> set[int]:
+    """The luminaires whose blink the fast path reads in this frame: ID_READS of them in turn
+    (every luminaire within a few frames), and every one the stream has not read yet. All of
+    them when the motion is not known. The pose is tied to the last fix within max_jump_m, so a
+    luminaire named wrongly can only come from a prediction shifted as a whole (a ceiling's
+    lattice), which any one read catches."""
+    indices = [p.index for p in predicted]
+    if not prior.moving or len(indices) <= ID_READS:
+        return set(indices)
+    start = (prior.turn * ID_READS) % len(indices)
+    chosen = {indices[(start + k) % len(indices)] for k in range(ID_READS)}
+    return chosen | {i for i in indices if i not in prior.known}
+
+
+def _as_last_read(m, index: int, prior: Prior, leds: int) -> tuple:
+    """A candidate for a luminaire whose ID is not read in this frame: the one predicted there,
+    with the score it was last read at."""
+    scores = np.zeros(leds)
+    scores[index] = prior.known[index][1]
+    return m, index, float(scores[index]), Decoded(None, scores, index)
 
 
 def _decode_expecting(decoder, profile, scale: float, expected: int):
