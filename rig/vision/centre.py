@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from rig.model.pose import Pose
+from rig.stats import median
 from rig.vision.decode import RowProfile
 from rig.vision.detect import DetectorSettings, Region
 from rig.vision.frames import FrameView
@@ -42,9 +43,13 @@ class RegionMeasurement:
     scale: int                         # full-resolution pixels per crop pixel
     crop: np.ndarray                   # grey, background removed, float32
     support: np.ndarray                # bool, the disc with its dark stripes closed
-    profile: RowProfile
+    profile: RowProfile | None         # None when measured without it (measure_region)
     outline: np.ndarray | None = None  # (n, 2) full-resolution pixel coordinates
     support_area_px: float = 0.0
+    lit_threshold: float = 0.0         # crop pixels above this are lit (before the stripes are closed)
+    first_row: int = 0                 # the support's rows in the crop: first_row + i, i < len(chord_left)
+    chord_left: np.ndarray | None = None    # per support row, its first and last support column
+    chord_right: np.ndarray | None = None
 
     def to_full(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         s = self.scale
@@ -60,35 +65,48 @@ def fine_scale(settings: DetectorSettings, view: FrameView) -> int:
 
 
 def measure_region(view: FrameView, region: Region, settings: DetectorSettings, background: float,
-                   row_time_s: float) -> RegionMeasurement | None:
-    """Support and row profile of one region; None when nothing disc-like is inside."""
+                   row_time_s: float, with_profile: bool = True) -> RegionMeasurement | None:
+    """Support and row profile of one region; None when nothing disc-like is inside.
+    with_profile False: the support alone (profile None), for a disc whose ID is not read."""
     scale = fine_scale(settings, view)
     x0, y0, x1, y1 = region.bbox
-    crop = view.crop(x0, y0, x1, y1, scale) - np.float32(background)
+    crop = view.crop(x0, y0, x1, y1, scale)
+    crop -= np.float32(background)             # in place: the crop is this call's own array
     if crop.size == 0 or min(crop.shape) < 3:
         return None
     peak = float(cv2.blur(crop, (3, 3)).max())     # robust to a hot pixel
     if peak <= 0:
         return None
-    lit = (crop > support_threshold(crop, peak)).astype(np.uint8)
+    threshold = support_threshold(crop, peak)
+    lit = (crop > threshold).astype(np.uint8)
     close_rows = max(3, int(math.ceil(settings.gap_rows / scale)) | 1)
     lit = cv2.morphologyEx(lit, cv2.MORPH_CLOSE, np.ones((close_rows, 1), np.uint8))
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(lit, connectivity=8)
+    # The labels alone, areas counted here: OpenCV's statistics cost several times the labelling.
+    count, labels = cv2.connectedComponents(lit, connectivity=8)
     if count < 2:
         return None
-    biggest = 1 + int(np.argmax(stats[1:, 4]))
+    areas = np.bincount(labels.ravel(), minlength=count)
+    biggest = 1 + int(np.argmax(areas[1:]))
     support = labels == biggest
     rows = np.flatnonzero(support.any(axis=1))
-    left = np.argmax(support[rows], axis=1)
-    right = support.shape[1] - np.argmax(support[rows][:, ::-1], axis=1)
+    chords = support[rows[0]:rows[-1] + 1]     # a connected component's rows are contiguous
+    first = np.argmax(chords, axis=1)
+    last = support.shape[1] - 1 - np.argmax(chords[:, ::-1], axis=1)
+    left, right = first, last + 1
     inner = (right - left) > 4                 # keep clear of the rim where rows are short
     left = np.where(inner, left + 1, left)
     right = np.where(inner, right - 1, right)
-    profile = _row_profile(view, rows, left, right, (x0, y0), scale, row_time_s)
-    if profile is None:
-        return None
-    area = float(support.sum()) * scale * scale
-    return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area)
+    if not with_profile:
+        profile = None
+        if rows.size * scale < 8:              # as _row_profile: too few rows to be a disc
+            return None
+    else:
+        profile = _row_profile(view, rows, left, right, (x0, y0), scale, row_time_s)
+        if profile is None:
+            return None
+    area = float(areas[biggest]) * scale * scale
+    return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area,
+                             lit_threshold=threshold, first_row=int(rows[0]), chord_left=first, chord_right=last)
 
 
 def support_threshold(crop: np.ndarray, peak: float) -> float:
@@ -97,17 +115,20 @@ def support_threshold(crop: np.ndarray, peak: float) -> float:
     with a saturated hotspot or a bright ring it is the dim face, which must stay inside."""
     lit = crop[::2, ::2]                       # every fourth pixel is plenty for a median
     lit = lit[lit > 0.1 * peak]
-    typical = float(np.median(lit)) if lit.size else peak
+    typical = median(lit) if lit.size else peak
     return 0.25 * min(peak, typical)
 
 
 def _row_profile(view, rows, left, right, origin, scale, row_time_s) -> RowProfile | None:
     x0, y0 = origin
-    full_rows = (y0 + rows[:, None] * scale + np.arange(scale)[None, :]).reshape(-1)
-    keep = full_rows < view.height
-    l_full = np.repeat(x0 + left * scale, scale)[keep]
-    r_full = np.repeat(x0 + right * scale, scale)[keep]
-    full_rows = full_rows[keep]
+    if scale == 1:                             # the crop's rows are the sensor's (and inside it)
+        full_rows, l_full, r_full = y0 + rows, x0 + left, x0 + right
+    else:
+        full_rows = (y0 + rows[:, None] * scale + np.arange(scale)[None, :]).reshape(-1)
+        keep = full_rows < view.height
+        l_full = np.repeat(x0 + left * scale, scale)[keep]
+        r_full = np.repeat(x0 + right * scale, scale)[keep]
+        full_rows = full_rows[keep]
     if full_rows.size < 8:
         return None
     # Rows of the support are contiguous; read them as one block.
@@ -135,43 +156,52 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     """
     s = m.scale
     near = _dilate_cols(m.support, 2)
-    smooth = cv2.blur(m.crop, (3, 1))
-    rows = np.flatnonzero(near.any(axis=1))
+    smooth = cv2.blur(m.crop, (3, 1))          # along rows only
     empty = np.empty((0, 2))
+    w = near.shape[1]
+    if m.chord_left is not None:               # the support's rows and chords, measured already
+        rows = m.first_row + np.arange(len(m.chord_left))
+        # the dilation by 2 columns moves each chord's ends 2 out, within the crop
+        left_edge, right_edge = np.maximum(m.chord_left - 2, 0), np.minimum(m.chord_right + 2, w - 1)
+    else:
+        rows = np.flatnonzero(near.any(axis=1))
     if rows.size < 3:
         m.outline = empty
         return m.outline
-    sub = near[rows]
-    w = sub.shape[1]
-    left_edge = np.argmax(sub, axis=1)
-    right_edge = w - 1 - np.argmax(sub[:, ::-1], axis=1)
+    sub = near[rows[0]:rows[-1] + 1]           # the support's rows are contiguous, and so are these
+    if m.chord_left is None:
+        left_edge = np.argmax(sub, axis=1)
+        right_edge = w - 1 - np.argmax(sub[:, ::-1], axis=1)
     chord = right_edge - left_edge + 1
     # A disc cut by the border is fitted with its radius fixed: its edges are read deeper inside,
     # where a soft rim has reached its plateau, so that radius fits them.
     depth = EDGE_BAND_CUT if m.region.touches_border else EDGE_BAND
     band = max(2, int(round(depth * max(chord.max(), rows.size))))   # a cut disc: its height
-    vals = smooth[rows]
+    vals = smooth[rows[0]:rows[-1] + 1]
+    # Both sides at once: rows 0..n-1 are the left edges (walking right), n..2n-1 the right ones.
+    n = rows.size
+    edges = np.concatenate([left_edge, right_edge])
+    signs = np.ones(2 * n, np.int64)
+    signs[n:] = -1
+    row_of = np.tile(np.arange(n), 2)
+    levels = _band_max(vals, edges, signs, band, sub, row_of)
     # A side that reaches the crop's edge is the image border, not the disc's edge.
-    level_left = _band_max(vals, left_edge, 1, band, sub)
-    level_right = _band_max(vals, right_edge, -1, band, sub)
-    level_left[left_edge == 0] = -np.inf
-    level_right[right_edge == w - 1] = -np.inf
-    levels = np.concatenate([level_left, level_right])
-    finite = levels[np.isfinite(levels)]
+    levels[:n][left_edge == 0] = -np.inf
+    levels[n:][right_edge == w - 1] = -np.inf
+    measured = np.isfinite(levels)
+    finite = levels[measured]
     usual = float(np.partition(finite, int(0.9 * (finite.size - 1)))[int(0.9 * (finite.size - 1))]) if finite.size else 0.0
     if usual <= 0:
         m.outline = empty
         return m.outline
-    demod = m.crop[rows]
-    xs, ys = [], []
-    for level, edge, sign in ((level_left, left_edge, 1), (level_right, right_edge, -1)):
-        thr = EDGE_FRACTION * level
-        ok = np.isfinite(level) & (level >= 0.35 * usual) & (chord >= 3)
-        # From outside in: the first pixel at or above the threshold within the band.
-        xs_side = _edge_crossings(demod, edge, sign, band + 2, thr, ok)
-        good = np.isfinite(xs_side)
-        xs.append(xs_side[good]); ys.append(rows[good].astype(np.float64))
-    pts = m.to_full(np.concatenate(xs), np.concatenate(ys))
+    thr = EDGE_FRACTION * levels
+    ok = measured & (levels >= 0.35 * usual)
+    ok[:n] &= chord >= 3
+    ok[n:] &= chord >= 3
+    # From outside in: the first pixel at or above the threshold within the band.
+    xs = _edge_crossings(m.crop[rows[0]:rows[-1] + 1], edges, signs, band + 2, thr, ok, row_of)
+    good = np.isfinite(xs)
+    pts = m.to_full(xs[good], (rows[0] + row_of[good]).astype(np.float64))
     margin = 1.5 * s
     inside = ((pts[:, 0] > margin) & (pts[:, 0] < view.width - 1 - margin)
               & (pts[:, 1] > margin) & (pts[:, 1] < view.height - 1 - margin))
@@ -179,29 +209,27 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     return m.outline
 
 
-def _band_max(vals, edge, sign, band, inside) -> np.ndarray:
-    """Per row, the brightest of the `band` pixels from `edge` inward (direction `sign`) that are
-    inside the support; -inf where none is."""
-    n, w = vals.shape
-    cols = np.minimum(np.maximum(edge[:, None] + sign * np.arange(band)[None, :], 0), w - 1)
-    r = np.arange(n)[:, None]
-    return np.where(inside[r, cols], vals[r, cols], -np.inf).max(axis=1)
+def _band_max(vals, edge, sign, band, inside, row_of) -> np.ndarray:
+    """Per edge, the brightest of the `band` pixels from `edge` inward (direction `sign`) in row
+    `row_of` that are inside the support; -inf where none is."""
+    w = vals.shape[1]
+    cols = np.minimum(np.maximum(edge[:, None] + sign[:, None] * np.arange(band)[None, :], 0), w - 1)
+    flat = row_of[:, None] * w + cols          # indices into the (contiguous) rows, read flat
+    return np.where(inside.ravel()[flat], vals.ravel()[flat], -np.inf).max(axis=1)
 
 
-def _edge_crossings(demod, edge, sign, reach, thr, ok) -> np.ndarray:
-    """Per row, the sub-pixel column where the row, walking inward from 2 px outside `edge`
-    (direction `sign`), first reaches `thr`; nan where it does not or `ok` is false."""
-    n, w = demod.shape
+def _edge_crossings(demod, edge, sign, reach, thr, ok, row_of) -> np.ndarray:
+    """Per edge, the sub-pixel column where row `row_of`, walking inward from 2 px outside
+    `edge` (direction `sign`), first reaches `thr`; nan where it does not or `ok` is false."""
+    w = demod.shape[1]
     start = edge - 2 * sign
-    steps = np.arange(reach + 2)
-    cols = start[:, None] + sign * steps[None, :]
-    valid = (cols >= 0) & (cols < w)
-    vals = np.where(valid, demod[np.arange(n)[:, None], np.minimum(np.maximum(cols, 0), w - 1)], -np.inf)
+    cols = start[:, None] + sign[:, None] * np.arange(reach + 2)[None, :]
+    vals = demod.ravel()[row_of[:, None] * w + np.minimum(np.maximum(cols, 0), w - 1)]
+    vals[(cols < 0) | (cols >= w)] = -np.inf
     above = vals >= thr[:, None]
-    hit = above.any(axis=1) & ok
     k = np.argmax(above, axis=1)
-    out = np.full(n, np.nan)
-    idx = np.flatnonzero(hit & (k >= 1))
+    out = np.full(len(edge), np.nan)
+    idx = np.flatnonzero(above.any(axis=1) & ok & (k >= 1))
     if idx.size == 0:
         return out
     hi = vals[idx, k[idx]]
@@ -209,7 +237,7 @@ def _edge_crossings(demod, edge, sign, reach, thr, ok) -> np.ndarray:
     fine = np.isfinite(lo) & (lo < thr[idx])
     idx, hi, lo = idx[fine], hi[fine], lo[fine]
     frac = (thr[idx] - lo) / np.maximum(hi - lo, 1e-9)
-    out[idx] = cols[idx, k[idx] - 1] + sign * frac
+    out[idx] = cols[idx, k[idx] - 1] + sign[idx] * frac
     return out
 
 
@@ -225,7 +253,7 @@ def prune_outline(points: np.ndarray, sigmas: float = 3.0, floor_px: float = 0.7
         dist = _ellipse_distance(pts, pts[keep])
         if dist is None:
             break
-        sigma = 1.4826 * float(np.median(np.abs(dist[keep])))
+        sigma = 1.4826 * median(np.abs(dist[keep]))
         new = np.abs(dist) <= max(sigmas * sigma, floor_px)
         if new.sum() < 8 or np.array_equal(new, keep):
             keep = new if new.sum() >= 8 else keep
@@ -285,47 +313,50 @@ def fit_circle(points: np.ndarray, radius: float | None = None, iterations: int 
     pts = np.asarray(points, np.float64)
     if len(pts) < 5:
         return None
-    mean = pts.mean(axis=0)
+    mean = pts.sum(axis=0) / len(pts)
     p = pts - mean
-    sq = (p ** 2).sum(axis=1)
-    # normal equations of [2x 2y 1] . [cx cy k] = x^2 + y^2, written out (3x3, symmetric)
-    sx, sy = p[:, 0], p[:, 1]
-    ata = np.array([[4 * sx @ sx, 4 * sx @ sy, 2 * sx.sum()],
-                    [4 * sx @ sy, 4 * sy @ sy, 2 * sy.sum()],
-                    [2 * sx.sum(), 2 * sy.sum(), len(p)]])
-    atb = np.array([2 * sx @ sq, 2 * sy @ sq, sq.sum()])
-    sol = _solve3(ata, atb)
+    sq = np.einsum("ij,ij->i", p, p)
+    # normal equations of [2x 2y 1] . [cx cy k] = x^2 + y^2, written out (3x3, symmetric), their
+    # sums taken as two small products: the outline's scatter matrix and its moments of sq
+    (sxx, sxy), (_, syy) = (p.T @ p).tolist()
+    bx, by = (p.T @ sq).tolist()
+    sx, sy = p.sum(axis=0).tolist()
+    sol = _solve3_floats(4 * sxx, 4 * sxy, 2 * sx, 4 * sxy, 4 * syy, 2 * sy, 2 * sx, 2 * sy, float(len(p)),
+                         2 * bx, 2 * by, float(sq.sum()))
     if sol is None:
         return None
-    c = np.array(sol[:2])
+    cx, cy = sol[0], sol[1]
     if radius is None:
-        r = math.sqrt(max(sol[2] + c @ c, 1e-12))
+        r = math.sqrt(max(sol[2] + cx * cx + cy * cy, 1e-12))
     else:
         r = float(radius)
+        z = p[:, 0] + 1j * p[:, 1]              # the points as complex numbers: fewer array steps
+        n = float(len(z))
         for _ in range(iterations):
-            d = p - c
-            dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
-            ux, uy = d[:, 0] / dist, d[:, 1] / dist
-            res = dist - r                      # d res / d c = -u
-            a11, a12, a22 = ux @ ux, ux @ uy, uy @ uy
-            b1, b2 = ux @ res, uy @ res
+            d = z - complex(cx, cy)
+            dist = np.maximum(np.abs(d), 1e-12)
+            u = d / dist                        # unit vectors from the centre; d res / d c = -u
+            res = dist - r
+            # sum u u^T from sum u^2 (|u| = 1): ux^2 = (1 + Re u^2) / 2, ux uy = Im u^2 / 2
+            square = complex(np.dot(u, u))
+            a11, a12, a22 = 0.5 * (n + square.real), 0.5 * square.imag, 0.5 * (n - square.real)
+            moment = complex(np.dot(u, res))
+            b1, b2 = moment.real, moment.imag
             det = a11 * a22 - a12 * a12
             if det <= 1e-12:
                 break
-            step = np.array([(a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det])
-            c += step
-            if np.abs(step).max() < 1e-7 * r:
+            step_x, step_y = (a22 * b1 - a12 * b2) / det, (a11 * b2 - a12 * b1) / det
+            cx, cy = cx + step_x, cy + step_y
+            if max(abs(step_x), abs(step_y)) < 1e-7 * r:
                 break
-    d = p - c
-    res = np.hypot(d[:, 0], d[:, 1]) - r
-    return float(c[0] + mean[0]), float(c[1] + mean[1]), float(abs(r)), float(np.sqrt(np.mean(res ** 2)))
+    dx, dy = p[:, 0] - cx, p[:, 1] - cy
+    res = np.sqrt(dx * dx + dy * dy) - r
+    return float(cx + mean[0]), float(cy + mean[1]), float(abs(r)), float(math.sqrt(float(res @ res) / len(res)))
 
 
-def _solve3(a: np.ndarray, b: np.ndarray):
-    """A 3x3 linear system by Cramer's rule in plain floats (numpy's solver costs more than the
-    whole fit at this size)."""
-    (a0, a1, a2), (a3, a4, a5), (a6, a7, a8) = a.tolist()
-    b0, b1, b2 = b.tolist()
+def _solve3_floats(a0, a1, a2, a3, a4, a5, a6, a7, a8, b0, b1, b2):
+    """A 3x3 linear system (its nine entries row by row, then the right-hand side) by Cramer's
+    rule in plain floats: numpy's solver costs more than the whole fit at this size."""
 
     def det(m0, m1, m2, m3, m4, m5, m6, m7, m8):
         return m0 * (m4 * m8 - m5 * m7) - m1 * (m3 * m8 - m5 * m6) + m2 * (m3 * m7 - m4 * m6)
@@ -338,8 +369,9 @@ def _solve3(a: np.ndarray, b: np.ndarray):
             det(a0, a1, b0, a3, a4, b1, a6, a7, b2) / d]
 
 
-def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane: float) -> np.ndarray:
-    """Ideal pixels (n, 2) -> where their rays meet the room plane Z = z_plane, (n, 2) X, Y."""
+def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane) -> np.ndarray:
+    """Ideal pixels (n, 2) -> where their rays meet the room plane Z = z_plane, (n, 2) X, Y
+    (z_plane: one height, or one per point)."""
     pts = np.asarray(points_ideal, np.float64)
     y = (pts[:, 1] - matrix[1, 2]) / matrix[1, 1]
     x = (pts[:, 0] - matrix[0, 2] - matrix[0, 1] * y) / matrix[0, 0]
@@ -352,7 +384,12 @@ def back_project(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_pla
 def refine_on_plane(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_plane: float,
                     radius_m: float | None = None):
     """The luminaire's centre on its own plane from its outline: ((X, Y), radius_m, rms_m)."""
-    plane = back_project(points_ideal, matrix, pose, z_plane)
+    return circle_on_plane(back_project(points_ideal, matrix, pose, z_plane), radius_m)
+
+
+def circle_on_plane(plane: np.ndarray, radius_m: float | None = None):
+    """refine_on_plane from the outline already back-projected (`back_project`): for a caller
+    that needs the plane points too."""
     if not np.all(np.isfinite(plane)):
         return None
     fit = fit_circle(plane, radius_m)
@@ -360,6 +397,12 @@ def refine_on_plane(points_ideal: np.ndarray, matrix: np.ndarray, pose: Pose, z_
         return None
     cx, cy, r, rms = fit
     return (cx, cy), r, rms
+
+
+def project_ideal_all(points_room: np.ndarray, matrix: np.ndarray, pose: Pose) -> np.ndarray:
+    """project_ideal of each of the room points (n, 3): their ideal pixels (n, 2)."""
+    uvw = pose.to_camera(np.asarray(points_room, np.float64).reshape(-1, 3)) @ matrix.T
+    return uvw[:, :2] / uvw[:, 2:3]
 
 
 def project_ideal(point_room: np.ndarray, matrix: np.ndarray, pose: Pose) -> np.ndarray:

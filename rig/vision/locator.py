@@ -13,7 +13,8 @@ the principal point shifted when it differs by a centred border of a few pixels 
 log and in every result's `border_px`), else refused. The row time is the frame's own: fitted as
 one common frequency scale over all its luminaires with their IDs (`row_time_us` in the result; a
 note when it is more than 1 % from the camera file's). Any failure is a LocateResult with ok
-False and a reason; only programming errors raise.
+False and a reason; only programming errors raise. A stream's frames take a fast path where the
+last fixes predict them (rig.vision.tracking's StreamLocator, what `vlp-rig track` uses).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from rig.errors import RigError
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import MIRROR_KEY, MIRROR_X, Room
+from rig.stats import median
 from rig.vision import centre as ctr
 from rig.vision.boxes import frame_background, measure_box
 from rig.vision.decode import FrequencyDecoder, IdClassifier, vote
@@ -48,6 +50,7 @@ ROW_TIME_WARN = 0.01        # a frame's row time this far from the camera file's
 # in the median, 0.007-0.067 at the 5th percentile, 0.18 and more on the real frame. They overlap
 # only in the wrong poses' low tail, which the 3x ratio between candidates (pnp) handles.
 MAX_OUTLINE_COST = 0.05
+RESOLVE_JUMP_M = 0.02         # a re-solve moving the pose farther than this has jumped
 OUTLINE_MAX_SIGMA_M = 0.05     # an outline pose (two luminaires, a line) less certain than this is no pose
 
 
@@ -98,6 +101,8 @@ class LocateResult:
     border_px: tuple[float, float] | None = None   # centred border against the camera file, if any
     notes: list[str] = field(default_factory=list)  # what the user should know (row time, border)
     covariance: np.ndarray | None = None    # 6x6: position (room m), rotation about room axes (rad)
+    background_level: float | None = None   # the frame's background (black removed), where detected
+    tracked: bool = False                   # located by the tracking fast path (rig.vision.tracking)
 
     @property
     def pose(self) -> Pose | None:
@@ -236,12 +241,8 @@ class Locator:
         lap("decode")
         result = self._centres_and_pose(view, candidates, camera, rejected, lap)
         result.timings = timings
-        result.row_time_us = camera.row_time_us * scale
-        if abs(scale - 1) > ROW_TIME_WARN:
-            result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
-                                f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")
-        if camera.bordered:
-            result.notes.append(camera.describe_border())
+        result.background_level = background
+        _describe_frame(result, camera, scale)
         if self.filter is not None:
             apply_filter(self.filter, result, timestamp_s)
         result.elapsed_ms = (time.perf_counter() - started) * 1e3
@@ -266,6 +267,7 @@ class Locator:
             return _failed(str(exc), clock[0])
         result = self._centres_and_pose(view, identified, camera, [], lap)
         result.timings = timings
+        result.border_px = camera.border_px if camera.bordered else None
         if camera.bordered:
             result.notes.append(camera.describe_border())
         return result
@@ -286,7 +288,6 @@ class Locator:
         result = self._solve(fixes, camera, rejected)
         lap("pose")
         result.rejected = rejected
-        result.border_px = camera.border_px if camera.bordered else None
         return result
 
     def _identify(self, view, regions, settings, background, camera):
@@ -390,10 +391,15 @@ class Locator:
             if not sol.ok:
                 break
             cost, detail = self._refine_centres(fixes, sol, camera)
-            sol = solve(fixes)
+            checked, sol = sol.pose, solve(fixes)
+            if sol.ok and np.linalg.norm(sol.pose.position - checked.position) > RESOLVE_JUMP_M:
+                # refined centres move a pose by millimetres: a jump is another minimum of the
+                # solve, which the outlines have not judged yet
+                cost = _outline_cost([f for f, ok in zip(fixes, sol.inliers) if ok], sol.pose, camera)
+                detail = (f"the re-solved pose is {100 * np.linalg.norm(sol.pose.position - checked.position):.0f} cm "
+                          f"from the one the outlines fitted")
         leds_out = []
-        for i, f in enumerate(fixes):
-            fix = f.to_led_fix(camera)
+        for i, (f, fix) in enumerate(zip(fixes, _led_fixes(fixes, camera))):
             if sol.ok:
                 fix.residual_px = float(sol.residuals_px[i])
                 fix.used = bool(sol.inliers[i])
@@ -411,12 +417,17 @@ class Locator:
         if cost > self.max_outline_cost:
             return LocateResult(False, f"the luminaires' outlines do not fit the pose (cost {cost:.3f} > "
                                        f"{self.max_outline_cost:g}): {detail}", leds=leds_out)
+        return self._pose_result(fixes, sol, camera, leds_out)
+
+    def _pose_result(self, fixes, sol, camera, leds_out) -> LocateResult:
+        """The fix of a consistent pose solution: its covariance from the inliers' centres, or
+        the refusal of a pose too uncertain (also the tracking fast path's last step)."""
         used = [f for f, ok in zip(fixes, sol.inliers) if ok]
         scale = camera.width / self.camera.width          # the intrinsics' sigmas scale with the frame
         cov = pose_covariance([f.led.position for f in used], sol.pose, camera.matrix, [f.sigma_px for f in used],
                               survey_sigma_m=self.survey_sigma_m,
                               intrinsics_sigma_px=[scale * v for v in self.intrinsics_sigma_px],
-                              residuals_px=sol.residuals_px[sol.inliers])
+                              residuals_px=sol.residuals_px[sol.inliers], shared_errors=True)
         refusal = self._uncertainty_refusal(cov)
         if refusal:
             return LocateResult(False, refusal, leds=leds_out)
@@ -495,19 +506,16 @@ class Locator:
         """Re-fit every outline on its luminaire's plane under the current pose; returns how far
         the inliers' outlines are from circles of the room's diameters (see _outline_cost), and
         in words what is farthest off."""
-        free = {}
-        for i, (f, ok) in enumerate(zip(fixes, sol.inliers)):
-            if not f.cut:
-                free[i] = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
+        planes = _back_projected(fixes, camera.matrix, sol.pose)
+        free = {i: ctr.circle_on_plane(planes[i]) for i, f in enumerate(fixes) if not f.cut}
         ratios = [free[i][1] / (0.5 * fixes[i].led.diameter_m) for i in free
                   if free[i] is not None and sol.inliers[i]]
-        scale = float(np.median(ratios)) if ratios else 1.0
-        errors, named = [], []
+        scale = median(ratios) if ratios else 1.0
+        errors, named, moved = [], [], []
         for i, f in enumerate(fixes):
             fit = free.get(i)
             if i not in free:
-                fit = ctr.refine_on_plane(f.ideal, camera.matrix, sol.pose, f.led.position_m[2],
-                                          scale * 0.5 * f.led.diameter_m)
+                fit = ctr.circle_on_plane(planes[i], scale * 0.5 * f.led.diameter_m)
             if fit is None:
                 if sol.inliers[i]:
                     errors.append(float("inf"))
@@ -516,15 +524,18 @@ class Locator:
             (x, y), radius_m, rms = fit
             noise_m, shape_m = rms, 0.0         # a cut disc's arc cannot tell its shape from its centre
             if not f.cut:
-                plane = ctr.back_project(f.ideal, camera.matrix, sol.pose, f.led.position_m[2])
-                noise_m, shape_m = outline_residual_parts(plane, (x, y), radius_m)
+                noise_m, shape_m = outline_residual_parts(planes[i], (x, y), radius_m)
             to_px = f.radius_px / max(radius_m, 1e-9)
             f.sigma_px = centre_sigma_px(noise_m * to_px, len(f.ideal), f.fraction, f.cut, shape_px=shape_m * to_px)
             if sol.inliers[i]:
                 errors.append(rms / (0.5 * f.led.diameter_m))
                 named.append(f"{f.led.id}'s outline is {100 * errors[-1]:.0f} % of its radius from a circle "
                              f"on its plane")
-            f.centre = ctr.project_ideal(np.array([x, y, f.led.position_m[2]]), camera.matrix, sol.pose)
+            moved.append((f, (x, y, f.led.position_m[2])))
+        if moved:                              # the centres found on the planes, back in the image
+            centres = ctr.project_ideal_all(np.array([where for _, where in moved]), camera.matrix, sol.pose)
+            for (f, _), centre in zip(moved, centres):
+                f.centre = centre
         spread = float(np.std(ratios) / np.mean(ratios)) if len(ratios) >= 2 else 0.0
         cost = (float(np.mean(errors)) if errors else float("inf")) + spread
         detail = named[int(np.argmax(errors))] if errors else "no outline to check"
@@ -533,6 +544,26 @@ class Locator:
                               for i in free if free[i] is not None and sol.inliers[i])
             detail = f"the luminaires' sizes disagree by {100 * spread:.0f} % (radius against the room file: {sizes})"
         return cost, detail
+
+
+def _back_projected(fixes, matrix: np.ndarray, pose: Pose) -> list[np.ndarray]:
+    """Each fix's outline back-projected onto its luminaire's plane (ctr.back_project), all in
+    one call."""
+    sizes = [len(f.ideal) for f in fixes]
+    points = np.concatenate([f.ideal for f in fixes]) if fixes else np.empty((0, 2))
+    heights = np.repeat([float(f.led.position_m[2]) for f in fixes], sizes)
+    return np.split(ctr.back_project(points, matrix, pose, heights), np.cumsum(sizes)[:-1])
+
+
+def _describe_frame(result: LocateResult, camera: CameraModel, scale: float) -> None:
+    """The frame's row time, border and the notes they call for, on its result."""
+    result.row_time_us = camera.row_time_us * scale
+    result.border_px = camera.border_px if camera.bordered else None
+    if abs(scale - 1) > ROW_TIME_WARN:
+        result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
+                            f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")
+    if camera.bordered:
+        result.notes.append(camera.describe_border())
 
 
 def _outline_cost(fixes, pose, camera) -> float:
@@ -567,10 +598,19 @@ class _Fix:
     sigma_px: float = float("inf")   # standard deviation of each centre coordinate (ideal pixels)
     bbox: tuple = ()           # the box the result reports (the region's, or the detector's)
 
-    def to_led_fix(self, camera: CameraModel) -> LedFix:
-        c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0]
+    def to_led_fix(self, camera: CameraModel, centre_px=None) -> LedFix:
+        """The LedFix of this fix; centre_px: its centre already distorted (see _led_fixes)."""
+        c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0] if centre_px is None else centre_px
         return LedFix(self.led.id, (float(c[0]), float(c[1])), self.frequency_hz, self.score,
                       self.bbox or self.measurement.region.bbox, self.fraction, sigma_px=self.sigma_px)
+
+
+def _led_fixes(fixes, camera: CameraModel) -> list[LedFix]:
+    """Every fix's LedFix, their centres distorted in one call."""
+    if not fixes:
+        return []
+    centres = ctr.distort_px(np.array([f.centre for f in fixes]), camera.matrix, camera.distortion)
+    return [f.to_led_fix(camera, c) for f, c in zip(fixes, centres)]
 
 
 def _in_file_frame(pose: Pose, room: Room) -> Pose:
