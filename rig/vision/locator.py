@@ -54,6 +54,20 @@ RESOLVE_JUMP_M = 0.02         # a re-solve moving the pose farther than this has
 OUTLINE_MAX_SIGMA_M = 0.05     # an outline pose (two luminaires, a line) less certain than this is no pose
 
 
+class StageLaps:
+    """The time of each pipeline stage (LocateResult.timings, ms): call it with a stage's name as
+    the stage ends."""
+
+    def __init__(self):
+        self.timings: dict[str, float] = {}
+        self.started = self._last = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = (now - self._last) * 1e3
+        self._last = now
+
+
 @dataclass
 class LedFix:
     """One identified luminaire in the frame."""
@@ -221,13 +235,7 @@ class Locator:
         return self._scaled[key]
 
     def _locate(self, view: FrameView, started: float, timestamp_s: float | None) -> LocateResult:
-        timings: dict[str, float] = {}
-        clock = [time.perf_counter()]
-
-        def lap(name):
-            now = time.perf_counter()
-            timings[name] = (now - clock[0]) * 1e3
-            clock[0] = now
+        lap = StageLaps()
 
         try:
             camera, settings = self._for_size(view.width, view.height)
@@ -240,7 +248,7 @@ class Locator:
         candidates, rejected, scale = self._identify(view, regions, settings, background, camera)
         lap("decode")
         result = self._centres_and_pose(view, candidates, camera, rejected, lap)
-        result.timings = timings
+        result.timings = lap.timings
         result.background_level = background
         _describe_frame(result, camera, scale)
         if self.filter is not None:
@@ -253,20 +261,14 @@ class Locator:
         circle fits, PnP whose candidates the outlines tell apart, the outlines re-fitted on their
         planes, the outline pose for two luminaires or a line, and the covariance. Timed as
         "centre" and "pose"; no row time (nothing was decoded) and no stream filter."""
-        timings: dict[str, float] = {}
-        clock = [time.perf_counter()]
-
-        def lap(name):
-            now = time.perf_counter()
-            timings[name] = (now - clock[0]) * 1e3
-            clock[0] = now
+        lap = StageLaps()
 
         try:
             camera, _ = self._for_size(view.width, view.height)
         except RigError as exc:
-            return _failed(str(exc), clock[0])
+            return _failed(str(exc), lap.started)
         result = self._centres_and_pose(view, identified, camera, [], lap)
-        result.timings = timings
+        result.timings = lap.timings
         result.border_px = camera.border_px if camera.bordered else None
         if camera.bordered:
             result.notes.append(camera.describe_border())

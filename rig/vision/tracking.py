@@ -44,7 +44,8 @@ from rig.vision import centre as ctr
 from rig.vision.decode import hann_frequency
 from rig.vision.detect import Region
 from rig.vision.frames import FrameView
-from rig.vision.locator import IdentifiedRegion, LocateResult, Locator, _describe_frame, _in_file_frame, _led_fixes, apply_filter
+from rig.vision.locator import (IdentifiedRegion, LocateResult, Locator, StageLaps, _describe_frame, _in_file_frame,
+                               _led_fixes, apply_filter)
 from rig.vision.pnp import PoseSolution, _plausible, collinear, reprojection
 
 _LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-8)   # as rig.vision.pnp's
@@ -178,13 +179,7 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
                      margin_px: float = 4.0, max_jump_m: float = 0.05) -> LocateResult | str:
     """The frame located from `prior` (see the module): a LocateResult, or why the full pipeline
     must locate it instead."""
-    timings: dict[str, float] = {}
-    clock = [time.perf_counter()]
-
-    def lap(name):
-        now = time.perf_counter()
-        timings[name] = (now - clock[0]) * 1e3
-        clock[0] = now
+    lap = StageLaps()
 
     try:
         camera, settings = locator._for_size(view.width, view.height)
@@ -235,7 +230,7 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
     if isinstance(result, str):
         return result
     lap("pose")
-    result.timings = timings
+    result.timings = lap.timings
     result.rejected = rejected
     result.tracked = True
     result.background_level = prior.background
