@@ -399,12 +399,6 @@ def circle_on_plane(plane: np.ndarray, radius_m: float | None = None):
     return (cx, cy), r, rms
 
 
-def project_ideal_all(points_room: np.ndarray, matrix: np.ndarray, pose: Pose) -> np.ndarray:
-    """project_ideal of each of the room points (n, 3): their ideal pixels (n, 2)."""
-    uvw = pose.to_camera(np.asarray(points_room, np.float64).reshape(-1, 3)) @ matrix.T
-    return uvw[:, :2] / uvw[:, 2:3]
-
-
 def project_ideal(point_room: np.ndarray, matrix: np.ndarray, pose: Pose) -> np.ndarray:
     cam = pose.to_camera(np.asarray(point_room, np.float64).reshape(1, 3))[0]
     uvw = matrix @ cam

@@ -38,7 +38,7 @@ from rig.vision.detect import DetectorSettings, detect_regions
 from rig.vision.frames import FrameView, image_to_view, load_file
 from rig.vision.kalman import ConstantVelocityFilter
 from rig.vision.outline_pose import solve_from_outlines
-from rig.vision.pnp import collinear, solve_pose
+from rig.vision.pnp import collinear, reprojection, solve_pose
 from rig.vision.uncertainty import centre_sigma_px, outline_residual_parts, pose_covariance, position_sigma_m
 
 log = logging.getLogger("rig.vision")
@@ -535,7 +535,7 @@ class Locator:
                              f"on its plane")
             moved.append((f, (x, y, f.led.position_m[2])))
         if moved:                              # the centres found on the planes, back in the image
-            centres = ctr.project_ideal_all(np.array([where for _, where in moved]), camera.matrix, sol.pose)
+            centres = reprojection(sol.pose, np.array([where for _, where in moved]), camera.matrix)
             for (f, _), centre in zip(moved, centres):
                 f.centre = centre
         spread = float(np.std(ratios) / np.mean(ratios)) if len(ratios) >= 2 else 0.0

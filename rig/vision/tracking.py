@@ -46,9 +46,8 @@ from rig.vision.detect import Region
 from rig.vision.frames import FrameView
 from rig.vision.locator import (IdentifiedRegion, LocateResult, Locator, StageLaps, _describe_frame, _in_file_frame,
                                _led_fixes, apply_filter)
-from rig.vision.pnp import PoseSolution, _plausible, collinear, reprojection
+from rig.vision.pnp import _LM, PoseSolution, _plausible, collinear, reprojection
 
-_LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-8)   # as rig.vision.pnp's
 DISC_SAMPLES = 16            # points on each luminaire's rim projected to find its region
 MUST_FIND = 0.95             # a luminaire predicted this much inside the frame must be found there
 MIN_PREDICTED = 0.25         # less than this inside the frame: not looked for (a third is the least a fix uses)

@@ -119,12 +119,6 @@ def rotation_matrix(rotation_vector) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
 
 
-def _project(points_room: np.ndarray, pose: Pose, matrix: np.ndarray) -> np.ndarray:
-    cam = pose.to_camera(points_room)
-    uv = cam[:, :2] / cam[:, 2:3]
-    return np.column_stack([matrix[0, 0] * uv[:, 0] + matrix[0, 2], matrix[1, 1] * uv[:, 1] + matrix[1, 2]])
-
-
 def reprojection_jacobian(points_room: np.ndarray, pose: Pose, matrix: np.ndarray) -> np.ndarray:
     """(2N, 6): d(ideal pixels) / d(position x y z, rotation about room x y z)."""
     points_room = np.asarray(points_room, np.float64)
