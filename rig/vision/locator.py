@@ -269,9 +269,7 @@ class Locator:
             return _failed(str(exc), lap.started)
         result = self._centres_and_pose(view, identified, camera, [], lap)
         result.timings = lap.timings
-        result.border_px = camera.border_px if camera.bordered else None
-        if camera.bordered:
-            result.notes.append(camera.describe_border())
+        _describe_border(result, camera)
         return result
 
     def measure_box(self, view: FrameView, bbox, background: float | None = None) -> ctr.RegionMeasurement | None:
@@ -449,7 +447,7 @@ class Locator:
             else:
                 best[f.led.id] = f
         used = list(best.values())
-        leds_out = [f.to_led_fix(camera) for f in used]
+        leds_out = _led_fixes(used, camera)
         what = f"{len(used)} identified LED(s)" if len(used) < 3 else f"the {len(used)} identified LEDs lie on one line"
         if len(used) < 2:
             return LocateResult(False, f"{what}; a pose needs 3, or 2 whose outlines fix it", leds=leds_out)
@@ -560,10 +558,15 @@ def _back_projected(fixes, matrix: np.ndarray, pose: Pose) -> list[np.ndarray]:
 def _describe_frame(result: LocateResult, camera: CameraModel, scale: float) -> None:
     """The frame's row time, border and the notes they call for, on its result."""
     result.row_time_us = camera.row_time_us * scale
-    result.border_px = camera.border_px if camera.bordered else None
     if abs(scale - 1) > ROW_TIME_WARN:
         result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
                             f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")
+    _describe_border(result, camera)
+
+
+def _describe_border(result: LocateResult, camera: CameraModel) -> None:
+    """The centred border the frame has against the camera file, if any, and its note."""
+    result.border_px = camera.border_px if camera.bordered else None
     if camera.bordered:
         result.notes.append(camera.describe_border())
 
@@ -600,11 +603,10 @@ class _Fix:
     sigma_px: float = float("inf")   # standard deviation of each centre coordinate (ideal pixels)
     bbox: tuple = ()           # the box the result reports (the region's, or the detector's)
 
-    def to_led_fix(self, camera: CameraModel, centre_px=None) -> LedFix:
-        """The LedFix of this fix; centre_px: its centre already distorted (see _led_fixes)."""
-        c = ctr.distort_px(self.centre[None], camera.matrix, camera.distortion)[0] if centre_px is None else centre_px
-        return LedFix(self.led.id, (float(c[0]), float(c[1])), self.frequency_hz, self.score,
-                      self.bbox or self.measurement.region.bbox, self.fraction, sigma_px=self.sigma_px)
+    def to_led_fix(self, centre_px) -> LedFix:
+        """The LedFix of this fix, its centre already in image pixels (see _led_fixes)."""
+        return LedFix(self.led.id, (float(centre_px[0]), float(centre_px[1])), self.frequency_hz, self.score,
+                      self.bbox, self.fraction, sigma_px=self.sigma_px)
 
 
 def _led_fixes(fixes, camera: CameraModel) -> list[LedFix]:
@@ -612,7 +614,7 @@ def _led_fixes(fixes, camera: CameraModel) -> list[LedFix]:
     if not fixes:
         return []
     centres = ctr.distort_px(np.array([f.centre for f in fixes]), camera.matrix, camera.distortion)
-    return [f.to_led_fix(camera, c) for f, c in zip(fixes, centres)]
+    return [f.to_led_fix(c) for f, c in zip(fixes, centres)]
 
 
 def _in_file_frame(pose: Pose, room: Room) -> Pose:
