@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from rig.vision.crops import MIN_VISIBLE, letterbox_crop
-from rig.model.camera import CameraModel
+from rig.model.camera import CameraModel, visible_part
 from rig.model.room import Room
 from rig.vision.centre import find_outline, fit_circle, measure_region
 from rig.vision.decode import FrequencyDecoder, RowProfile
@@ -51,11 +51,8 @@ def visible_fraction(circle, width: int, height: int) -> float:
     """Share of the disc's area inside the frame [-0.5, W-0.5] × [-0.5, H-0.5]."""
     cx, cy, r = circle
     ang = np.linspace(0, 2 * np.pi, 180, endpoint=False)
-    rim = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang)], 1).astype(np.float32)
-    frame = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]],
-                     np.float32)
-    area, _ = cv2.intersectConvexConvex(rim, frame)
-    return float(min(max(area, 0.0) / abs(cv2.contourArea(rim)), 1.0))
+    rim = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang)], 1)
+    return visible_part(rim, width, height)[1]
 
 
 def find_leds(view: FrameView, room: Room, camera: CameraModel, min_visible: float = MIN_VISIBLE) -> list[FoundLed]:
@@ -207,17 +204,13 @@ def _visible_box(rim: np.ndarray, scale: float, width: int, height: int):
     inside the frame [-0.5, W-0.5] x [-0.5, H-0.5], as the simulator's truth box (bench IoU), in
     pixel edges (+0.5, as every label box); (None, 0) when none of it is inside."""
     centre = rim.mean(0)
-    poly = (centre + scale * (rim - centre)).astype(np.float32)
-    frame = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]],
-                     np.float32)
-    full = abs(cv2.contourArea(poly))
-    area, inside = cv2.intersectConvexConvex(poly, frame)
-    if area <= 0 or inside is None or full <= 0:
+    inside, share = visible_part(centre + scale * (rim - centre), width, height)
+    if inside is None:
         return None, 0.0
-    inside = inside.reshape(-1, 2).astype(np.float64) + 0.5
+    inside = inside.astype(np.float64) + 0.5
     box = (max(float(inside[:, 0].min()), 0.0), max(float(inside[:, 1].min()), 0.0),
            min(float(inside[:, 0].max()), float(width)), min(float(inside[:, 1].max()), float(height)))
-    return box, float(min(area / full, 1.0))
+    return box, share
 
 
 def _radius(rim: np.ndarray) -> float:

@@ -202,6 +202,21 @@ class CameraModel:
         Path(path).write_text(self.dumps())
 
 
+def visible_part(outline_px: np.ndarray, width: int, height: int) -> tuple[np.ndarray | None, float]:
+    """The part of a convex outline (n, 2 image pixels) inside a width x height frame, whose
+    pixels' centres are the integers (its edges at -0.5 and W - 0.5), and the share of the
+    outline's area inside: (polygon (m, 2), share), or (None, 0.0) when none of it is. The
+    simulator's truth boxes and the labeller's boxes of cut discs are both this polygon's extent."""
+    poly = np.asarray(outline_px, np.float32)
+    frame = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]],
+                     np.float32)
+    full = abs(cv2.contourArea(poly))
+    area, inside = cv2.intersectConvexConvex(poly, frame)
+    if area <= 0 or inside is None or full <= 0:
+        return None, 0.0
+    return inside.reshape(-1, 2), float(min(area / full, 1.0))
+
+
 def _matrix(fs, key: str, source: str) -> np.ndarray:
     node = fs.getNode(key)
     mat = node.mat()

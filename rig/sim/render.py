@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from rig.model.camera import CameraModel
+from rig.model.camera import CameraModel, visible_part
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
 from rig.sim.appearance import DiscView, IdealDiffuser
@@ -188,17 +188,13 @@ class Simulator:
         rim = self.outline_px(pose, led.position, led.diameter_m)
         if rim is None:
             return None
-        w, h = self.camera.width, self.camera.height
-        full = abs(cv2.contourArea(rim.astype(np.float32)))
-        frame = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], np.float32)
-        area, inside = cv2.intersectConvexConvex(rim.astype(np.float32), frame)
-        if area <= 0 or inside is None or full <= 0:
+        inside, share = visible_part(rim, self.camera.width, self.camera.height)
+        if inside is None:
             return None
-        inside = inside.reshape(-1, 2)
         centre = self.project(pose, led.position[None])[0]
         bbox = (float(inside[:, 0].min()), float(inside[:, 1].min()),
                 float(inside[:, 0].max()), float(inside[:, 1].max()))
-        fraction = 1.0 if area >= full * (1 - 1e-6) else float(area / full)  # float32 polygon clipping
+        fraction = 1.0 if share >= 1 - 1e-6 else share          # float32 polygon clipping
         return LedTruth(led.id, led.frequency_hz, (float(centre[0]), float(centre[1])), bbox, fraction, phase)
 
     def _window(self, rim: np.ndarray, margin: float):
