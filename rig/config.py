@@ -263,13 +263,15 @@ def check_host(cfg: Config) -> None:
 
 
 def load_room_and_camera(cfg: Config):
-    """The room and camera a config names, the camera's timing overridden by [sensor]."""
+    """The room and camera a config names, the camera's timing overridden by [sensor]; a room
+    whose frequencies the camera cannot tell apart is refused."""
     from rig.model.camera import CameraModel
-    from rig.model.room import Room
+    from rig.model.room import Room, check_separable
 
     room = _named_by(cfg, "room", Room.load)
     camera = _named_by(cfg, "camera", CameraModel.load)
     camera = camera.with_timing(cfg.sensor.row_time_us or None, cfg.sensor.exposure_us or None)
+    check_separable(room, camera.row_time_us, camera.height, camera.source)
     return room, camera
 
 
@@ -289,7 +291,7 @@ def resolve_room_and_camera(cfg: Config, room_path=None, camera_path=None, besid
     a rig.toml the user gave, then a room.toml/camera.yaml in the folder `beside` the images
     (simulated and captured folders carry them), then the embedded thesis room and camera."""
     from rig.model.camera import CameraModel
-    from rig.model.room import Room
+    from rig.model.room import Room, check_separable
 
     room, camera = load_room_and_camera(cfg)
     beside = Path(beside) if beside is not None and cfg.source == DEFAULT_SOURCE else None
@@ -301,6 +303,7 @@ def resolve_room_and_camera(cfg: Config, room_path=None, camera_path=None, besid
         camera = CameraModel.load(camera_path)
     elif beside is not None and (beside / "camera.yaml").is_file():
         camera = CameraModel.load(beside / "camera.yaml")
+    check_separable(room, camera.row_time_us, camera.height, camera.source)
     return room, camera
 
 

@@ -6,9 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
+from rig import config as rigconfig
+from rig.cli import main
 from rig.errors import ConfigError, ImageError
 from rig.model.camera import CameraModel
-from rig.model.room import Room
+from rig.model.room import Room, frequency_resolution_hz
 
 
 def test_embedded_room_is_table_4_4(room):
@@ -36,6 +38,9 @@ def test_room_round_trip(tmp_path, room):
      "[[led]]\nid='A'\nfrequency_hz=2000\nposition_m=[1,0,2]\ndiameter_m=0.1\n", "more than once"),
     ("[[led]]\nid='A'\nfrequency_hz=1000\nposition_m=[0,0,2]\ndiameter_m=0.1\n"
      "[[led]]\nid='B'\nfrequency_hz=1000\nposition_m=[1,0,2]\ndiameter_m=0.1\n", "more than one led"),
+    ("led = " + "[" * 5000 + "]" * 5000, "nested more than 8 deep"),
+    ("[[led]]\nid='A'\nfrequency_hz=1000\ndiameter_m=0.1\nposition_m=" + "[" * 9 + "0" + "]" * 9,
+     "nested more than 8 deep"),
     ("[[led]\n", "not valid TOML"),
 ])
 def test_bad_room_files(tmp_path, text, message):
@@ -44,6 +49,36 @@ def test_bad_room_files(tmp_path, text, message):
     with pytest.raises(ConfigError, match=message) as err:
         Room.load(path)
     assert str(path) in str(err.value)
+
+
+def _room_toml(frequencies) -> str:
+    return "".join(f"[[led]]\nid = 'L{i}'\nfrequency_hz = {f!r}\nposition_m = [{i % 100 * 0.2:.1f}, "
+                   f"{i // 100 * 0.2:.1f}, 2.7]\ndiameter_m = 0.15\n" for i, f in enumerate(frequencies))
+
+
+@pytest.mark.slow
+def test_a_large_room_with_repeated_frequencies_is_refused_naming_the_first_of_them():
+    frequencies = [1000.0 + 50 * i for i in range(10_000)]
+    frequencies[5000:5030] = frequencies[:30]               # 30 frequencies used twice
+    with pytest.raises(ConfigError, match=r"\[1000.0, 1050.0, .*, 1450.0\] and 20 more Hz used by more than one"):
+        Room.parse(_room_toml(frequencies), "big.toml")
+
+
+def test_frequencies_the_camera_cannot_tell_apart_are_refused_with_the_pair_and_the_limit(tmp_path, camera, capsys):
+    near = tmp_path / "near.toml"
+    near.write_text(_room_toml([1000, 1000.001, 2000]))
+    limit = frequency_resolution_hz(camera.row_time_us, camera.height)
+    assert limit == pytest.approx(1 / (2464 * 18.904e-6))      # one cycle over the 46.6 ms readout
+    with pytest.raises(ConfigError, match=r"L0 \(1000 Hz\) and L1 \(1000.001 Hz\) are 0.001 Hz apart; "
+                                          r"no frame of .* tells frequencies closer than 21.5 Hz apart"):
+        rigconfig.resolve_room_and_camera(rigconfig.defaults(), room_path=near)
+    cv2.imwrite(str(tmp_path / "frame.png"), np.zeros((8, 8), np.uint8))
+    assert main(["locate", "--room", str(near), str(tmp_path / "frame.png")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "0.001 Hz apart" in err
+    far = tmp_path / "far.toml"
+    far.write_text(_room_toml([1000, 1000 + 1.01 * limit]))
+    assert len(rigconfig.resolve_room_and_camera(rigconfig.defaults(), room_path=far)[0].leds) == 2
 
 
 def test_camera_defaults_are_the_thesis_calibration(camera):

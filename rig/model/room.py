@@ -23,7 +23,7 @@ positions in the file's own coordinates.
 from __future__ import annotations
 
 import math
-import tomllib
+from collections import Counter
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -32,7 +32,7 @@ import numpy as np
 import tomli_w
 
 from rig.errors import ConfigError
-from rig.model.text_files import read_text_file
+from rig.model.text_files import parse_toml, read_text_file
 
 BUILTIN = {"thesis": "thesis_room.toml", "thesis-from-below": "thesis_room_from_below.toml"}
 MIRROR_KEY = "surveyed_from_below"
@@ -119,10 +119,7 @@ class Room:
 
     @classmethod
     def parse(cls, text: str, source: str = "<room>") -> "Room":
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+        doc = parse_toml(text, source)
         unknown = set(doc) - {"led", MIRROR_KEY}
         if unknown:
             raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; a room file holds [[led]] tables "
@@ -176,14 +173,46 @@ def _parse_led(entry, where: str) -> Led:
 
 
 def _check_unique(leds: list[Led], source: str) -> None:
-    ids = [led.id for led in leds]
-    dup = {i for i in ids if ids.count(i) > 1}
+    """IDs and frequencies used once each; counted, so a room of any size is checked at once."""
+    ids = Counter(led.id for led in leds)
+    dup = sorted(i for i, n in ids.items() if n > 1)
     if dup:
-        raise ConfigError(f"{source}: led id(s) {sorted(dup)} appear more than once")
-    freqs = [led.frequency_hz for led in leds]
-    dupf = {f for f in freqs if freqs.count(f) > 1}
+        raise ConfigError(f"{source}: led id(s) {_few(dup)} appear more than once")
+    freqs = Counter(led.frequency_hz for led in leds)
+    dupf = sorted(f for f, n in freqs.items() if n > 1)
     if dupf:
-        raise ConfigError(f"{source}: frequency(ies) {sorted(dupf)} Hz used by more than one led; IDs must differ")
+        raise ConfigError(f"{source}: frequency(ies) {_few(dupf)} Hz used by more than one led; IDs must differ")
+
+
+def frequency_resolution_hz(row_time_us: float, rows: int) -> float:
+    """The closest two blink frequencies can be and still be told apart in one frame of a
+    rolling-shutter camera reading `rows` rows `row_time_us` apart: one cycle of difference
+    over the whole frame's readout (the Fourier resolution of the longest stripe pattern a
+    frame can hold; a luminaire covers fewer rows, so real frames need more)."""
+    return 1.0 / (rows * row_time_us * 1e-6)
+
+
+def check_separable(room: Room, row_time_us: float | None, rows: int, camera_source: str = "the camera") -> None:
+    """ConfigError naming the closest pair of the room's frequencies when it is closer than a
+    frame of the camera can tell apart (frequency_resolution_hz); nothing to check without a
+    row time (the frequencies are then not read at all)."""
+    if not row_time_us or len(room.leds) < 2:
+        return
+    resolution = frequency_resolution_hz(row_time_us, rows)
+    ordered = sorted(room.leds, key=lambda led: led.frequency_hz)
+    gaps = np.diff([led.frequency_hz for led in ordered])
+    k = int(np.argmin(gaps))
+    if gaps[k] < resolution:
+        a, b = ordered[k], ordered[k + 1]
+        raise ConfigError(f"{room.source}: {a.id} ({a.frequency_hz:.10g} Hz) and {b.id} ({b.frequency_hz:.10g} Hz) are "
+                          f"{gaps[k]:.4g} Hz apart; no frame of {camera_source} ({rows} rows of {row_time_us:g} µs, "
+                          f"{rows * row_time_us * 1e-3:.3g} ms) tells frequencies closer than {resolution:.3g} Hz apart")
+
+
+def _few(values: list, shown: int = 10) -> str:
+    """The first `shown` of a sorted list, and how many more."""
+    more = f" and {len(values) - shown} more" if len(values) > shown else ""
+    return f"{values[:shown]}{more}"
 
 
 def _kind_name(kind) -> str:
