@@ -91,3 +91,41 @@ def test_export_metadata_round_trips_through_the_yolo_reader(tmp_path):
     assert out.shape == (1, 4 + len(names), 6 * 8)
     assert ((out[0, 4:] >= 0) & (out[0, 4:] <= 1)).all()          # sigmoid scores, as YOLOv8
     assert load_yolo(path, Room.load()) is not None                # `locate --yolo` takes it
+
+
+
+@pytest.mark.parametrize("label, says", [
+    ("0 nan 0.5 0.1 0.1", "a.txt:2: box nan 0.5 0.1 0.1 is not four finite numbers in [0, 1]"),
+    ("0 0.5 0.5 0.1 inf", "a.txt:2: box 0.5 0.5 0.1 inf is not four finite numbers in [0, 1]"),
+    ("0 0.5 0.5 1.5 0.1", "is not four finite numbers in [0, 1]"),
+    ("3 0.5 0.5 0.1 0.1", "a.txt:2: class 3 is not in classes.txt (0-1)"),
+    ("0 0.5 0.5", "a.txt:2: expected 'class cx cy w h', got 3 fields"),
+    ("x 0.5 0.5 0.1 0.1", "expected an integer class and four numbers"),
+])
+def test_a_label_line_that_is_not_a_box_is_refused_naming_its_line(label, says):
+    from rig.errors import ConfigError
+    from rig.learn.labels import parse_yolo_text
+
+    with pytest.raises(ConfigError) as caught:
+        parse_yolo_text(f"1 0.5 0.5 0.2 0.2\n{label}\n", "labels/train/a.txt", classes=2)
+    assert says in str(caught.value)
+    cls, boxes = parse_yolo_text("1 0.5 0.5 0.2 0.2\n\n0 0.25 0.75 0.1 0.1\n", "ok.txt", classes=2)
+    assert cls.tolist() == [1, 0] and boxes.tolist() == [[0.5, 0.5, 0.2, 0.2], [0.25, 0.75, 0.1, 0.1]]
+
+
+def test_train_detector_refuses_nan_labels_before_training(tmp_path, capsys):
+    pytest.importorskip("torch")
+    import cv2
+
+    from rig.cli import main
+
+    (tmp_path / "classes.txt").write_text("LED13\nLED7\n")
+    for sub in ("images/train", "labels/train"):
+        (tmp_path / sub).mkdir(parents=True)
+    cv2.imwrite(str(tmp_path / "images/train/a.png"), np.zeros((48, 64), np.uint8))
+    (tmp_path / "labels/train/a.txt").write_text("1 0.5 0.5 0.2 0.2\n0 nan 0.5 0.1 0.1\n")
+    out = tmp_path / "det.onnx"
+    assert main(["train-detector", str(tmp_path), "--out", str(out), "--imgsz", "64x64", "--epochs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "a.txt:2: box nan 0.5 0.1 0.1 is not four finite numbers" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()

@@ -68,6 +68,22 @@ def test_a_stream_faster_than_the_locator_drops_frames_and_never_queues(room, ca
         assert m["latency_ms"] > 0
 
 
+def test_a_simulated_stream_too_big_to_render_first_is_refused_with_what_it_needs(room, camera):
+    from rig.errors import ConfigError
+
+    binned = binned_mode(camera, 2)
+    with pytest.raises(ConfigError, match=r"--sim: 1800 frames of 1640x1232 need 7.3 GB to render first, more than "
+                                          r"the 1.0 GB this machine can spare now \(at most 247 frames\)"):
+        SimTrajectory(room, binned, thesis_loop(0.5), fps=30, duration_s=60, max_bytes=10**9)
+
+
+def test_a_simulated_stream_says_the_memory_it_needs_before_rendering(room, camera, caplog):
+    with caplog.at_level("WARNING", logger="rig.track"):
+        sim = SimTrajectory(room, binned_mode(camera, 8), thesis_loop(0.5), fps=20, duration_s=0.1)
+    assert len(sim) == 2
+    assert caplog.messages[0] == "rendering 2 simulated frames of 410x308 first (505.1 kB in memory)"
+
+
 def _summary(stderr: str) -> dict:
     """The stream's summary line `track: {...}` that vlp-rig track ends with on stderr."""
     return json.loads([line for line in stderr.splitlines() if line.startswith("track: {")][-1][7:])

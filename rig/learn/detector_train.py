@@ -21,6 +21,7 @@ import torch
 
 from rig.errors import ConfigError
 from rig.learn import detector as det
+from rig.learn.labels import parse_yolo_text
 from rig.vision.yolo import letterbox
 
 log = logging.getLogger("rig.learn.detector")
@@ -35,10 +36,11 @@ class DetectionSet:
     names: list[str]
 
 
-def read_yolo_labels(path: Path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    rows = [line.split() for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-    cls = np.array([int(r[0]) for r in rows], int)
-    v = np.array([[float(x) for x in r[1:5]] for r in rows], float).reshape(-1, 4)
+def read_yolo_labels(path: Path, width: int, height: int, classes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The boxes (x0 y0 x1 y1 pixels) and classes of a YOLO label file (none where there is no
+    file); ConfigError naming the file and line of a line that is not a box (labels.parse_yolo_text)."""
+    text = path.read_text() if path.is_file() else ""
+    cls, v = parse_yolo_text(text, str(path), classes)
     cx, cy, w, h = v[:, 0] * width, v[:, 1] * height, v[:, 2] * width, v[:, 3] * height
     return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1), cls
 
@@ -60,7 +62,7 @@ def load_datasets(folders: list[Path], imgsz: tuple[int, int]) -> DetectionSet:
                 if grey is None:
                     raise ConfigError(f"{image_path}: cannot read the image")
                 h, w = grey.shape
-                bxs, cls = read_yolo_labels(folder / "labels" / part / f"{image_path.stem}.txt", w, h)
+                bxs, cls = read_yolo_labels(folder / "labels" / part / f"{image_path.stem}.txt", w, h, len(names))
                 boxed, lb = letterbox(grey, imgsz)
                 bxs = bxs * lb.scale + np.array([lb.left, lb.top, lb.left, lb.top])
                 images.append(boxed); boxes.append(bxs.astype(np.float32)); classes.append(cls); split.append(part)

@@ -8,6 +8,7 @@ and `flip` moves boxes with the pixels using Albumentations.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from xml.etree import ElementTree as ET
@@ -35,6 +36,30 @@ def yolo_text(item: LabelledImage) -> str:
         w, h = (x1 - x0) / item.width, (y1 - y0) / item.height
         lines.append(f"{cls} {cx:.6f} {cy:.6f} {w:.6f} {h:.6f}")
     return "\n".join(lines) + ("\n" if lines else "")
+
+
+def parse_yolo_text(text: str, where: str, classes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The classes (K,) and normalised `cx cy w h` rows (K, 4) of a YOLO label file's text;
+    ConfigError naming `where` and the line when a line is not `class cx cy w h` with a known
+    class and four finite numbers in [0, 1] (a NaN would train silently into a NaN loss)."""
+    rows = [(n, line.split()) for n, line in enumerate(text.splitlines(), 1) if line.strip()]
+    for n, row in rows:
+        _check_yolo_row(f"{where}:{n}", row, classes)
+    cls = np.array([int(r[0]) for _, r in rows], int)
+    return cls, np.array([[float(x) for x in r[1:]] for _, r in rows], float).reshape(-1, 4)
+
+
+def _check_yolo_row(where: str, row: list[str], classes: int | None) -> None:
+    if len(row) != 5:
+        raise ConfigError(f"{where}: expected 'class cx cy w h', got {len(row)} fields")
+    try:
+        cls, values = int(row[0]), [float(v) for v in row[1:]]
+    except ValueError:
+        raise ConfigError(f"{where}: expected an integer class and four numbers, got {' '.join(row)!r}") from None
+    if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in values):
+        raise ConfigError(f"{where}: box {' '.join(row[1:])} is not four finite numbers in [0, 1]")
+    if cls < 0 or (classes is not None and cls >= classes):
+        raise ConfigError(f"{where}: class {cls} is not in classes.txt (0-{(classes or 1) - 1})")
 
 
 def voc_xml(item: LabelledImage, names: list[str], folder: str = "images") -> str:

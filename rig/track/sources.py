@@ -17,11 +17,14 @@ robot (`SimTrajectory.stream`) come through the same stream path.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from typing import Callable, Iterator, NamedTuple
 
 import numpy as np
 
+from rig import text
+from rig.errors import ConfigError
 from rig.model.camera import CameraModel
 from rig.track.stream import StreamFrame, camera_quaternion
 
@@ -75,26 +78,66 @@ def missed_frames(previous_ns, stamp_ns, frame_duration_us) -> int:
     return max(0, round((int(stamp_ns) - int(previous_ns)) / (float(frame_duration_us) * 1e3)) - 1)
 
 
+PROGRESS_EVERY_S = 5.0
+
+
+def frame_bytes(camera: CameraModel) -> int:
+    """The memory of one rendered frame: a 16-bit mosaic of the camera's size."""
+    return camera.width * camera.height * 2
+
+
+def render_budget_bytes() -> int:
+    """Half the memory this machine has available now (MemAvailable where the kernel says it,
+    else the free pages): what a stream rendered ahead may take."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024 // 2
+    except OSError:
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+
+
+def _check_memory(count: int, camera: CameraModel, budget: int) -> None:
+    needed = count * frame_bytes(camera)
+    if needed > budget:
+        most = max(0, budget // frame_bytes(camera))
+        raise ConfigError(f"--sim: {text.count(count, 'frame')} of {camera.width}x{camera.height} need "
+                          f"{text.size(needed)} to render first, more than the {text.size(budget)} this machine "
+                          f"can spare now (at most {text.count(most, 'frame')}); give a shorter --duration, a "
+                          f"lower --fps or a larger --binning")
+
+
 class SimTrajectory:
     """A simulated camera on a robot driving `trajectory`, at `fps` for `duration_s`.
 
     The frames are rendered first (rendering a frame takes far longer than a frame period
     here), then played at the frame rate against the wall clock: frame n leaves at
     start + n / fps whether or not the locator is ready, as a camera's would. Each carries the
-    simulator's pose as truth.
+    simulator's pose as truth. They are held in memory, so the memory they need is said
+    before rendering starts and a stream needing more than `max_bytes` (by default half the
+    memory available, render_budget_bytes) is refused; while rendering, progress is logged
+    every PROGRESS_EVERY_S seconds (or `progress` is called after each frame).
     """
 
     def __init__(self, room, camera: CameraModel, trajectory, *, fps: float = 30.0, duration_s: float = 2.0,
-                 seed: int = 0, progress: Callable[[], None] | None = None):
+                 seed: int = 0, progress: Callable[[], None] | None = None, max_bytes: int | None = None):
         from rig.sim.render import Simulator
 
         if fps <= 0 or duration_s <= 0:
             raise ValueError("fps and duration must be positive")
         self.fps = fps
         self.camera = camera
+        count = max(1, round(duration_s * fps))
+        _check_memory(count, camera, render_budget_bytes() if max_bytes is None else max_bytes)
+        if progress is None:
+            log.warning("rendering %s of %dx%d first (%s in memory)", text.count(count, "simulated frame"),
+                        camera.width, camera.height, text.size(count * frame_bytes(camera)))
         simulator = Simulator(room, camera)
         self.frames_rendered = []
-        for n in range(max(1, round(duration_s * fps))):
+        started = last_said = time.monotonic()
+        for n in range(count):
             t = n / fps
             pose = trajectory.pose_at(t)
             frame = simulator.render(pose, seed=seed + n)
@@ -104,6 +147,10 @@ class SimTrajectory:
             self.frames_rendered.append((frame.bayer, frame.sensor.pattern, frame.sensor.black_level, truth))
             if progress is not None:
                 progress()
+            elif time.monotonic() - last_said >= PROGRESS_EVERY_S and n + 1 < count:
+                last_said = time.monotonic()
+                per_frame = (last_said - started) / (n + 1)
+                log.warning("rendered %d of %d frames; about %.0f s to go", n + 1, count, per_frame * (count - n - 1))
 
     def __len__(self) -> int:
         return len(self.frames_rendered)
