@@ -87,6 +87,24 @@ def test_an_image_declaring_too_many_pixels_is_a_failed_line_and_the_batch_goes_
     assert docs[2]["ok"] is False and "not a regular file" in docs[2]["reason"]
 
 
+def test_a_folder_scan_names_the_fifos_and_symlink_loops_it_skips(sim_folder, tmp_path, capsys, caplog):
+    import os
+    import shutil
+    shutil.copy(sim_folder / "VLP_6_2.tiff", tmp_path / "VLP_6_2.tiff")
+    os.mkfifo(tmp_path / "VLP_6_3.tiff")
+    os.symlink("VLP_6_10.tiff", tmp_path / "VLP_6_10.tiff")     # points at itself
+    os.symlink("gone.tiff", tmp_path / "VLP_6_11.tiff")
+    (tmp_path / "VLP_6_12.png").mkdir()
+    with caplog.at_level("WARNING", logger="rig.vision"):
+        assert main(["locate", "--json", str(tmp_path)]) == 0
+    docs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [d["image"] for d in docs] == ["VLP_6_2.tiff"] and docs[0]["ok"]
+    [warning] = [m for m in caplog.messages if "skipped" in m]
+    assert warning == (f"{tmp_path}: skipped 4 entries named as images that cannot be read as files: "
+                       "VLP_6_3.tiff (a FIFO), VLP_6_10.tiff (a symlink loop), VLP_6_11.tiff (a broken symlink), "
+                       "VLP_6_12.png (a folder)")
+
+
 def test_a_device_file_is_refused_not_read(capsys):
     assert main(["locate", "--json", "/dev/zero"]) == 0
     doc = json.loads(capsys.readouterr().out)

@@ -106,9 +106,10 @@ def run_locate(args) -> int:
     for given in map(Path, args.images):
         if not given.exists():
             raise ConfigError(f"{given}: no such image or folder")
-        if given.is_dir() and not list_images([given]):
-            raise ConfigError(f"{given}: no images in it (DNG, TIFF, PNG, JPEG)")
     images = list_images(args.images, args.raw)
+    for given in map(Path, args.images):
+        if given.is_dir() and not any(image.parent == given for image in images):
+            raise ConfigError(f"{given}: no images in it (DNG, TIFF, PNG, JPEG)")
     cfg = rigconfig.load(args.config)
     room, camera = _room_and_camera(args, images, cfg)
     if not camera.row_time_us and not (args.yolo or cfg.positioning.yolo):

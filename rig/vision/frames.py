@@ -8,7 +8,8 @@
 - `row_means(...)`: mean of each sensor row over a span of columns at full row resolution, from
   the green pixels of a mosaic (one colour, so rows are comparable) or the grey image.
 
-Image lists (`list_images`: folders in natural order, one file per frame). File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
+Image lists (`list_images`: folders in natural order, one file per frame; an entry named as an
+image that is not a file, such as a FIFO or a symlink loop, is skipped and named in a warning). File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
 (memory-mapped when uncompressed: the coarse image then reads two rows in every block and the
 crops only their own pixels), everything else through OpenCV.
 
@@ -19,7 +20,9 @@ before anything is decoded (a 2 MB compressed TIFF can declare gigabytes).
 
 from __future__ import annotations
 
+import errno
 import io
+import logging
 import re
 import stat
 import struct
@@ -30,6 +33,8 @@ import numpy as np
 
 from rig.errors import ImageError
 from rig.imaging.raw import read_dng_bayer
+
+log = logging.getLogger("rig.vision")
 
 IMAGE_SUFFIXES = (".dng", ".tif", ".tiff", ".png", ".jpg", ".jpeg")
 MAX_DECODED_BYTES = 1 << 28      # 256 MiB decoded; a full IMX219 frame as 16-bit RGB is 48 MB
@@ -50,13 +55,39 @@ def list_images(paths, prefer_raw: bool = False) -> list[Path]:
             out.append(path)
             continue
         by_stem: dict[str, list[Path]] = {}
+        skipped = []
         for child in path.iterdir():
-            if child.is_file() and child.suffix.lower() in IMAGE_SUFFIXES:
+            if child.suffix.lower() not in IMAGE_SUFFIXES:
+                continue
+            kind = _not_a_file(child)
+            if kind:
+                skipped.append(f"{child.name} ({kind})")
+            else:
                 by_stem.setdefault(child.stem, []).append(child)
+        if skipped:
+            log.warning("%s: skipped %d entr%s named as images that cannot be read as files: %s", path,
+                        len(skipped), "y" if len(skipped) == 1 else "ies", ", ".join(sorted(skipped, key=natural_key)))
         for stem in sorted(by_stem, key=natural_key):
             choices = sorted(by_stem[stem], key=lambda p: (p.suffix.lower() == ".dng") != prefer_raw)
             out.append(choices[0])
     return out
+def _not_a_file(path: Path) -> str:
+    """What keeps `path` from being read as an image file ("" for a regular file, or a link to one)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "a symlink loop"
+        return "a broken symlink" if path.is_symlink() else exc.strerror or str(exc)
+    if stat.S_ISREG(mode):
+        return ""
+    for test, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+                       (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device")):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
 _BAYER_TO_GREY = {"BGGR": cv2.COLOR_BayerBGGR2GRAY, "RGGB": cv2.COLOR_BayerRGGB2GRAY,
                   "GRBG": cv2.COLOR_BayerGRBG2GRAY, "GBRG": cv2.COLOR_BayerGBRG2GRAY}
 # Column parity of the green pixel in even and odd rows for each pattern.
