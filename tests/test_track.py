@@ -241,10 +241,22 @@ def test_a_consumer_slower_than_the_camera_gets_the_newest_frame_and_the_misses_
 
 @pytest.mark.slow
 def test_track_streams_the_picamera2_binned_mode_and_locates_its_frames(twin, tmp_path, capsys):
+    """Until two poses have come (however long a loaded machine takes), then `ctl stop`."""
     rig_toml = tmp_path / "rig.toml"
     rig_toml.write_text('[camera]\nbackend = "picamera2"\n')
-    assert main(["track", "--config", str(rig_toml), "--socket", str(tmp_path / "s.sock"),
-                 "--fps", "10", "--duration", "1.5"]) == 0
+    sock = tmp_path / "s.sock"
+    exit_code = []
+    run = threading.Thread(target=lambda: exit_code.append(main(["track", "--config", str(rig_toml), "--socket",
+                                                                  str(sock), "--fps", "10"])), daemon=True)
+    run.start()
+    _wait_for(lambda: sock.exists() or not run.is_alive())
+    poses_seen = subscribe(sock, timeout_s=120)
+    for _ in range(2):
+        next(poses_seen)
+    poses_seen.close()
+    assert ctl.request(sock, {"cmd": "stop"})["ok"]
+    run.join(timeout=60)
+    assert exit_code == [0]
     out = capsys.readouterr()
     poses = [json.loads(line) for line in out.out.splitlines()]
     stats = _summary(out.err)
