@@ -69,3 +69,41 @@ def test_exposure_below_the_sensor_minimum_is_refused():
 
     with pytest.raises(CameraError, match="below the simulated sensor's minimum"):
         open_camera(defaults().with_overrides({"camera": {"exposure_us": 9.0}}))
+
+
+def test_a_still_rig_streams_every_frame_at_the_rate_asked_in_the_binned_mode(room, camera):
+    """Rendering is slower than a frame, so a rig standing still plays a loop of frames rendered
+    at its pose: a reader that keeps up gets every frame of the sensor clock, in the binned
+    mode's size and row time (the IMX219's binned rows take a full line time)."""
+    import time
+
+    from rig.devices.camera.sim import SimCamera
+
+    sim = SimCamera(room, camera, [1.623, 1.010, 0.256], binning=4)
+    stream = sim.stream(binning=8, fps=10.0)
+    frames = [next(stream) for _ in range(12)]        # the first comes once the loop is rendered
+    stream.close()
+    stamps = [f.metadata["SensorTimestamp"] for f in frames]
+    gaps = [(b - a) / 100e6 for a, b in zip(stamps, stamps[1:])]
+    assert all(g == pytest.approx(round(g), abs=1e-6) and g >= 1 for g in gaps)
+    assert sum(gaps) <= 13, f"frames missed by a reader that keeps up: {gaps}"   # a loaded machine may miss one
+    assert all(f.bayer.shape == (camera.height // 8, camera.width // 8) for f in frames)
+    assert frames[0].metadata["RowTime"] == camera.row_time_us and frames[0].dng is None
+    # four distinct renders in turn, then the loop again (frame n is render n mod 4)
+    index = [round((t - stamps[0]) / 100e6) for t in stamps]
+    assert all(np.array_equal(f.bayer, frames[0].bayer) == (n % 4 == 0) for f, n in zip(frames, index))
+    sim.close()
+
+
+def test_a_turning_rig_renders_its_stream_afresh(room, camera):
+    from rig.devices.camera.sim import SimCamera
+
+    angle = {"deg": 0.0}
+    sim = SimCamera(room, camera, [1.623, 1.010, 0.256], lambda: angle["deg"], binning=8)
+    stream = sim.stream(binning=8, fps=40.0)
+    before = next(stream)
+    angle["deg"] = 90.0
+    after = next(stream)
+    stream.close()
+    assert before.metadata["SimServoAngle"] == 0.0 and after.metadata["SimServoAngle"] == 90.0
+    sim.close()

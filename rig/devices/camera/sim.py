@@ -10,6 +10,7 @@ pattern and levels, picamera2-style metadata, and the frame as DNG.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from typing import Callable
@@ -23,6 +24,9 @@ from rig.model.room import Room
 # The IMX219's full-resolution mode frame time (≈ 21.2 fps); the simulated sensor keeps it.
 FRAME_DURATION_US = 47183
 BIT_DEPTH = 10
+LOOP_FRAMES = 4                # frames a still-standing rig's stream plays in turn
+
+log = logging.getLogger("rig.devices.camera")
 
 
 class SimCamera(Camera):
@@ -35,6 +39,7 @@ class SimCamera(Camera):
         from rig.sim.render import SceneOptions, Simulator
         from rig.sim.sensor import SensorModel
 
+        self._sensor_camera = camera           # the full sensor, which a stream's binned modes divide
         if binning > 1:
             camera = camera.scaled_to(round(camera.width / binning), round(camera.height / binning))
         self.min_exposure_us = float(camera.exposure_us or 0.0)
@@ -98,20 +103,23 @@ class SimCamera(Camera):
     def capture(self) -> RawFrame:
         return self._take(with_dng=True)
 
-    def _take(self, with_dng: bool) -> RawFrame:
-        """One rendered frame at the rig's current angle; its DNG only for a still capture (a
-        video stream hands over buffers, and encoding a DNG per frame would cost every frame)."""
+    def _take(self, with_dng: bool, simulator=None, pose: tuple | None = None) -> RawFrame:
+        """One rendered frame at the rig's current angle (or `pose`, an (angle, position) pair),
+        by this camera's simulator or `simulator` (a stream's mode); its DNG only for a still
+        capture (a video stream hands over buffers, and encoding a DNG per frame would cost
+        every frame)."""
+        simulator = simulator or self.simulator
         with self._lock:
             if self._closed:
                 raise CameraError("the simulated camera is closed")
-            angle = float(self._angle())
-            pose = Pose.upward(self.position_m, angle)
+            angle, position = pose if pose is not None else (float(self._angle()), self.position_m)
+            pose = Pose.upward(list(position), angle)
             seed = self.seed * 1_000_003 + self._count
             self._count += 1
         started_ns = time.monotonic_ns()
         if self.board is not None:
             return self._board_frame(seed, started_ns, with_dng)
-        frame = self.simulator.render(pose, seed=seed)
+        frame = simulator.render(pose, seed=seed)
         sim_meta = frame.metadata
         colour_gains = tuple(float(g) for g in sim_meta["ColourGains"])
         black = self.sensor.black_level
@@ -124,7 +132,7 @@ class SimCamera(Camera):
             "ColourGains": colour_gains,
             "SensorBlackLevels": [black << (16 - BIT_DEPTH)] * 4,
             "FrameDuration": FRAME_DURATION_US,
-            "RowTime": self.camera.row_time_us,
+            "RowTime": simulator.camera.row_time_us,
             "SimServoAngle": angle,
             "SimPose": pose.to_json(),
             "SimLeds": [led.to_json() for led in frame.leds],
@@ -136,25 +144,59 @@ class SimCamera(Camera):
     def stream(self, *, binning: int = 1, fps: float = 30.0):
         """Frames on a sensor clock at `fps`, as the picamera2 backend streams: frame n's exposure
         starts at t0 + n / fps whatever the consumer does; each call gets the newest frame whose
-        exposure has begun (the ones in between are missed, and SensorTimestamp says so), rendered
-        then. The image size is the simulated sensor's (`[sim] binning`), not `binning`: the
-        simulator renders one size. No DNG per frame."""
+        exposure has begun (the ones in between are missed, and SensorTimestamp says so). The
+        image is the `binning` x `binning` binned mode (the full sensor's row time, as the
+        IMX219's binned modes keep it), or the simulated sensor's size where `[sim] binning` is
+        coarser. No DNG per frame.
+
+        Rendering a frame takes far longer than a frame period, so while the rig stands still the
+        stream plays a loop of LOOP_FRAMES frames rendered at its pose (each with its own noise
+        and blink phases), each stamped with its own sensor time: the stream runs at `fps`. When
+        the servo's measured angle or the rig's floor point changes, the loop is rendered anew
+        (the frames the sensor took meanwhile are missed, as a slow reader's would be)."""
         if fps <= 0:
             raise CameraError(f"frame rate {fps:g}: give a positive rate")
+        simulator = self._stream_simulator(binning)
         period_ns = round(1e9 / fps)
         t0 = time.monotonic_ns()
-        last = -1
+        last, loop = -1, None
         while not self._closed:
+            pose = self._pose_now()
+            if loop is None or loop[0] != pose:
+                loop = (pose, self._render_loop(simulator, pose))
             n = max(last + 1, (time.monotonic_ns() - t0) // period_ns)
             start_ns = t0 + n * period_ns
             wait_s = (start_ns - time.monotonic_ns()) * 1e-9
             if wait_s > 0:
                 time.sleep(wait_s)
             last = n
-            frame = self._take(with_dng=False)
-            frame.metadata["SensorTimestamp"] = start_ns + int(self.exposure_us * 1000)
-            frame.metadata["FrameDuration"] = int(round(period_ns / 1000))
-            yield frame
+            frame = loop[1][n % len(loop[1])]
+            metadata = {**frame.metadata, "SensorTimestamp": start_ns + int(self.exposure_us * 1000),
+                        "FrameDuration": int(round(period_ns / 1000))}
+            yield RawFrame(frame.bayer, frame.pattern, frame.black_level, frame.white_level, metadata, None)
+
+    def _stream_simulator(self, binning: int):
+        """The simulator of the `binning` mode: the full sensor's size over the binning (or this
+        camera's, when that is smaller), its row time the sensor's."""
+        from rig.sim.render import Simulator
+
+        if binning < 1:
+            raise CameraError(f"binning {binning}: give 1 or more")
+        full = self._sensor_camera
+        width, height = round(full.width / binning), round(full.height / binning)
+        if width >= self.camera.width:
+            return self.simulator
+        mode = full.scaled_to(width, height).with_timing(row_time_us=full.row_time_us, exposure_us=self.exposure_us)
+        return Simulator(self.simulator.room, mode, self.sensor, self.scene)
+
+    def _pose_now(self) -> tuple:
+        with self._lock:
+            return (round(float(self._angle()), 3), tuple(self.position_m))
+
+    def _render_loop(self, simulator, pose: tuple) -> list[RawFrame]:
+        log.info("simulated camera: rendering %d frames of %dx%d to stream while the rig stands still",
+                 LOOP_FRAMES, simulator.camera.width, simulator.camera.height)
+        return [self._take(with_dng=False, simulator=simulator, pose=pose) for _ in range(LOOP_FRAMES)]
 
     def _board_frame(self, seed: int, started_ns: int, with_dng: bool = True) -> RawFrame:
         """The checkerboard held somewhere new for each view, as a person calibrating moves it
