@@ -66,3 +66,17 @@ class ConstantVelocityFilter:
         self.cov = f @ self.cov @ f.T + q
         self.time_s = time_s
         return self.state[:3].copy()
+
+
+def apply_filter(stream_filter: ConstantVelocityFilter, result, timestamp_s: float | None) -> None:
+    """Fold a fix (a rig.vision.results.LocateResult) into the stream filter: its position becomes
+    the filtered one, or the fix is refused when it jumps from the track. Used by the Locator with
+    `kalman=True`, and by batches and the track loop, which filter in frame order themselves."""
+    if not result.ok:
+        return
+    t = timestamp_s if timestamp_s is not None else (stream_filter.time_s or 0.0) + 1.0
+    filtered, accepted = stream_filter.update(result.position_m, t, result.covariance)
+    if accepted:
+        result.position_m = tuple(float(v) for v in filtered)
+    else:
+        result.ok, result.reason = False, "fix rejected by the stream filter (jump from the track)"

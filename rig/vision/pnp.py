@@ -148,6 +148,25 @@ def _choose_by_outlines(pose: Pose, twin: Pose, verify, max_cost: float):
                   "a tighter [positioning] max_tilt_deg or more LEDs in view would decide")
 
 
+def refine_from(start: Pose, object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, *,
+                max_residual_px: float, max_tilt_deg: float = 60.0) -> PoseSolution | None:
+    """Levenberg-Marquardt from `start` on every point (ideal pixels), in place of the search over
+    subsets and solvers: the solution, or None unless each point fits within `max_residual_px`
+    and the pose is physically plausible (a stream's fast path, rig.vision.pose_stage)."""
+    obj = np.asarray(object_points, np.float64).reshape(-1, 3)
+    img = np.asarray(image_points, np.float64).reshape(-1, 2)
+    try:
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, start.rvec.reshape(3, 1).copy(),
+                                          start.tvec.reshape(3, 1).copy(), criteria=_LM)
+    except cv2.error:
+        return None
+    pose = Pose.from_opencv(rvec, tvec)
+    res = np.linalg.norm(reprojection(pose, obj, matrix) - img, axis=1)
+    if not np.all(res <= max_residual_px) or not _plausible(pose, obj, max_tilt_deg):
+        return None
+    return PoseSolution(pose, np.ones(len(obj), bool), res, float(np.sqrt(np.mean(res ** 2))))
+
+
 def collinear(obj: np.ndarray, min_ratio: float = 0.08) -> bool:
     """True when the points' second principal extent is under `min_ratio` of the first."""
     centred = obj - obj.mean(axis=0)

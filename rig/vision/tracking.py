@@ -44,9 +44,10 @@ from rig.vision import centre as ctr
 from rig.vision.decode import hann_frequency
 from rig.vision.detect import Region
 from rig.vision.frames import FrameView
-from rig.vision.locator import (IdentifiedRegion, LocateResult, Locator, StageLaps, _describe_frame, _in_file_frame,
-                               _led_fixes, apply_filter)
-from rig.vision.pnp import _LM, PoseSolution, _plausible, collinear, reprojection
+from rig.vision.kalman import apply_filter
+from rig.vision.locator import Locator
+from rig.vision.pose_stage import in_file_frame
+from rig.vision.results import IdentifiedRegion, LocateResult, StageLaps, describe_frame
 
 DISC_SAMPLES = 16            # points on each luminaire's rim projected to find its region
 MUST_FIND = 0.95             # a luminaire predicted this much inside the frame must be found there
@@ -137,7 +138,7 @@ class StreamLocator:
         self.counts["full"] += 1
         self._since_full = 0
         if result.row_time_us is not None and result.ok:
-            self._scale = result.row_time_us / self.locator._for_size(view.width, view.height)[0].row_time_us
+            self._scale = result.row_time_us / self.locator.for_size(view.width, view.height)[0].row_time_us
         if result.background_level is not None:
             self._background = result.background_level
         self._remember(t, result)
@@ -148,7 +149,7 @@ class StreamLocator:
         if not result.ok:
             return
         self._known = {self._index[led.id]: (led.frequency_hz, led.score) for led in result.leds}
-        pose = _in_file_frame(Pose(np.asarray(result.rotation), np.asarray(result.position_m)), self.locator.room)
+        pose = in_file_frame(Pose(np.asarray(result.rotation), np.asarray(result.position_m)), self.locator.room)
         self._history = (self._history + [(t, pose)])[-2:]
 
     def _prior(self, t: float) -> Prior | None:
@@ -181,7 +182,7 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
     lap = StageLaps()
 
     try:
-        camera, settings = locator._for_size(view.width, view.height)
+        camera, settings = locator.for_size(view.width, view.height)
     except RigError as exc:
         return str(exc)
     if not camera.row_time_us:
@@ -220,12 +221,12 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
         freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
         candidates.append(IdentifiedRegion(m, p.index, decoded.score, freq))
     lap("decode")
-    fixes = locator._first_centres(view, candidates, camera, rejected)
+    fixes = locator.outline(view, candidates, camera, rejected)
     for f in fixes:
         if f.index not in read:                # its stripes were not read in this frame
             f.frequency_hz = prior.known[f.index][0]
     lap("centre")
-    result = _solve_from_prior(locator, fixes, camera, prior.pose, max_jump_m)
+    result = locator.pose_stage.solve_from_prior(fixes, camera, prior.pose, max_jump_m)
     if isinstance(result, str):
         return result
     lap("pose")
@@ -233,7 +234,7 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
     result.rejected = rejected
     result.tracked = True
     result.background_level = prior.background
-    _describe_frame(result, camera, prior.scale)
+    describe_frame(result, camera, prior.scale)
     return result
 
 
@@ -332,45 +333,3 @@ def _with_border(region: Region, m, view: FrameView, factor: int) -> Region | No
     left, right = x0 + first_col * s, x0 + (last_col + 1) * s
     touches = left < factor or top < factor or right > view.width - factor or bottom > view.height - factor
     return replace(region, touches_border=bool(touches))
-
-
-def _solve_from_prior(locator: Locator, fixes, camera, predicted: Pose, max_jump_m: float) -> LocateResult | str:
-    """The full pipeline's pose steps (rig.vision.locator._solve) from the prediction: LM in place
-    of the search, the same limits, outline re-fits, outline check and covariance."""
-    if len(fixes) < 4:
-        return f"{len(fixes)} luminaires identified; the fast path needs 4"
-    obj = np.array([f.led.position for f in fixes])
-    if collinear(obj):
-        return "the luminaires lie on one line"
-    threshold = max(1.5, locator.consistency_rad * camera.fx)
-
-    def refine(start: Pose) -> PoseSolution | None:
-        """LM from `start` on every luminaire; None unless each fits within the limit."""
-        img = np.array([f.centre for f in fixes])
-        try:
-            rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.matrix, None, start.rvec.reshape(3, 1).copy(),
-                                              start.tvec.reshape(3, 1).copy(), criteria=_LM)
-        except cv2.error:
-            return None
-        pose = Pose.from_opencv(rvec, tvec)
-        res = np.linalg.norm(reprojection(pose, obj, camera.matrix) - img, axis=1)
-        if not np.all(res <= threshold) or not _plausible(pose, obj, locator.max_tilt_deg):
-            return None
-        return PoseSolution(pose, np.ones(len(fixes), bool), res, float(np.sqrt(np.mean(res ** 2))))
-
-    # The prediction is as good a pose for re-fitting the outlines on their planes as the full
-    # pipeline's first solve (better, where discs cut by the border bias that one): one pass.
-    start = PoseSolution(predicted, np.ones(len(fixes), bool), np.zeros(len(fixes)), 0.0)
-    cost, detail = locator._refine_centres(fixes, start, camera)
-    sol = refine(predicted)
-    if sol is None:
-        return "a luminaire is off the pose predicted"
-    if cost > locator.max_outline_cost:
-        return f"outline check failed ({detail})"
-    if np.linalg.norm(sol.pose.position - predicted.position) > max_jump_m:
-        return "the pose is far from the prediction"
-    leds_out = _led_fixes(fixes, camera)
-    for fix, residual in zip(leds_out, sol.residuals_px):
-        fix.residual_px, fix.used = float(residual), True
-    result = locator._pose_result(fixes, sol, camera, leds_out)
-    return result if result.ok else result.reason

@@ -1,0 +1,81 @@
+"""The centre stage: each identified luminaire's outline, undistorted, pruned and fitted with a
+circle, as the pose stage takes it.
+
+`outline_leds` turns `IdentifiedRegion`s into `OutlinedLed`s (outline and centre in ideal
+pixels, the share of the disc in the frame, whether the border cuts it, the centre's noise), or
+the reason each one is left out; `led_fixes` turns them back into the result's `LedFix`es, their
+centres in image pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.model.camera import CameraModel
+from rig.model.room import Led, Room
+from rig.vision import centre as ctr
+from rig.vision.frames import FrameView
+from rig.vision.results import IdentifiedRegion, LedFix
+from rig.vision.uncertainty import centre_sigma_px
+
+
+@dataclass
+class OutlinedLed:
+    """An identified luminaire after the centre stage; the pose stage refits `centre` and
+    `sigma_px` on the luminaire's plane."""
+    led: Led
+    index: int                 # into the room's LEDs
+    score: float
+    frequency_hz: float
+    measurement: ctr.RegionMeasurement
+    ideal: np.ndarray          # outline in ideal pixels
+    centre: np.ndarray         # ideal pixels
+    radius_px: float
+    fraction: float            # share of the disc inside the frame
+    cut: bool                  # part of the disc is outside the frame
+    sigma_px: float = float("inf")   # standard deviation of each centre coordinate (ideal pixels)
+    bbox: tuple = ()           # the box the result reports (the region's, or the detector's)
+
+    def to_led_fix(self, centre_px) -> LedFix:
+        """The LedFix of this luminaire, its centre already in image pixels (see led_fixes)."""
+        return LedFix(self.led.id, (float(centre_px[0]), float(centre_px[1])), self.frequency_hz, self.score,
+                      self.bbox, self.fraction, sigma_px=self.sigma_px)
+
+
+def outline_leds(view: FrameView, identified: list[IdentifiedRegion], camera: CameraModel, geometry: Room,
+                 min_visible_fraction: float, rejected: list[str]) -> list[OutlinedLed]:
+    """Each region's sub-pixel outline, undistorted (P = K), pruned of stray points unless the
+    border cuts the disc (an ellipse fitted to a short arc is no judge), and its circle. A region
+    whose outline is too short to fit, or whose disc is less than `min_visible_fraction` in the
+    frame, is left out with its reason in `rejected`. `geometry`: the room the pose is solved in."""
+    outlined = []
+    for named in identified:
+        m = named.measurement
+        led = geometry.leds[named.index]
+        ideal = ctr.undistort_px(ctr.find_outline(m, view), camera.matrix, camera.distortion)
+        if not m.region.touches_border:
+            ideal = ctr.prune_outline(ideal)
+        fit = ctr.fit_circle(ideal)
+        if fit is None:
+            rejected.append(f"{led.id}: outline too short to fit")
+            continue
+        cx, cy, r, rms = fit
+        fraction = min(1.0, m.support_area_px / (np.pi * r * r)) if r > 0 else 0.0
+        if fraction < min_visible_fraction:
+            rejected.append(f"{led.id}: only {fraction:.0%} of the luminaire in the frame")
+            continue
+        cut = m.region.touches_border or fraction < 0.9
+        sigma = centre_sigma_px(rms, len(ideal), fraction, cut)
+        outlined.append(OutlinedLed(led, named.index, named.score, named.frequency_hz, m, ideal,
+                                    np.array([cx, cy]), r, fraction, cut, sigma, named.bbox or m.region.bbox))
+    return outlined
+
+
+def led_fixes(outlined: list[OutlinedLed], camera: CameraModel) -> list[LedFix]:
+    """Every luminaire's LedFix, their centres distorted in one call."""
+    if not outlined:
+        return []
+    centres = ctr.distort_px(np.array([f.centre for f in outlined]), camera.matrix, camera.distortion)
+    return [f.to_led_fix(c) for f, c in zip(outlined, centres)]
