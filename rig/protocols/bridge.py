@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import binascii
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import ClassVar
 
 from rig.errors import ProtocolError
 from rig.protocols.bridge_spec import CRC_INIT, MAX_PAYLOAD, SYNC, VERSION, Error, Type
+from rig.protocols.resync import Resynchroniser
 
 OVERHEAD = 7     # sync 2, len, seq, type, crc 2
 
@@ -57,61 +59,17 @@ def decode(raw: bytes) -> Frame:
 
 
 @dataclass
-class FrameDecoder:
-    """Splits a byte stream into frames; a bad candidate costs one byte, then the search goes on.
+class FrameDecoder(Resynchroniser):
+    """Splits a byte stream into frames (rig.protocols.resync): a bad candidate costs one byte,
+    then the search goes on, and a candidate still waiting for the bytes its length promises is
+    given up as soon as a whole frame with a good CRC starts inside it."""
+    sync: ClassVar[bytes] = SYNC
 
-    A candidate still waiting for the bytes its length promises is given up as soon as a whole
-    frame with a good CRC starts inside it, so a stray `A5 5A len` never holds back a frame.
-    """
-    buffer: bytearray = field(default_factory=bytearray)
-    discarded: int = 0
+    def item_size(self, length_byte: int) -> int | None:
+        return OVERHEAD + length_byte if length_byte <= MAX_PAYLOAD else None
 
-    def feed(self, data: bytes) -> list[Frame]:
-        self.buffer.extend(data)
-        frames = []
-        while True:
-            start = self.buffer.find(SYNC)
-            if start < 0:
-                self._drop(len(self.buffer) - (1 if self.buffer.endswith(SYNC[:1]) else 0))
-                return frames
-            self._drop(start)
-            if len(self.buffer) < 3:
-                return frames
-            length = self.buffer[2]
-            if length > MAX_PAYLOAD:
-                self._drop(1)
-                continue
-            if len(self.buffer) < OVERHEAD + length:
-                later = self._whole_frame_after(1)
-                if later is None:
-                    return frames
-                self._drop(later)
-                continue
-            try:
-                frames.append(decode(bytes(self.buffer[:OVERHEAD + length])))
-            except ProtocolError:
-                self._drop(1)
-                continue
-            del self.buffer[:OVERHEAD + length]
-
-    def _whole_frame_after(self, start: int) -> int | None:
-        """Where the first complete frame with a good CRC at or after `start` begins, or None."""
-        at = self.buffer.find(SYNC, start)
-        while at >= 0 and at + 3 <= len(self.buffer):
-            end = at + OVERHEAD + self.buffer[at + 2]
-            if self.buffer[at + 2] <= MAX_PAYLOAD and end <= len(self.buffer):
-                try:
-                    decode(bytes(self.buffer[at:end]))
-                    return at
-                except ProtocolError:
-                    pass
-            at = self.buffer.find(SYNC, at + 1)
-        return None
-
-    def _drop(self, n: int) -> None:
-        if n > 0:
-            del self.buffer[:n]
-            self.discarded += n
+    def parse_item(self, raw: bytes) -> Frame:
+        return decode(raw)
 
 
 # ---- messages ----------------------------------------------------------------------------------

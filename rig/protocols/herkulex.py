@@ -11,9 +11,11 @@ passes it: the link below must be clean (the bridge adds its own CRC-16).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import ClassVar
 
 from rig.errors import ProtocolError
+from rig.protocols.resync import Resynchroniser
 
 HEADER = b"\xff\xff"
 MIN_SIZE = 7
@@ -404,61 +406,15 @@ def playtime_for(distance_deg: float, speed_dps: float) -> int:
 # ---- streaming ---------------------------------------------------------------------------------
 
 @dataclass
-class PacketParser:
-    """Splits a byte stream into packets, resynchronising on garbage.
+class PacketParser(Resynchroniser):
+    """Splits a byte stream into packets, resynchronising on garbage (rig.protocols.resync): a
+    candidate header whose size or checksum is wrong costs one byte and the search goes on, and a
+    candidate still waiting for the bytes its size promises is given up as soon as a whole, valid
+    packet starts inside it (a stray `FF FF size` never holds back a packet that has arrived)."""
+    sync: ClassVar[bytes] = HEADER
 
-    A candidate header whose size or checksum is wrong costs one byte and the search goes on, so
-    noise, a half packet or a stray FF never hides the packet after it. A candidate still
-    waiting for the bytes its size promises is given up as soon as a whole, valid packet starts
-    inside it: a stray `FF FF size` never holds back a packet that has arrived.
-    """
-    buffer: bytearray = field(default_factory=bytearray)
-    discarded: int = 0
+    def item_size(self, length_byte: int) -> int | None:
+        return length_byte if MIN_SIZE <= length_byte <= MAX_SIZE else None
 
-    def feed(self, data: bytes) -> list[Packet]:
-        self.buffer.extend(data)
-        packets = []
-        while True:
-            start = self.buffer.find(HEADER)
-            if start < 0:
-                keep = 1 if self.buffer.endswith(b"\xff") else 0
-                self._drop(len(self.buffer) - keep)
-                return packets
-            self._drop(start)
-            if len(self.buffer) < 3:
-                return packets
-            size = self.buffer[2]
-            if not MIN_SIZE <= size <= MAX_SIZE:
-                self._drop(1)
-                continue
-            if len(self.buffer) < size:
-                later = self._whole_packet_after(1)
-                if later is None:
-                    return packets
-                self._drop(later)
-                continue
-            try:
-                packets.append(parse(bytes(self.buffer[:size])))
-            except ProtocolError:
-                self._drop(1)
-                continue
-            del self.buffer[:size]
-
-    def _whole_packet_after(self, start: int) -> int | None:
-        """Where the first complete, valid packet at or after `start` begins, or None."""
-        at = self.buffer.find(HEADER, start)
-        while at >= 0 and at + 3 <= len(self.buffer):
-            size = self.buffer[at + 2]
-            if MIN_SIZE <= size <= MAX_SIZE and at + size <= len(self.buffer):
-                try:
-                    parse(bytes(self.buffer[at:at + size]))
-                    return at
-                except ProtocolError:
-                    pass
-            at = self.buffer.find(HEADER, at + 1)
-        return None
-
-    def _drop(self, n: int) -> None:
-        if n > 0:
-            del self.buffer[:n]
-            self.discarded += n
+    def parse_item(self, raw: bytes) -> Packet:
+        return parse(raw)
