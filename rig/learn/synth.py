@@ -12,13 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from rig.imaging.grey import to_grey
 from rig.vision.crops import (DISC_RECIPE, MIN_VISIBLE, ROWS_RECIPE, ROWS_SPAN_US, disc_crop, keeps_region,
                              letterbox_crop, rows_crop)
-from rig.model.camera import CameraModel
+from rig.model.camera import CameraModel, visible_part
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
 from rig.model.points import CAMERA_HEIGHT_M
@@ -70,23 +69,21 @@ def window_camera(camera: CameraModel, x0: int, y0: int, x1: int, y1: int) -> Ca
     return replace(camera, matrix=k, width=x1 - x0, height=y1 - y0, source=f"{camera.source}[window]")
 
 
-def visible_part(sim: Simulator, pose: Pose, led: Led):
-    """(bbox, visible fraction, full diameter px) of `led` in `sim`'s full frame, or None."""
+def visible_box(sim: Simulator, pose: Pose, led: Led):
+    """(bbox in pixel edges, visible fraction, full diameter px) of `led` in `sim`'s full frame, or
+    None: the box of its outline's part inside the frame (rig.model.camera.visible_part), as the
+    simulator's truth box."""
     rim = sim.outline_px(pose, led.position, led.diameter_m)
     if rim is None:
         return None
-    w, h = sim.camera.width, sim.camera.height
-    rim = rim.astype(np.float32)
-    full = abs(cv2.contourArea(rim))
-    frame = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], np.float32)
-    area, inside = cv2.intersectConvexConvex(rim, frame)
-    if area <= 0 or inside is None or full <= 0:
+    inside, share = visible_part(rim, sim.camera.width, sim.camera.height)
+    if inside is None:
         return None
-    inside = inside.reshape(-1, 2)
     bbox = (float(inside[:, 0].min()) + 0.5, float(inside[:, 1].min()) + 0.5,
             float(inside[:, 0].max()) + 0.5, float(inside[:, 1].max()) + 0.5)
+    rim = rim.astype(np.float32)
     diameter = float(max(np.ptp(rim[:, 0]), np.ptp(rim[:, 1])))
-    return bbox, float(min(area / full, 1.0)), diameter
+    return bbox, share, diameter
 
 
 def random_pose(room: Room, geometry: Geometry, rng: np.random.Generator) -> Pose:
@@ -153,7 +150,7 @@ def simulate_crops(room: Room, camera: CameraModel, per_class: int, seed: int = 
             cam = camera.with_timing(exposure_us=exposure)
             sim = Simulator(room, cam, scene=random_scene(rng))
             pose = random_pose(room, geometry, rng)
-            seen = visible_part(sim, pose, led)
+            seen = visible_box(sim, pose, led)
             if seen is None:
                 continue
             bbox, fraction, diameter = seen
