@@ -20,7 +20,8 @@ from rig.errors import RigError
 COMMANDS = {   # module: the subcommands it registers
     "rig.config_cli": ("config",),
     "rig.sim.cli": ("simulate",),
-    "rig.vision.cli": ("locate", "bench"),
+    "rig.vision.cli": ("locate",),
+    "rig.bench.cli": ("bench",),
     "rig.track.cli": ("track",),
     "rig.calib.cli": ("calibrate", "survey"),
     "rig.devices.servo.cli": ("servo",),

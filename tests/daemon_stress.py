@@ -48,9 +48,9 @@ class Daemon:
         self.wait_for(lambda s: s["reason"] != "opening the devices")
 
     def status(self) -> dict | None:
-        from rig.daemon import ctl
+        from rig.service import client as ctl_client
         try:
-            return ctl.request(self.socket, {"cmd": "status"}, timeout_s=10)["status"]
+            return ctl_client.request(self.socket, {"cmd": "status"}, timeout_s=10)["status"]
         except Exception:
             return None
 
@@ -82,7 +82,7 @@ def concurrent_clients(daemon: Daemon, n: int) -> int:
 
 
 def idle_connections(daemon: Daemon, n: int) -> tuple[int, int, bool]:
-    from rig.daemon import ctl
+    from rig.service import client as ctl_client
     hogs, connected = [], 0
     for _ in range(n):
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -100,7 +100,7 @@ def idle_connections(daemon: Daemon, n: int) -> tuple[int, int, bool]:
     served = 0
     for _ in range(5):
         try:
-            served += ctl.request(daemon.socket, {"cmd": "status"}, timeout_s=30)["ok"] is True
+            served += ctl_client.request(daemon.socket, {"cmd": "status"}, timeout_s=30)["ok"] is True
         except Exception:
             pass
     for s in hogs:
@@ -141,10 +141,10 @@ def _send_quietly(sock, payload):
 
 
 def kill_cycles(root: Path, kills: int) -> dict:
-    from rig.daemon import ctl
+    from rig.service import client as ctl_client
     daemon = Daemon(root)
     daemon.start()
-    assert ctl.request(daemon.socket, {"cmd": "start", "point": "6", "step": "4"})["ok"]
+    assert ctl_client.request(daemon.socket, {"cmd": "start", "point": "6", "step": "4"})["ok"]
     interruptions = 0
     for n in range(kills):
         done = daemon.wait_for(lambda s: s["state"] in ("running", "done"))["done"]

@@ -12,7 +12,8 @@ from rig.cli import main
 from rig.errors import ConfigError
 from rig.model.pose import Pose
 from rig.sim import Simulator
-from rig.sim.dataset import DatasetWriter, ShotSpec
+from rig.sim.dataset import DatasetWriter
+from rig.sim.shots import ShotSpec
 from rig.vision import batch
 
 TIMING_FIELDS = ("elapsed_ms", "timings_ms")

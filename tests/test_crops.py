@@ -15,7 +15,8 @@ from rig.vision.crops import keeps_region, letterbox_crop
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import Room
-from rig.sim.dataset import DatasetWriter, ShotSpec, read_truth
+from rig.sim.dataset import DatasetWriter, read_truth
+from rig.sim.shots import ShotSpec
 from rig.sim.render import Simulator
 
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from rig.daemon import ctl
+from rig.service import client as ctl_client
+from rig.service import server as ctl_server
 
 
 def slow_handler(request: dict) -> dict:
@@ -33,7 +34,7 @@ slow_handler.lock = threading.Lock()
 
 @pytest.fixture
 def server(tmp_path):
-    s = ctl.CtlServer(tmp_path / "run" / "ctl.sock", slow_handler, idle_timeout_s=0.5)
+    s = ctl_server.CtlServer(tmp_path / "run" / "ctl.sock", slow_handler, idle_timeout_s=0.5)
     s.start()
     yield s
     s.close()
@@ -73,7 +74,7 @@ def test_fifty_simultaneous_clients_are_all_served(server):
     def client():
         go.wait()
         try:
-            answers.append(ctl.request(server.path, {"cmd": "status"}, timeout_s=30))
+            answers.append(ctl_client.request(server.path, {"cmd": "status"}, timeout_s=30))
         except Exception as exc:
             errors.append(str(exc))
 
@@ -89,15 +90,15 @@ def test_fifty_simultaneous_clients_are_all_served(server):
 def test_an_oversized_request_gets_an_error_answer(server):
     answer = json.loads(raw_exchange(server.path, b"x" * (8 << 20)))
     assert answer["ok"] is False and "longer than" in answer["error"]
-    assert ctl.request(server.path, {"cmd": "status"})["ok"]
+    assert ctl_client.request(server.path, {"cmd": "status"})["ok"]
 
 
 def test_a_deeply_nested_request_gets_an_error_answer(server):
     line = b'{"cmd": "status", "x": ' + b"[" * 2000 + b"]" * 2000 + b"}\n"
-    assert len(line) < ctl.MAX_REQUEST
+    assert len(line) < ctl_server.MAX_REQUEST
     answer = json.loads(raw_exchange(server.path, line))
     assert answer["ok"] is False and "nested" in answer["error"]
-    assert ctl.request(server.path, {"cmd": "status"})["ok"]
+    assert ctl_client.request(server.path, {"cmd": "status"})["ok"]
 
 
 def test_a_silent_client_is_dropped_after_the_idle_timeout(server):
@@ -123,7 +124,7 @@ def test_idle_connections_cannot_lock_out_a_real_client(server):
             except BlockingIOError:
                 pass
             hogs.append(s)
-        assert ctl.request(server.path, {"cmd": "status"}, timeout_s=30)["ok"]
+        assert ctl_client.request(server.path, {"cmd": "status"}, timeout_s=30)["ok"]
     finally:
         for s in hogs:
             s.close()
@@ -132,7 +133,7 @@ def test_idle_connections_cannot_lock_out_a_real_client(server):
 SERVER_UNDER_A_FILE_LIMIT = """
 import resource, sys, time
 resource.setrlimit(resource.RLIMIT_NOFILE, ({limit}, {limit}))
-from rig.daemon.ctl import CtlServer
+from rig.service.server import CtlServer
 server = CtlServer(sys.argv[1], lambda request: {{"ok": True, "status": {{}}}})
 server.start()
 print("listening", flush=True)
@@ -158,12 +159,12 @@ def test_idle_connections_past_the_open_file_limit_do_not_kill_the_socket(tmp_pa
             except (BlockingIOError, ConnectionRefusedError):
                 pass
             hogs.append(s)
-        served = sum(ctl.request(path, {"cmd": "status"}, timeout_s=30)["ok"] for _ in range(5))
+        served = sum(ctl_client.request(path, {"cmd": "status"}, timeout_s=30)["ok"] for _ in range(5))
         assert served == 5
         for s in hogs:
             s.close()
         hogs = []
-        assert ctl.request(path, {"cmd": "status"}, timeout_s=30)["ok"]
+        assert ctl_client.request(path, {"cmd": "status"}, timeout_s=30)["ok"]
         proc.stdin.close()
         assert proc.stdout.readline().strip() == "alive"
     finally:

@@ -19,9 +19,11 @@ import pytest
 from rig.cli import main as cli_main
 from rig.config import defaults
 from rig.daemon import ctl
+from rig.service import client as ctl_client
+from rig.service import server as ctl_server
 from rig.daemon.notify import Notifier
 from rig.daemon.run import Daemon
-from rig.daemon.subscribers import subscribe
+from rig.service.poses import subscribe
 from rig.wiring import open_rig_devices
 from rig.devices.base import CameraError
 from rig.errors import DeviceError
@@ -55,7 +57,7 @@ class Rig:
             self.wait_for(lambda s: s["reason"] != "opening the devices", timeout=30)
 
     def status(self) -> dict:
-        return ctl.request(self.socket, {"cmd": "status"})["status"]
+        return ctl_client.request(self.socket, {"cmd": "status"})["status"]
 
     def wait_for(self, predicate, timeout=60.0, what="condition") -> dict:
         deadline = time.monotonic() + timeout
@@ -172,7 +174,7 @@ def test_ctl_requests_are_validated_like_the_screen(rig, tmp_path, capsys):
     capsys.readouterr()
     assert cli_main(["ctl", "--socket", rig.socket, "status"]) == 0
     assert "state: done" in capsys.readouterr().out
-    answer = ctl.request(rig.socket, {"cmd": "reboot"})
+    answer = ctl_client.request(rig.socket, {"cmd": "reboot"})
     assert not answer["ok"] and "unknown request" in answer["error"]
 
 
@@ -317,13 +319,13 @@ def test_a_missing_device_at_start_is_a_named_error_until_it_appears(tmp_path):
         status = rig.wait_for(lambda s: s["state"] == "error")
         assert status["reason"] == "servo: cannot open /dev/ttyACM0: No such file or directory"
         rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
-        answer = ctl.request(rig.socket, {"cmd": "start", "point": "6", "step": "40"})
+        answer = ctl_client.request(rig.socket, {"cmd": "start", "point": "6", "step": "40"})
         assert not answer["ok"] and answer["error"] == f"the rig is not ready: {status['reason']}"
         rig.wait_for(lambda s: len(attempts) >= 3 and s["state"] == "error")   # retried, still missing
         plugged.set()
         rig.wait_for(lambda s: s["state"] == "standby" and s["reason"] == "")  # and it is back
         rig.wait_page("main")
-        assert ctl.request(rig.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
+        assert ctl_client.request(rig.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
     finally:
         rig.stop()
 
@@ -398,7 +400,7 @@ def test_socket_group_mode(tmp_path):
 def test_a_second_daemon_on_the_same_socket_is_refused(rig, tmp_path):
     from rig.errors import ConfigError
     with pytest.raises(ConfigError, match="another vlp-rig daemon is listening"):
-        ctl.CtlServer(rig.socket, lambda r: {}).start()
+        ctl_server.CtlServer(rig.socket, lambda r: {}).start()
 
 
 def test_watchdog_ready_status_and_stopping_are_notified(tmp_path):
@@ -434,16 +436,16 @@ def test_a_missing_touchscreen_leaves_the_rig_usable_headless(tmp_path):
         assert daemon.started.wait(20)
         deadline = time.monotonic() + 20
         while True:
-            status = ctl.request(cfg.daemon.socket, {"cmd": "status"})["status"]
+            status = ctl_client.request(cfg.daemon.socket, {"cmd": "status"})["status"]
             if status["display"]["last_error"] and status["reason"] != "opening the devices" or time.monotonic() > deadline:
                 break
             time.sleep(0.05)
         assert status["display"]["connected"] is False
         assert f"cannot reach the display at {tmp_path / 'ttyNONE'}" in status["display"]["last_error"]
         assert "display: nextion, not connected (cannot reach the display" in ctl.describe(status)
-        assert ctl.request(cfg.daemon.socket, {"cmd": "start", "point": "8", "step": "160"})["ok"]
+        assert ctl_client.request(cfg.daemon.socket, {"cmd": "start", "point": "8", "step": "160"})["ok"]
         deadline = time.monotonic() + 60
-        while ctl.request(cfg.daemon.socket, {"cmd": "status"})["status"]["state"] != "done":
+        while ctl_client.request(cfg.daemon.socket, {"cmd": "status"})["status"]["state"] != "done":
             assert time.monotonic() < deadline
             time.sleep(0.05)
     finally:
@@ -644,7 +646,7 @@ def test_socket_subscribers_get_each_located_image_of_a_session(tmp_path):
         deadline = time.monotonic() + 30
         while r.daemon.poses.subscribers == 0 and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert ctl.request(r.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
+        assert ctl_client.request(r.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
         r.wait_for(lambda s: s["state"] == "done", timeout=300, what="session done")
         reader.join(60)
     finally:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.daemon import ctl
+from rig.service import client as ctl_client
 
 CONFIG = """
 [capture]
@@ -45,7 +45,7 @@ class DaemonProcess:
 
     def status(self) -> dict | None:
         try:
-            return ctl.request(self.socket, {"cmd": "status"}, timeout_s=5)["status"]
+            return ctl_client.request(self.socket, {"cmd": "status"}, timeout_s=5)["status"]
         except Exception:
             return None
 
@@ -100,7 +100,7 @@ def check_session_folder(folder: Path, total: int) -> None:
 @pytest.mark.slow
 def test_kill_9_mid_session_then_restart_resumes(daemon):
     daemon.start()
-    answer = ctl.request(daemon.socket, {"cmd": "start", "point": "6", "step": "20"})
+    answer = ctl_client.request(daemon.socket, {"cmd": "start", "point": "6", "step": "20"})
     assert answer["ok"], answer
     daemon.wait_for(lambda s: s["done"] >= 3)
     daemon.proc.kill()                       # kill -9: no chance to finish anything
@@ -119,7 +119,7 @@ def test_kill_9_mid_session_then_restart_resumes(daemon):
 @pytest.mark.slow
 def test_sigterm_mid_session_stops_cleanly_and_restart_resumes(daemon):
     daemon.start()
-    assert ctl.request(daemon.socket, {"cmd": "start", "point": "9", "step": "20"})["ok"]
+    assert ctl_client.request(daemon.socket, {"cmd": "start", "point": "9", "step": "20"})["ok"]
     daemon.wait_for(lambda s: s["done"] >= 2)
     assert daemon.signal(signal.SIGTERM) == 0     # finishes the image in hand, exits 0
     assert not daemon.socket.exists()
@@ -154,7 +154,7 @@ def test_a_second_rig_on_the_same_data_folder_is_refused_naming_the_first(daemon
     """Another daemon (with its own socket) or a `session` on the folder a daemon is writing
     must not touch it: refused with the first one's PID, and the first session stays whole."""
     daemon.start()
-    assert ctl.request(daemon.socket, {"cmd": "start", "point": "6", "step": "40"})["ok"]
+    assert ctl_client.request(daemon.socket, {"cmd": "start", "point": "6", "step": "40"})["ok"]
     daemon.wait_for(lambda s: s["done"] >= 1)
     base = [sys.executable, "-m", "rig"]
     for argv in (["run", "--config", str(daemon.config), "--data", str(daemon.data),

@@ -13,7 +13,8 @@ from rig.cli import main
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.model.room import Room
-from rig.sim.dataset import DatasetWriter, ShotSpec, read_truth
+from rig.sim.dataset import DatasetWriter, read_truth
+from rig.sim.shots import ShotSpec
 from rig.sim.render import Simulator
 
 pytestmark = pytest.mark.slow      # one labelled dataset rendered for the module

@@ -97,7 +97,8 @@ def test_classification_report_and_normalised_confusion():
 @pytest.mark.slow
 def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
     from rig.cli import main
-    from rig.sim.dataset import DatasetWriter, ShotSpec
+    from rig.sim.dataset import DatasetWriter
+    from rig.sim.shots import ShotSpec
     from rig.sim.render import Simulator
 
     camera = CameraModel.load()

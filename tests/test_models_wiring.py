@@ -20,7 +20,8 @@ from rig.cli import main
 from rig.errors import ConfigError
 from rig.model.pose import Pose
 from rig.sim import Simulator
-from rig.sim.dataset import DatasetWriter, ShotSpec
+from rig.sim.dataset import DatasetWriter
+from rig.sim.shots import ShotSpec
 from rig.vision.models import MODELS_DIR, make_locator, resolve_model
 
 SHIPPED = MODELS_DIR / "led_id_small.onnx"

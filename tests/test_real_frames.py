@@ -105,7 +105,7 @@ def test_the_embedded_room_points_to_the_builtin_declared_survey(capsys):
 
 
 def test_bench_real_runs_the_known_real_frames(capsys):
-    from rig.vision.real_frames import run_real
+    from rig.bench.real import run_real
     results = run_real(FRAME.parents[1])
     thesis = next(r for r in results if r.frame.image == "thesis/VLP_11_8.tiff")
     assert thesis.found and thesis.passed, thesis.reason

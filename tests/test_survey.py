@@ -20,7 +20,7 @@ from rig.calib.survey import Sighting, Station, SurveyError, check_survey, rotat
 from rig.cli import main
 from rig.model.pose import Pose, rot_x, rot_z
 from rig.model.room import Room
-from rig.sim.dataset import grid_shots
+from rig.sim.shots import grid_shots
 from rig.sim.render import Simulator
 
 SHIFT = (0.020, -0.0224, 0.0)       # 3.0 cm

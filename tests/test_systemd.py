@@ -188,7 +188,7 @@ def test_members_of_the_units_group_can_use_ctl_with_the_config_install_sh_write
     import grp
     import tempfile
 
-    from rig.daemon.ctl import CtlServer, modes
+    from rig.service.server import CtlServer, modes
     cfg, unit = install_config(), unit_settings()
     assert cfg.daemon.socket_group == unit["Group"][0] == "vlp-rig"
     assert unit["RuntimeDirectoryMode"] == [f"0{modes(cfg.daemon.socket_group)[0]:o}"]

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from rig.cli import main
-from rig.daemon import ctl
-from rig.daemon.subscribers import subscribe
+from rig.service import client as ctl_client
+from rig.service.poses import subscribe
 from rig.sim.trajectory import thesis_loop
 from rig.track.sources import SimTrajectory, binned_mode
 from rig.track.stream import LatestFrame, StreamFrame, Tracker
@@ -89,7 +89,7 @@ def test_track_sim_streams_poses_to_a_socket_subscriber(tmp_path):
     try:
         _wait_for(lambda: sock.exists() or proc.poll() is not None)
         assert proc.poll() is None, proc.stderr.read().decode()
-        assert ctl.request(sock, {"cmd": "status"})["status"]["state"] == "tracking"
+        assert ctl_client.request(sock, {"cmd": "status"})["status"]["state"] == "tracking"
         received = []
         reader = threading.Thread(target=lambda: received.extend(subscribe(sock, timeout_s=120)), daemon=True)
         reader.start()

@@ -11,7 +11,8 @@ from rig.cli import main
 from rig.imaging.raw import tiff_bytes
 from rig.model.pose import Pose
 from rig.sim import Simulator
-from rig.sim.dataset import DatasetWriter, ShotSpec
+from rig.sim.dataset import DatasetWriter
+from rig.sim.shots import ShotSpec
 
 
 @pytest.fixture(scope="module")

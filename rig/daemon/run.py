@@ -37,12 +37,12 @@ from typing import Callable
 from rig import __version__
 from rig.capture.layout import FolderLock
 from rig.config import Config, load
-from rig.daemon.ctl import CtlServer
-from rig.daemon.subscribers import PoseHub
 from rig.daemon.notify import Notifier
 from rig.devices.display import Display, DisplayCommand, ScreenView
 from rig.errors import RigError
 from rig.health import Progress
+from rig.service.poses import PoseHub
+from rig.service.server import CtlServer
 from rig.storage import atomic_write
 from rig.wiring import open_display, open_rig_devices, session_runner
 

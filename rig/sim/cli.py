@@ -93,8 +93,9 @@ def _state_disk_use(args, camera, frames: int) -> None:
 
 
 def run(args) -> int:
-    from rig.sim.dataset import DatasetWriter, grid_shots, shots_from_file
+    from rig.sim.dataset import DatasetWriter
     from rig.sim.render import SceneOptions, Simulator
+    from rig.sim.shots import grid_shots, shots_from_file
 
     if args.scenario:
         return _run_random_poses(args) if args.count is not None else _run_scenario(args)

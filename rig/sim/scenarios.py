@@ -47,11 +47,11 @@ from rig.model.points import CAMERA_HEIGHT_M, THESIS_POINTS
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
 from rig.sim.appearance import BareLed, RingLuminaire
-from rig.sim.dataset import ShotSpec, grid_shots
 from rig.sim.isp import IspModel, centred_crop, develop, encode_jpeg
 from rig.sim.ook import OokModel
 from rig.sim.render import Distractor, SceneOptions, SimFrame, Simulator, camera_window
 from rig.sim.sensor import SensorModel
+from rig.sim.shots import ShotSpec, grid_shots
 
 NAMES = ("thesis-grid", "tilted", "distractors", "border", "ids32", "thesis-timing",
          "phone40mp", "small-leds", "jpeg", "long-exposure", "survey-error",

@@ -44,8 +44,8 @@ def register(sub) -> None:
 
 
 def run_track(args) -> int:
-    from rig.daemon.ctl import CtlServer
-    from rig.daemon.subscribers import PoseHub
+    from rig.service.poses import PoseHub
+    from rig.service.server import CtlServer
     from rig.track.sources import binned_mode
     from rig.track.stream import Tracker
     from rig.vision.locator import Locator

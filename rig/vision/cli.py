@@ -1,4 +1,4 @@
-"""`vlp-rig locate` (images -> poses, the JSON lines of docs/formats.md) and `vlp-rig bench`.
+"""`vlp-rig locate`: images -> poses, the JSON lines of docs/formats.md (`vlp-rig bench` is rig.bench).
 
 locate: each argument is an image or a folder; a folder expands to its images in natural order
 (VLP_6_2 before VLP_6_10). Where a folder holds a DNG and a TIFF/PNG/JPEG of the same name, the
@@ -20,7 +20,6 @@ import json
 import logging
 import os
 import sys
-import time
 from pathlib import Path
 
 from tqdm import tqdm
@@ -58,35 +57,6 @@ def register(sub) -> None:
                    help="with --yolo: each luminaire's image is the outline measured in its box (default: the "
                         "ROI path's centres, checks and covariance) or the box centre (the thesis's way)")
     p.set_defaults(func=run_locate)
-
-    b = sub.add_parser("bench", help="accuracy and latency on simulated frames with ground truth",
-                       description="Render each scenario (or read --data DIR) and report fix rate, errors, "
-                                   "ID accuracy and latency per stage, on one core.")
-    b.add_argument("--scenario", action="append",
-                   help="scenario name, or track for the live stream (repeatable; default: all)")
-    b.add_argument("--quick", action="store_true", help="a few frames of three scenarios (< 1 minute)")
-    b.add_argument("--full", action="store_true", help="thesis grid with the thesis's 2° servo step")
-    b.add_argument("--points", help="thesis-grid floor points, comma-separated (default: all 12)")
-    b.add_argument("--data", help="a simulated folder (room.toml, camera.yaml, truth.jsonl, images)")
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--tiff-frames", type=int, default=2, help="frames per scenario timed from a TIFF file")
-    b.add_argument("--threads", type=int, default=1, help="OpenCV threads (default 1: one core)")
-    b.add_argument("--json", action="store_true", help="print each scenario's summary as a JSON line")
-    b.add_argument("--real", nargs="?", const="", metavar="DIR",
-                   help="also locate every real frame the project knows, found under DIR "
-                        "(default: shared/real beside the source checkout), against what is known about it")
-    learned = b.add_mutually_exclusive_group()
-    learned.add_argument("--model", metavar="M.onnx", help="LED-ID classifier ONNX or builtin:NAME, as for locate")
-    learned.add_argument("--yolo", metavar="Y.onnx", help="YOLO detector ONNX or builtin:NAME: the detector path (its boxes name the LEDs)")
-    b.add_argument("--id-mode", choices=("vote", "replace"), default="vote",
-                   help="with --model: vote with the frequency decoder (default) or replace it")
-    b.add_argument("--yolo-centres", choices=("outline", "box"), default="outline",
-                   help="with --yolo: the outlines in the boxes (default) or the box centres (the thesis's way)")
-    b.add_argument("--compare", action="store_true",
-                   help="one row per path on the same frames: ROI + decoder, + CNN vote, CNN replacing the "
-                        "decoder, detector + PnP (box centres) and detector + outlines (--model / --yolo name the "
-                        "models; default the builtin ones)")
-    b.set_defaults(func=run_bench)
 
 
 # --- locate --------------------------------------------------------------------------------
@@ -192,131 +162,3 @@ def _pose_line(doc: dict) -> str:
                 f"{pitch} {yaw}°  {len(doc['leds'])} LEDs ({ids})  "
                 f"rms {doc['reprojection_rms_px']:.2f} px  {doc['elapsed_ms']:.0f} ms")
     return f"{doc['image']}: no fix: {doc['reason']}"
-
-
-# --- bench ---------------------------------------------------------------------------------
-
-TRACK = "track"     # the live stream's bench (rig.track.stream_bench), after the scenarios
-
-
-def _track_bench(args) -> dict:
-    from rig.track import stream_bench as track_bench
-
-    frames = round((0.5 if args.quick else 2.0) * 30)
-    bar = tqdm(total=frames, unit="frame", desc="track (rendering)", file=sys.stderr, disable=not sys.stderr.isatty())
-    try:
-        return track_bench.run(duration_s=frames / 30, seed=args.seed, progress=lambda: bar.update())
-    finally:
-        bar.close()
-
-
-def _run_compare(args) -> int:
-    """`bench --compare`: the paths of the thesis comparison on the same rendered frames (the
-    detector twice: box centres, the thesis's way, and the outlines measured in its boxes)."""
-    from rig.sim import scenarios as sc
-    from rig.vision import locator_bench as bench
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
-    from rig.model.room import Room
-
-    if args.data:
-        raise ConfigError("--compare renders scenarios; it does not take --data")
-    model = resolve_model(args.model or "builtin:led_id_small")
-    yolo = resolve_model(args.yolo or "builtin:led_detector")
-    load_classifier(model, Room.load())
-    load_yolo(yolo, Room.load())
-    makers = {"roi+decoder": lambda r, c: make_locator(r, c),
-              "roi+decoder+cnn-vote": lambda r, c: make_locator(r, c, model=model, id_mode="vote"),
-              "roi+cnn (replaces decoder)": lambda r, c: make_locator(r, c, model=model, id_mode="replace"),
-              "detector+pnp": lambda r, c: make_locator(r, c, yolo=yolo, yolo_centres="box"),
-              "detector+outlines": lambda r, c: make_locator(r, c, yolo=yolo)}
-    names = args.scenario or list(sc.QUICK_NAMES if args.quick else sc.NAMES)
-    points = args.points.split(",") if args.points else None
-    started = time.perf_counter()
-    for name in names:
-        scenario = sc.build(name, quick=args.quick, full=args.full, seed=args.seed, points=points)
-        results = bench.run_paths(scenario, makers, tiff_frames=args.tiff_frames)
-        for path, (records, tiffs) in results.items():
-            summary = bench.summarize(f"{name} [{path}]", records, tiffs)
-            summary["path"] = path
-            print(bench.to_json_line(summary) if args.json else bench.format_summary(summary), flush=True)
-    print(f"bench --compare finished in {time.perf_counter() - started:.0f} s", file=sys.stderr)
-    return 0
-
-
-def _bench_locator(args):
-    """(room, camera) -> the locator the bench runs: --model/--id-mode/--yolo as `locate` takes
-    them; the model file is checked once, before any frame is rendered."""
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
-    from rig.model.room import Room
-
-    model = resolve_model(args.model) if args.model else None
-    yolo = resolve_model(args.yolo) if args.yolo else None
-    if model is not None:
-        load_classifier(model, Room.load(), args.id_mode)      # a wrong file fails before any frame
-    if yolo is not None:
-        load_yolo(yolo, Room.load())
-    centres = {"yolo_centres": args.yolo_centres} if yolo is not None else {}
-    return lambda room, camera, **options: make_locator(room, camera, model=model, id_mode=args.id_mode, yolo=yolo,
-                                                        **centres, **options)
-
-
-def run_bench(args) -> int:
-    import cv2
-
-    from rig.sim import scenarios as sc
-    from rig.vision import locator_bench as bench
-
-    cv2.setNumThreads(max(1, args.threads))
-    if args.compare:
-        return _run_compare(args)
-    make_locator = _bench_locator(args)
-    started = time.perf_counter()
-    summaries = []
-    if args.data:
-        records = bench.run_folder(args.data, make_locator=make_locator)
-        summaries.append(bench.summarize(Path(args.data).name, records))
-    else:
-        names = args.scenario or list(sc.QUICK_NAMES if args.quick else sc.NAMES) + [TRACK]
-        points = args.points.split(",") if args.points else None
-        unknown = [n for n in names if n not in sc.NAMES and n != TRACK]
-        if unknown:
-            raise ConfigError(f"--scenario {unknown[0]}: no such scenario; the scenarios are {', '.join(sc.NAMES)}")
-        try:
-            built = [sc.build(n, quick=args.quick, full=args.full, seed=args.seed, points=points)
-                     for n in names if n != TRACK]
-        except ValueError as exc:
-            raise ConfigError(f"--points {args.points}: {exc}") from None
-        bar = tqdm(total=sum(len(s.shots) for s in built), unit="frame", file=sys.stderr,
-                   disable=not sys.stderr.isatty())
-        for scenario in built:
-            bar.set_description(scenario.name)
-            records, tiffs = bench.run_scenario(scenario, tiff_frames=args.tiff_frames, progress=lambda: bar.update(),
-                                                make_locator=make_locator)
-            summaries.append(bench.summarize(scenario.name, records, tiffs))
-            if not args.json:
-                bar.write(bench.format_summary(summaries[-1]), file=sys.stdout)
-                sys.stdout.flush()
-        bar.close()
-        if TRACK in names:
-            summaries.append(_track_bench(args))
-    if args.data and not args.json:
-        print(bench.format_summary(summaries[-1]))
-    if args.json:
-        for s in summaries:
-            print(bench.to_json_line(s))
-    elif summaries and summaries[-1]["scenario"] == TRACK:
-        from rig.track import stream_bench as track_bench
-        print(track_bench.format_summary(summaries[-1]), flush=True)
-    if args.real is not None:
-        from rig.vision import real_frames
-
-        results = real_frames.run_real(args.real or real_frames.DEFAULT_FOLDER)
-        if args.json:
-            for doc in real_frames.to_json(results):
-                print(json.dumps(doc))
-        else:
-            print(real_frames.format_real(results))
-    print(f"bench finished in {time.perf_counter() - started:.0f} s "
-          f"(cv2 threads {cv2.getNumThreads()}, wall-clock latency; cpu = this thread's CPU time)",
-          file=sys.stderr)
-    return 0

@@ -1,5 +1,5 @@
-"""Pose subscribers of the control socket: `{"cmd": "subscribe"}` turns a connection into a
-stream of pose lines (the daemon's located session images, `vlp-rig track`'s every frame), and
+"""The pose hub: the control socket's subscribers. `{"cmd": "subscribe"}` turns a connection
+into a stream of pose lines (the daemon's located session images, `vlp-rig track`'s every frame), and
 `subscribe()`, its client.
 
     {"cmd": "subscribe"}   -> {"ok": true, "subscribed": "poses"}, then one pose per line
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from rig.errors import DeviceError
 
-log = logging.getLogger("rig.daemon.subscribers")
+log = logging.getLogger("rig.service.poses")
 
 QUEUE_LINES = 32
 MAX_SUBSCRIBERS = 16

@@ -1,4 +1,4 @@
-"""`vlp-rig bench`: accuracy, ID accuracy and latency of the Locator on frames with ground truth.
+"""The locate bench: accuracy, ID accuracy and latency of the Locator on frames with ground truth.
 
 The locator is the ROI + decoder by default, or, as `locate` takes them, with a learned LED-ID
 classifier voting or replacing the decoder (--model, --id-mode) or a YOLO detector (--yolo), so
@@ -29,8 +29,8 @@ from rig.imaging.raw import tiff_bytes
 from rig.model.pose import Pose
 from rig.model.room import MIRROR_X
 from rig.vision.locator import LocateResult, Locator
-from rig.vision.uncertainty import normalised_errors
 from rig.vision.pnp import collinear
+from rig.vision.uncertainty import normalised_errors
 
 @dataclass
 class FrameRecord:
