@@ -181,8 +181,10 @@ def test_reconnects_after_the_display_goes_away():
         driver.show(ScreenView(state="running", done=3, total=9))
         second = emulated_display(GUI, TcpServer(port=port))   # plugged back
         try:
-            assert wait_until(lambda: second.get("main.n_image.val") == 3, timeout=10)
-            assert second.bkcmd == 3 and second.page == "main" and driver.connected
+            # The driver sends the values, then the page: wait for the whole view, not its first part.
+            assert wait_until(lambda: second.get("main.n_image.val") == 3 and second.page == "main"
+                              and driver.connected, timeout=10)
+            assert second.bkcmd == 3
             assert_nothing_rejected(second)
         finally:
             second.close()
