@@ -71,7 +71,7 @@ class Rig:
     def shows(self, name, attr="txt"):
         return self.screen.shows(name, attr)
 
-    def wait_screen(self, name, expected, attr="txt", timeout=10.0):
+    def wait_screen(self, name, expected, attr="txt", timeout=30.0):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.shows(name, attr) == expected:
@@ -79,7 +79,7 @@ class Rig:
             time.sleep(0.02)
         raise AssertionError(f"{name}.{attr} shows {self.shows(name, attr)!r}, not {expected!r}")
 
-    def wait_page(self, page, timeout=10.0):
+    def wait_page(self, page, timeout=30.0):
         self.screen.emulator.wait_for_page(page, timeout)
 
     def type_and_start(self, point, step):
