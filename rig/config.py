@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.devices.registry import names as _backend_names
+from rig.devices import registry
 from rig.errors import ConfigError
 from rig.model.text_files import read_text_file
 
@@ -32,9 +32,10 @@ class Key:
     help: str = ""
 
 
-SERVO_BACKENDS = _backend_names("servo")        # registered in rig.devices.registry
-CAMERA_BACKENDS = _backend_names("camera")
-DISPLAY_BACKENDS = _backend_names("display")
+# The registry is a declaration (names, keys, ports; no device code), a layer below the config.
+SERVO_BACKENDS = registry.names("servo")
+CAMERA_BACKENDS = registry.names("camera")
+DISPLAY_BACKENDS = registry.names("display")
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "room": {
@@ -198,15 +199,12 @@ def parse(text: str, source: str = "<rig.toml>", base_dir: Path | None = None) -
 def serial_ports_in_use(values: dict[str, dict[str, Any]]) -> dict[str, str]:
     """{"[servo] port": device, "[display] port": device} for the devices that open a serial
     port, each the configured one or its backend's default."""
-    from rig.devices.display import DEFAULT_PORT as DISPLAY_PORT
-    from rig.devices.servo.backends import DEFAULT_PORTS as SERVO_PORTS
-
     used = {}
-    servo, display = values["servo"], values["display"]
-    if servo["backend"] in SERVO_PORTS:
-        used["[servo] port"] = servo["port"] or SERVO_PORTS[servo["backend"]]
-    if display["backend"] == "nextion":
-        used["[display] port"] = display["port"] or DISPLAY_PORT
+    for kind in ("servo", "display"):
+        section = values[kind]
+        default = registry.backend(kind, section["backend"]).default_port
+        if default:
+            used[f"[{kind}] port"] = section["port"] or default
     return used
 
 

@@ -2,6 +2,11 @@
 
 Every command that drives the rig (`vlp-rig run`, `demo`, `session`, `servo`, `camera`,
 `calibrate --from-rig`, the capture timing) opens its devices here, so each rule is decided once:
+- a config becomes the plain keywords each device opener takes (`servo_keywords`,
+  `camera_keywords`): no device reads the config, and the simulated camera gets its room,
+  camera model, floor points and scene as objects;
+- the simulated rig is carried to a session's floor point (`place_rig`); a real one is carried
+  there by hand;
 - a servo that a session drives does not settle itself: the session waits `[servo] settle_s`
   after each move (a servo moved by hand settles itself instead);
 - the simulated servo's twin shares the CPU with the whole rig, so a session gives its replies
@@ -23,6 +28,16 @@ from rig.errors import ConfigError
 SIM_SESSION_REPLY_S = 1.0       # the simulated servo's reply timeout under a whole running rig
 
 
+def servo_keywords(cfg: Config, **overrides) -> dict:
+    """The backend and the keywords `rig.devices.servo.open_servo` takes, from `[servo]`;
+    overrides win (None: keep the config's)."""
+    from rig.devices.servo import KEYS
+
+    keys = {key: cfg.get("servo", key) for key in ("backend", *KEYS)}
+    keys.update({k: v for k, v in overrides.items() if v is not None})
+    return keys
+
+
 def open_servo(cfg: Config, *, for_session: bool = True, **overrides):
     """The servo `[servo]` names. For a session it leaves the settling to the session."""
     from rig.devices.servo import open_servo as open_backend
@@ -32,22 +47,45 @@ def open_servo(cfg: Config, *, for_session: bool = True, **overrides):
         settings.setdefault("settle_s", 0.0)
         if cfg.servo.backend == "sim":
             settings.setdefault("reply_timeout_s", max(cfg.servo.reply_timeout_s, SIM_SESSION_REPLY_S))
-    return open_backend(cfg, **settings)
+    keys = servo_keywords(cfg, **settings)
+    return open_backend(keys.pop("backend"), **keys)
 
 
-def open_camera(cfg: Config, servo=None, **options):
-    """The camera `[camera]` names; `servo` (a Servo or a callable giving degrees) turns the
-    simulated one. Options go to `rig.devices.camera.open_camera` (`backend`, `picamera2_module`)."""
+def camera_keywords(cfg: Config, backend: str | None = None) -> dict:
+    """The keywords `rig.devices.camera.open_camera` takes for `backend` (default `[camera]
+    backend`): `[camera]`'s exposure, gain and index; for the simulated camera also the room and
+    camera files, `[sensor]` timing and `[sim]` (where it stands, the floor points, the scene)."""
+    backend = backend or cfg.camera.backend
+    keys = {"exposure_us": cfg.camera.exposure_us, "analogue_gain": cfg.camera.analogue_gain}
+    if backend != "sim":
+        return {**keys, "camera_index": cfg.camera.camera_index}
+    from rig.model.points import load_points
+
+    room, camera = load_room_and_camera(cfg)
+    board = None
+    if cfg.sim.scene == "checkerboard":
+        from rig.model.board import Checkerboard
+        board = Checkerboard.parse(cfg.sim.board, cfg.sim.board_square_mm)
+    points = load_points(cfg.path_of("sim", "points") if cfg.sim.points != "thesis" else "thesis")
+    return {**keys, "room": room, "camera": camera, "position_m": cfg.sim.position_m,
+            "home_deg": cfg.servo.home_deg, "binning": cfg.sim.binning, "seed": cfg.sim.seed,
+            "points": points, "height_m": cfg.sim.height_m, "board": board}
+
+
+def open_camera(cfg: Config, servo=None, *, backend: str | None = None, **options):
+    """The camera `[camera]` names (or `backend`); `servo` (a Servo or a callable giving degrees)
+    turns the simulated one. Options (`picamera2_module`) go to the backend as they are."""
     from rig.devices.camera import open_camera as open_backend
 
-    return open_backend(cfg, servo, **options)
+    backend = backend or cfg.camera.backend
+    return open_backend(backend, servo=servo, **camera_keywords(cfg, backend), **options)
 
 
 def open_display(cfg: Config):
     """The touchscreen `[display]` names; nothing is opened until its start()."""
     from rig.devices.display import open_display as open_backend
 
-    return open_backend(cfg.display.backend, cfg.display.port, cfg.display.baudrate)
+    return open_backend(cfg.display.backend, port=cfg.display.port, baudrate=cfg.display.baudrate)
 
 
 def locator_from_config(cfg: Config, room=None, camera=None):
@@ -89,7 +127,9 @@ def session_runner(cfg: Config, camera, servo, locator=None, *,
     from rig.capture.session import SessionRunner
 
     data = data_dir or cfg.path_of("capture", "data_dir") or Path("captures")
-    return SessionRunner(data, camera, servo, settle_s=cfg.servo.settle_s,
+    # The simulated rig renders from the session's floor point; a real one is carried there.
+    place_rig = getattr(camera, "stand_at", None) if cfg.camera.backend == "sim" else None
+    return SessionRunner(data, camera, servo, settle_s=cfg.servo.settle_s, place_rig=place_rig,
                          min_free_mb=cfg.capture.min_free_mb, write_dng=cfg.capture.write_dng,
                          locator=locator, on_update=on_update, move_timeout_s=cfg.servo.timeout_s,
                          save_workers=cfg.capture.save_workers, **options)

@@ -38,8 +38,8 @@ def backend(fake_picamera2):
 
 
 def test_importing_rig_and_the_sim_camera_never_imports_picamera2():
-    code = ("import sys, rig, rig.cli, rig.devices.camera as c, rig.config as k; rig.cli.build_parser(); "
-            "cam = c.open_camera(k.defaults().with_overrides({'sim': {'binning': 8}})); cam.capture(); "
+    code = ("import sys, rig, rig.cli, rig.wiring as w, rig.config as k; rig.cli.build_parser(); "
+            "cam = w.open_camera(k.defaults().with_overrides({'sim': {'binning': 8}})); cam.capture(); "
             "print('picamera2' in sys.modules, 'libcamera' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
@@ -136,7 +136,7 @@ def test_a_camera_that_stops_delivering_frames(backend, fake_picamera2):
 
 
 def test_open_camera_picks_the_backend_from_the_config(fake_picamera2):
-    from rig.devices.camera import open_camera
+    from rig.wiring import open_camera
 
     cfg = defaults().with_overrides({"camera": {"backend": "picamera2"}})
     cam = open_camera(cfg, picamera2_module=fake_picamera2)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rig.config import defaults
-from rig.devices.camera import open_camera
+from rig.wiring import open_camera
 from rig.imaging.raw import read_dng_bayer
 from rig.model.pose import Pose
 from rig.sim.render import Simulator

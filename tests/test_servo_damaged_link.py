@@ -86,10 +86,9 @@ def test_a_real_fault_is_still_confirmed_and_stops_the_move(twin):
 
 
 def test_an_unplugged_port_is_named_not_an_errno():
-    from rig.config import defaults
     from rig.devices.servo import open_servo
     from rig.errors import DeviceError
-    servo = open_servo(defaults())
+    servo = open_servo("sim")
     try:
         servo.twin.stop()                       # the USB cable comes out: the tty reads EIO
         with pytest.raises(DeviceError, match=r"servo port simulated servo on /dev/\S+ disappeared"):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rig.devices.servo import open_servo, servo_settings
+from rig.devices.servo import open_servo
 from rig.devices.servo.sim_drs0101 import SimulatedDRS0101
 from rig.errors import ConfigError, DeviceError
 from rig.protocols import herkulex as hx
@@ -22,13 +22,25 @@ def test_spy_url_dumps_the_real_packets(tmp_path):
 
 
 def test_settings_come_from_a_config_section_and_overrides():
-    from rig import config
+    from rig import config, wiring
 
     cfg = config.parse('[servo]\nbackend = "herkulex"\nport = "loop://"\ntimeout_s = 2.0\n')
-    values = servo_settings(cfg.servo, port="/dev/ttyAMA0")
+    values = wiring.servo_keywords(cfg, port="/dev/ttyAMA0")
     assert values["backend"] == "herkulex" and values["port"] == "/dev/ttyAMA0"
     assert values["timeout_s"] == 2.0 and values["id"] == 0xFD
-    assert servo_settings(cfg)["port"] == "loop://"
+    assert wiring.servo_keywords(cfg)["port"] == "loop://"
+
+
+def test_a_servo_setting_it_does_not_take_is_named():
+    with pytest.raises(ConfigError, match="unknown setting 'home_deg'"):
+        open_servo(backend="sim", home_deg=3.0)
+
+
+def test_the_servo_defaults_are_the_configs():
+    from rig.config import SCHEMA
+    from rig.devices.servo import KEYS, ServoSettings
+
+    assert {key: getattr(ServoSettings(), key) for key in KEYS} == {key: SCHEMA["servo"][key].default for key in KEYS}
 
 
 def test_unknown_backend_and_missing_port_are_named():

@@ -27,7 +27,7 @@ from rig.capture.session import SessionRunner, SessionState, SessionError, plan_
 from rig.config import defaults
 from rig.devices.servo.sim_drs0101 import ARRIVAL_DEG
 from rig.devices.base import CameraError
-from rig.devices.camera import open_camera
+from rig.wiring import open_camera
 from rig.devices.servo import open_servo
 from rig.model.pose import Pose
 
@@ -298,7 +298,7 @@ _CHILD = textwrap.dedent("""
     import sys, time
     from rig.capture.session import SessionRunner
     from rig.config import defaults
-    from rig.devices.camera import open_camera
+    from rig.wiring import open_camera
     from rig.devices.servo import open_servo
     servo = open_servo(backend="sim", settle_s=0.0, reply_timeout_s=1.0)
     camera = open_camera(defaults().with_overrides({"sim": {"binning": 8}}), servo)
@@ -483,7 +483,9 @@ def test_a_user_points_table_places_the_simulated_rig_and_an_unknown_point_is_re
     cfg = defaults().with_overrides({**QUICK, "sim": {"binning": 8, "points": str(points), "height_m": 0.3}})
     servo = open_servo(**SIM_SERVO)
     try:
-        runner = SessionRunner(tmp_path / "data", open_camera(cfg, servo), servo, settle_s=0.0, min_free_mb=1.0)
+        camera = open_camera(cfg, servo)
+        runner = SessionRunner(tmp_path / "data", camera, servo, settle_s=0.0, min_free_mb=1.0,
+                               place_rig=camera.stand_at)
         with pytest.raises(SessionError, match="cannot stand at floor point 42.*points table"):
             runner.start("42", 320)
         assert not list((tmp_path / "data").glob("point_42_*"))

@@ -170,8 +170,10 @@ class SessionRunner:
                  on_update: Callable[[SessionUpdate], None] | None = None,
                  move_timeout_s: float | None = None, save_workers: int = 1,
                  progress: Progress | None = None, capture_deadline_s: float = CAPTURE_DEADLINE_S,
-                 save_deadline_s: float = SAVE_DEADLINE_S, holder: str = "vlp-rig"):
+                 save_deadline_s: float = SAVE_DEADLINE_S, holder: str = "vlp-rig",
+                 place_rig: Callable[[str], None] | None = None):
         self.data_dir = Path(data_dir)
+        self.place_rig = place_rig      # told each session's floor point (the simulated rig goes there)
         self.camera = camera
         self.servo = servo
         self.settle_s = float(settle_s)
@@ -299,12 +301,11 @@ class SessionRunner:
             raise SessionError("a session is already running; stop it first")
 
     def _stand_at(self, point: str) -> None:
-        """Tell the camera where the rig stands (the simulated one renders from there); a camera
-        that is not a `Camera` (a wrapper) has nowhere to be told."""
-        stand_at = getattr(self.camera, "stand_at", None)
+        """Tell `place_rig` where the rig stands (a simulated rig renders from there); a real rig
+        is carried there and has nothing to be told."""
         try:
-            if stand_at is not None:
-                stand_at(point)
+            if self.place_rig is not None:
+                self.place_rig(point)
         except DeviceError as exc:
             raise SessionError(str(exc)) from exc
 

@@ -106,10 +106,6 @@ class Camera(ABC):
     def capture(self) -> RawFrame:
         """One frame whose exposure began after this call (flush), as raw Bayer."""
 
-    def stand_at(self, point: str) -> None:
-        """The rig has been set up at floor point `point` (a session there begins). A real camera
-        goes where it is carried and ignores this; the simulated one moves to that point."""
-
     def stream(self, *, binning: int = 1, fps: float = 30.0) -> Iterator[RawFrame]:
         """Frames of a live stream (`vlp-rig track`) until the generator is closed: the sensor
         in its `binning` x `binning` mode at `fps`, each frame the newest the camera has (a

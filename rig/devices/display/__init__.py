@@ -1,4 +1,5 @@
-"""Touchscreen backends behind one small interface (base.Display); `open_display` picks one.
+"""Touchscreen backends behind one small interface (base.Display); `open_display` picks one
+by name (port and baudrate as keywords).
 
 The backends (`sim`, `nextion`, `none`) and their simulated twins are registered in
 `rig.devices.registry.DISPLAY`.
@@ -12,24 +13,24 @@ from typing import Iterator
 from rig.devices import registry
 from rig.devices.display.base import Display, DisplayCommand, NoDisplay, ScreenView
 
-DEFAULT_PORT = "/dev/serial0"   # the Pi's GPIO UART, where the thesis rig wires the Nextion
+DEFAULT_PORT = registry.DISPLAY["nextion"].default_port
 
 
-def open_display(backend: str, port: str = "", baudrate: int = 9600) -> Display:
+def open_display(backend: str = "none", *, port: str = "", baudrate: int = 9600) -> Display:
     """A display by its [display] backend name; nothing is opened until start()."""
-    return registry.backend("display", backend).open(port, baudrate)
+    return registry.backend("display", backend).open(port=port, baudrate=baudrate)
 
 
-def open_none(port: str = "", baudrate: int = 9600) -> Display:
+def open_none(*, port: str = "", baudrate: int = 9600) -> Display:
     return NoDisplay()
 
 
-def open_sim(port: str = "", baudrate: int = 9600) -> Display:
+def open_sim(*, port: str = "", baudrate: int = 9600) -> Display:
     from rig.devices.display.sim import SimDisplay
     return SimDisplay()
 
 
-def open_nextion(port: str = "", baudrate: int = 9600) -> Display:
+def open_nextion(*, port: str = "", baudrate: int = 9600) -> Display:
     from rig.devices.display.nextion import NextionDisplay
     return NextionDisplay(port or DEFAULT_PORT, baudrate)
 

@@ -1,9 +1,10 @@
-"""The backend constructors `open_servo` dispatches to, each taking the resolved [servo] keys."""
+"""The backend constructors `open_servo` dispatches to, each taking the [servo] keys as keywords."""
 
 from __future__ import annotations
 
 from typing import Any
 
+from rig.devices.registry import SERVO
 from rig.devices.servo.ports import open_port
 
 
@@ -15,11 +16,7 @@ def servo_baud(values: dict[str, Any]) -> int:
     return int(values["baudrate"]) or defaults[values["backend"]]
 
 
-DEFAULT_PORTS = {
-    "herkulex": "/dev/serial0",          # the Pi's own UART (GPIO 14/15)
-    "herkulex-bridge": "/dev/ttyACM0",   # the Uno's USB serial
-    "dynamixel": "/dev/ttyUSB0",         # a U2D2-style adapter
-}
+DEFAULT_PORTS = {name: b.default_port for name, b in SERVO.items() if b.default_port}
 
 
 def _herkulex_servo(link, values: dict[str, Any], on_close=None, confirm_reads: bool = False, cls=None):
@@ -31,14 +28,14 @@ def _herkulex_servo(link, values: dict[str, Any], on_close=None, confirm_reads: 
                          confirm_reads=confirm_reads, on_close=on_close)
 
 
-def open_herkulex(values: dict[str, Any]):
+def open_herkulex(**values: Any):
     from rig.devices.servo.herkulex import DirectLink
 
     url = values["port"] or DEFAULT_PORTS["herkulex"]
     return _herkulex_servo(DirectLink(open_port(url, servo_baud(values)), url), values)
 
 
-def open_sim(values: dict[str, Any]):
+def open_sim(**values: Any):
     """A simulated DRS-0101 on a pty, driven by the real herkulex backend (a `SimServo`)."""
     from rig.devices.servo.herkulex import DirectLink
     from rig.devices.servo.sim import SimServo
@@ -53,7 +50,7 @@ def open_sim(values: dict[str, Any]):
         raise
 
 
-def open_herkulex_bridge(values: dict[str, Any]):
+def open_herkulex_bridge(**values: Any):
     from rig.devices.servo.bridge import BridgeLink
 
     url = values["port"] or DEFAULT_PORTS["herkulex-bridge"]
@@ -64,7 +61,7 @@ def open_herkulex_bridge(values: dict[str, Any]):
     return _herkulex_servo(link, values, confirm_reads=True)
 
 
-def open_dynamixel(values: dict[str, Any]):
+def open_dynamixel(**values: Any):
     from rig.devices.servo.dynamixel import DynamixelServo
 
     url = values["port"] or DEFAULT_PORTS["dynamixel"]
