@@ -1,6 +1,6 @@
 """The one place a validated rig.toml becomes devices, a `Locator` and a `SessionRunner`.
 
-Every command that drives the rig (`vlp-rig run`, `demo`, `session`, `servo`, `camera`,
+Every command that drives the rig (`vlp-rig run`, `demo`, `session`, `servo`, `camera`, `track`,
 `calibrate --from-rig`, the capture timing) opens its devices here, so each rule is decided once:
 - a config becomes the plain keywords each device opener takes (`servo_keywords`,
   `camera_keywords`): no device reads the config, and the simulated camera gets its room,
@@ -13,17 +13,21 @@ Every command that drives the rig (`vlp-rig run`, `demo`, `session`, `servo`, `c
   at least a second;
 - the session's saver count, free-disk floor, DNG choice and move timeout come from `[capture]`
   and `[servo]`;
-- positioning (`[positioning]`) is the locator `rig.vision.models` builds, or None when off.
+- positioning (`[positioning]`) is the locator `rig.vision.models` builds, or None when off;
+  `track`'s stream locator takes the same keys.
 Backends, the pipeline and onnxruntime are imported only when a command opens them.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Callable
 
 from rig.config import Config, load_room_and_camera
 from rig.errors import ConfigError
+
+log = logging.getLogger("rig.wiring")
 
 SIM_SESSION_REPLY_S = 1.0       # the simulated servo's reply timeout under a whole running rig
 
@@ -106,6 +110,23 @@ def locator_from_config(cfg: Config, room=None, camera=None):
         raise ConfigError(f"{cfg.source}: [positioning] names a model, but onnxruntime cannot be loaded: {exc}") from exc
     except ConfigError as exc:
         raise ConfigError(f"{cfg.source}: [positioning]: {exc}") from exc
+
+
+def stream_locator(cfg: Config, room, camera):
+    """The Locator `vlp-rig track` streams through: the ROI pipeline with `[positioning]`'s
+    mounting tilt, fix-uncertainty limit, sigma keys and LED-ID classifier (`enabled` is for
+    sessions: a stream always locates). The stream's fast path needs the ROI pipeline, so a
+    `yolo` detector is named in a warning and not used."""
+    from rig.vision.models import choice_for_config, make_locator
+
+    choice = choice_for_config(cfg)
+    if choice.pop("yolo") is not None:
+        log.warning("%s: [positioning] yolo is not used by track (the stream follows the ROI pipeline)", cfg.source)
+    choice.pop("yolo_centres")
+    try:
+        return make_locator(room, camera, **choice)
+    except ImportError as exc:           # onnxruntime missing for a model the config names
+        raise ConfigError(f"{cfg.source}: [positioning] names a model, but onnxruntime cannot be loaded: {exc}") from exc
 
 
 def open_rig_devices(cfg: Config) -> tuple:

@@ -254,3 +254,19 @@ def test_the_simulated_camera_streams_buffers_and_keeps_dngs_for_stills(room, ca
     still = sim.capture()
     assert still.dng is not None and still.dng[:4] in (b"II*\x00", b"MM\x00*")
     sim.close()
+
+
+def test_track_honours_the_configs_positioning_keys(tmp_path, capsys):
+    """`track --config`: [positioning] max_position_sigma_m turns every fix the stream would
+    give into a refusal that names the key; without it the same frames are located."""
+    run = ["track", "--sim", "--duration", "0.2", "--fps", "5"]
+    assert main(run) == 0
+    free = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(free) == 1 and all(m["ok"] for m in free)
+    rig_toml = tmp_path / "rig.toml"
+    rig_toml.write_text("[positioning]\nmax_position_sigma_m = 0.000001\n")
+    assert main(run + ["--config", str(rig_toml)]) == 0
+    limited = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [m["frame"] for m in limited] == [m["frame"] for m in free]
+    assert not any(m["ok"] for m in limited)
+    assert all("[positioning] max_position_sigma_m" in m["reason"] for m in limited)

@@ -7,7 +7,9 @@ Each frame's pose is a JSON line on stdout (frame, sensor_timestamp_ns, ok, posi
 quaternion_xyzw, covariance, position_sigma_m, leds, latency_ms, dropped; with --sim its truth).
 The poses also go to every subscriber of the control socket (`vlp-rig ctl subscribe`): the
 config's [daemon] socket, or --socket; with --sim only where --socket is given. --record writes
-an MCAP file (an optional extra). A summary goes to stderr at the end.
+an MCAP file (an optional extra). A summary goes to stderr at the end. The locator honours the
+config's [positioning] (mounting tilt, fix-uncertainty limit, sigma keys, LED-ID classifier)
+through rig.wiring.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def run_track(args) -> int:
     from rig.service.server import CtlServer
     from rig.track.sources import binned_mode
     from rig.track.stream import Tracker
-    from rig.vision.locator import Locator
+    from rig.wiring import stream_locator
 
     cfg = rigconfig.load(args.config)
     room, camera = rigconfig.resolve_room_and_camera(cfg, args.room, args.camera, None)
@@ -61,7 +63,7 @@ def run_track(args) -> int:
     recorder = _recorder(args.record)
     hub = PoseHub()
     sinks = [_stdout_sink(), hub.publish] + ([recorder] if recorder else [])
-    tracker = Tracker(Locator(room, stream_camera), sinks, frame_period_s=1 / fps)
+    tracker = Tracker(stream_locator(cfg, room, stream_camera), sinks, frame_period_s=1 / fps)
     socket_path = args.socket or (None if args.sim else cfg.daemon.socket)
     server = None
     try:
@@ -128,8 +130,7 @@ def _camera_frames(cfg, tracker, room, camera_model, args):
     the mode the stream delivers, its row time the camera file's (a binned IMX219 row takes a
     full line time, rig.track.sources) or --row-time-us."""
     from rig.track.sources import binned_mode, camera_frames
-    from rig.vision.locator import Locator
-    from rig.wiring import open_camera
+    from rig.wiring import open_camera, stream_locator
 
     if args.duration is not None and args.duration <= 0:
         raise ConfigError(f"--duration {args.duration:g}: give a positive number of seconds")
@@ -144,7 +145,7 @@ def _camera_frames(cfg, tracker, room, camera_model, args):
             for n, frame in enumerate(camera_frames(camera, stop=stop, binning=args.binning, fps=args.fps)):
                 if n == 0:             # the mode delivered decides the locator's camera
                     binning = max(1, round(camera_model.width / frame.bayer.shape[1]))
-                    tracker.locator = Locator(room, binned_mode(camera_model, binning, args.row_time_us))
+                    tracker.locator = stream_locator(cfg, room, binned_mode(camera_model, binning, args.row_time_us))
                 yield frame
         finally:
             camera.close()
