@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 from rig.config import Config, load_room_and_camera
 from rig.errors import ConfigError
@@ -129,8 +129,15 @@ def stream_locator(cfg: Config, room, camera):
         raise ConfigError(f"{cfg.source}: [positioning] names a model, but onnxruntime cannot be loaded: {exc}") from exc
 
 
-def open_rig_devices(cfg: Config) -> tuple:
-    """(servo, camera, locator) for sessions: the servo, the camera it turns, and positioning."""
+class RigDevices(NamedTuple):
+    """What a session runs on: the servo, the camera it turns, and positioning (None when off)."""
+    servo: Any
+    camera: Any
+    locator: Any = None
+
+
+def open_rig_devices(cfg: Config) -> RigDevices:
+    """The devices for sessions: the servo, the camera it turns, and positioning."""
     servo = open_servo(cfg)
     try:
         camera = open_camera(cfg, servo)
@@ -138,7 +145,7 @@ def open_rig_devices(cfg: Config) -> tuple:
     except BaseException:
         servo.close()
         raise
-    return servo, camera, locator
+    return RigDevices(servo, camera, locator)
 
 
 def session_runner(cfg: Config, camera, servo, locator=None, *,

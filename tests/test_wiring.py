@@ -42,7 +42,7 @@ def _daemon_runner(cfg) -> SessionRunner:
     try:
         deadline = time.monotonic() + 60
         while daemon.runner is None and time.monotonic() < deadline:
-            assert not daemon.device_error, daemon.device_error
+            assert not daemon.troubles, daemon.troubles
             time.sleep(0.05)
         assert daemon.runner is not None, "the daemon never opened its devices"
         return daemon.runner

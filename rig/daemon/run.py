@@ -15,8 +15,9 @@ and the pings stop; if the worker comes back before systemd's WatchdogSec runs o
 clears and the pings resume, otherwise systemd kills the service and (Restart=on-failure)
 starts it again. Run by hand, without a watchdog, the state stays until the worker comes back.
 
-Faults put the daemon in a named error state with the reason, on the screen (its fault page,
-then the status line) and in `ctl status`, instead of ending it: a device that cannot be opened
+Faults put the daemon in a named error state (`DaemonState.ERROR`, held by each `Trouble` with
+its reason: stuck, devices, session) on the screen (its fault page, then the status line) and
+in `ctl status`, instead of ending it: a device that cannot be opened
 is retried every `[daemon] device_retry_s`; a session that fails (servo fault, camera error,
 full disk) keeps what it wrote, and the devices are opened afresh for the next one. SIGTERM or
 SIGINT finishes the image in progress, records that the session was interrupted, and exits; the
@@ -31,8 +32,9 @@ import queue
 import signal
 import threading
 import time
+from enum import Enum
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 from rig import __version__
 from rig.capture.layout import FolderLock
@@ -44,7 +46,7 @@ from rig.health import Progress
 from rig.service.poses import PoseHub
 from rig.service.server import CtlServer
 from rig.storage import atomic_write
-from rig.wiring import open_display, open_rig_devices, session_runner
+from rig.wiring import RigDevices, open_display, open_rig_devices, session_runner
 
 log = logging.getLogger("rig.daemon")
 
@@ -52,6 +54,30 @@ RESUME_MARKER = ".vlp-rig-resume.json"   # names the session a stop signal inter
 TICK_S = 0.5
 # Seconds a worker may take over one piece of work before the watchdog calls it stuck.
 DEADLINES = {"devices": 120.0, "capture": 60.0, "save": 180.0, "control socket": 15.0}
+
+
+class DaemonState(str, Enum):
+    """What the daemon is doing, as the status answer and the screen name it."""
+    STANDBY = "standby"
+    RUNNING = "running"
+    DONE = "done"
+    ERROR = "error"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class Trouble(Enum):
+    """What holds the daemon in its error state; the first that holds wins."""
+    STUCK = "a worker has made no progress within its deadline (the watchdog is not pinged)"
+    DEVICES = "the devices cannot be opened (retried every [daemon] device_retry_s)"
+    SESSION = "the last session failed (cleared by the next start or an acknowledgement)"
+
+
+class Condition(NamedTuple):
+    """The daemon's named state and its reason (why, or what it is doing)."""
+    state: DaemonState
+    reason: str = ""
 
 
 class Daemon:
@@ -68,14 +94,12 @@ class Daemon:
         self.holder = holder                    # named in the data folder's lock
         self._data_lock: FolderLock | None = None
         self.watch = Progress()                 # the workers' work in progress
-        self.stuck = ""                         # why the watchdog is not pinged, or ""
         self.events: queue.Queue = queue.Queue()
-        self.devices: tuple | None = None       # (servo, camera, locator)
+        self.devices: RigDevices | None = None
         self.runner = None
-        self.device_error = ""
-        self.session_error = ""
-        self.fault: str | None = None
-        self.message = ""
+        self.troubles: dict[Trouble, str] = {}  # what holds the error state, each with its reason
+        self.fault: str | None = None           # the fault page's text, until acknowledged
+        self.message = ""                       # the answer to the last request, on the screen
         self.update = None                      # the last SessionUpdate
         self.step_deg: float | None = None
         self.stopping = False
@@ -185,13 +209,12 @@ class Daemon:
                         else "the control socket's accepting thread has died")
         if late:
             reason = "stuck: " + "; ".join(late)
-            if not self.stuck:
+            if Trouble.STUCK not in self.troubles:
                 log.error("%s; the watchdog is no longer pinged", reason)
-            self.stuck = reason
+            self.troubles[Trouble.STUCK] = reason
             return False
-        if self.stuck:
-            log.info("no longer stuck (%s); pinging the watchdog again", self.stuck)
-            self.stuck = ""
+        if Trouble.STUCK in self.troubles:
+            log.info("no longer stuck (%s); pinging the watchdog again", self.troubles.pop(Trouble.STUCK))
         return True
 
     def _idle(self) -> bool:
@@ -208,7 +231,7 @@ class Daemon:
             self.message = self._stop()
         elif command.command == "ack":
             self.fault = None
-            self.session_error = ""
+            self.troubles.pop(Trouble.SESSION, None)
             self.message = ""
 
     def _on_request(self, request: dict) -> dict:
@@ -235,7 +258,7 @@ class Daemon:
         if self.stopping:
             return False, "the rig is shutting down"
         if self.runner is None:
-            return False, f"the rig is not ready: {self.device_error or 'opening the devices'}"
+            return False, f"the rig is not ready: {self.troubles.get(Trouble.DEVICES) or 'opening the devices'}"
         if self.runner.state == SessionState.RUNNING:
             return False, "a session is running; stop it first"
         try:
@@ -250,7 +273,7 @@ class Daemon:
             return False, str(exc)
         self.step_deg = step
         self.update = self.runner.last_update      # the session just started, not the one before
-        self.session_error = ""
+        self.troubles.pop(Trouble.SESSION, None)
         self.fault = None
         _forget_marker(self.data_dir)
         log.info("%s", verb)
@@ -276,7 +299,7 @@ class Daemon:
             log.info("point %s image %d/%d %s%s", update.point, update.done, update.total, update.last_file,
                      f" ({pose})" if pose else "")
         if update.state == SessionState.ERROR and update.reason:
-            self.session_error = self.fault = update.reason
+            self.troubles[Trouble.SESSION] = self.fault = update.reason
             self.message = ""
             self._open_devices_in_worker()      # the next session gets freshly opened devices
         elif update.state == SessionState.DONE:
@@ -324,23 +347,23 @@ class Daemon:
     def _on_devices(self, opened, error: str) -> None:
         self._devices_busy = False
         if opened is None:
-            if error != self.device_error:
+            if error != self.troubles.get(Trouble.DEVICES):
                 log.error("%s (retrying every %g s)", error, self.cfg.daemon.device_retry_s)
                 self.fault = error
-            self.device_error = error
+            self.troubles[Trouble.DEVICES] = error
             self._retry_at = time.monotonic() + self.cfg.daemon.device_retry_s
             return
+        opened = RigDevices(*opened)            # a test's opener may hand a plain tuple
         if self.stopping:
             _close_devices(opened)
             return
-        if self.device_error:
+        gone = self.troubles.pop(Trouble.DEVICES, None)
+        if gone:
             log.info("devices are back")
-            if self.fault == self.device_error:
+            if self.fault == gone:
                 self.fault = None
-        self.device_error = ""
         self.devices = opened
-        servo, camera, locator = opened
-        self.runner = session_runner(self.cfg, camera, servo, locator, data_dir=self.data_dir,
+        self.runner = session_runner(self.cfg, opened.camera, opened.servo, opened.locator, data_dir=self.data_dir,
                                      on_update=lambda update: self.events.put(("session", update)),
                                      progress=self.watch, capture_deadline_s=self.deadlines["capture"],
                                      save_deadline_s=self.deadlines["save"], holder=self.holder)
@@ -366,37 +389,37 @@ class Daemon:
 
     # ---- what is shown ---------------------------------------------------------------------------
 
-    def state(self) -> tuple[str, str]:
-        """(state, why or what), the daemon's named state."""
-        if self.stuck:
-            return "error", self.stuck
-        if self.device_error:
-            return "error", self.device_error
-        if self.session_error:
-            return "error", self.session_error
+    def state(self) -> Condition:
+        """The daemon's named state and its reason: the first trouble that holds, else the session's."""
+        for trouble in Trouble:
+            if trouble in self.troubles:
+                return Condition(DaemonState.ERROR, self.troubles[trouble])
         if self.runner is None:
-            return "standby", "opening the devices"
-        state = str(self.runner.state)
-        if state == "running" and self.update is not None:
-            return state, f"point {self.update.point}, step {self.step_deg:g} deg"
-        return state, ""
+            return Condition(DaemonState.STANDBY, "opening the devices")
+        state = DaemonState(str(self.runner.state))
+        if state == DaemonState.RUNNING and self.update is not None:
+            return Condition(state, f"point {self.update.point}, step {self.step_deg:g} deg")
+        return Condition(state)
+
+    def _shown_fault(self) -> str | None:
+        return self.fault or self.troubles.get(Trouble.STUCK) or None
 
     def status(self) -> dict:
         state, reason = self.state()
         u = self.update
         pending = None
-        if self.runner is not None and state != "running":
+        if self.runner is not None and state != DaemonState.RUNNING:
             p = self.runner.pending()
             if p is not None:
                 pending = {"folder": str(p.folder), "point": p.point, "step_deg": p.step_deg,
                            "done": p.done, "total": p.total, "state": p.state}
         return {
-            "state": state, "reason": reason, "stopping": self.stopping, "message": self.message,
+            "state": str(state), "reason": reason, "stopping": self.stopping, "message": self.message,
             "point": u.point if u else "", "step_deg": self.step_deg,
             "done": u.done if u else 0, "total": u.total if u else 0,
             "image": u.iteration if u else 0, "last_file": u.last_file if u else "",
             "folder": u.folder if u else "", "pose": _pose_text(u.pose if u else None),
-            "pending": pending, "fault": self.fault or self.stuck or None, "data_dir": str(self.data_dir),
+            "pending": pending, "fault": self._shown_fault(), "data_dir": str(self.data_dir),
             "display": self.display.status(), "version": __version__,
         }
 
@@ -404,9 +427,9 @@ class Daemon:
         state, reason = self.state()
         u = self.update
         entries = (u.point, f"{self.step_deg:g}") if u and self.step_deg else None
-        return ScreenView(state=state, detail=reason, done=u.done if u else 0, total=u.total if u else 0,
+        return ScreenView(state=str(state), detail=reason, done=u.done if u else 0, total=u.total if u else 0,
                           pose=_pose_text(u.pose if u else None), message=self.message,
-                          fault=self.fault or self.stuck or None, entries=entries)
+                          fault=self._shown_fault(), entries=entries)
 
     def _refresh(self) -> None:
         view = self.view()
@@ -435,10 +458,10 @@ class Daemon:
         log.info("stopped")
 
 
-def _close_devices(devices) -> None:
+def _close_devices(devices: RigDevices | None) -> None:
     if not devices:
         return
-    for device in devices[:2]:
+    for device in (devices.servo, devices.camera):
         try:
             device.close()
         except Exception as exc:
