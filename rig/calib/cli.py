@@ -28,7 +28,12 @@ def register(sub) -> None:
                          description="Calibrate the camera: intrinsics and distortion from checkerboard "
                                      "photographs, or the sensor's row time from one blinking LED.")
     what = cal.add_subparsers(dest="what", metavar="WHAT", required=True)
+    _register_camera(what)
+    _register_rowtime(what)
+    _register_survey(sub)
 
+
+def _register_camera(what) -> None:
     cam = what.add_parser("camera", help="intrinsics and distortion from checkerboard photographs",
                           description="Find the checkerboard's inner corners in each image, calibrate, drop "
                                       "views that disagree with the rest, and write the camera file.")
@@ -46,6 +51,8 @@ def register(sub) -> None:
     cam.add_argument("--json", action="store_true", help="print the result as one JSON object")
     cam.set_defaults(func=run_camera)
 
+
+def _register_rowtime(what) -> None:
     row = what.add_parser("rowtime", help="row time (and exposure) from a photograph of one LED",
                           description="Fit the rolling-shutter stripe model to the rows of one LED blinking "
                                       "at a known frequency; the others must be off. A DNG is measured on its "
@@ -61,6 +68,8 @@ def register(sub) -> None:
     row.add_argument("--json", action="store_true")
     row.set_defaults(func=run_rowtime)
 
+
+def _register_survey(sub) -> None:
     survey = sub.add_parser("survey", help="check the room file's LED positions against captures",
                             description="Check where the LEDs of a room file really are.")
     action = survey.add_subparsers(dest="action", metavar="ACTION", required=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from rig import config as rigconfig
 from rig.errors import ConfigError
+from rig.learn import crop_dataset
 
 log = logging.getLogger("rig.learn")
 
@@ -130,139 +131,23 @@ def _room_camera(args, folder: Path | None):
     return rigconfig.resolve_room_and_camera(cfg, args.room, args.camera, folder)
 
 
-def _images(source: Path) -> list[Path]:
-    """Images of a folder, one per frame (a TIFF/PNG/JPEG preferred to its DNG), in natural order."""
-    from rig.vision.frames import list_images
-
-    if not source.exists():
-        raise ConfigError(f"{source}: no such file or folder")
-    return list_images([source])
-
-
-def _fresh_folder(out: Path) -> Path:
-    """An output folder that holds nothing yet, so no file of an earlier run can mix in."""
-    if out.exists() and any(out.iterdir()):
-        raise ConfigError(f"{out}: not empty; write a new dataset into a new folder")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
-
-
-def _folder_of(source: Path) -> Path:
-    return source if source.is_dir() else source.parent
-
-
 # --- crops -------------------------------------------------------------------------------------
 
 def run_crops(args) -> int:
-    import cv2
-    import numpy as np
-
-    from rig.learn.crops import balanced_split, quantise_crop
-    from rig.vision.crops import RECIPES
-    from rig.learn.regions import crops_of, find_leds
-
-    from functools import partial
-
-    from rig.vision.crops import DISC_RECIPE, LETTERBOX_RECIPE, ROWS_RECIPE, ROWS_SPAN_US
     from tqdm import tqdm
 
-    from rig.storage import atomic_write
-    from rig.vision.decode import FrequencyDecoder
-    from rig.vision.frames import load_file
+    def progress(images, name):
+        return tqdm(images, unit="image", desc=name, file=sys.stderr, disable=len(images) < 3 or not sys.stderr.isatty())
 
-    recipe = {"letterbox": LETTERBOX_RECIPE, "disc": DISC_RECIPE, "rows": ROWS_RECIPE}[args.recipe]
-    out = _fresh_folder(Path(args.out))
-    crops, labels, sources, classes, freqs, refused = [], [], [], [], {}, []
-    for source in map(Path, args.captures):
-        room, camera = _room_camera(args, _folder_of(source))
-        led_id = args.led or _single_led(room, source)
-        if led_id not in classes:
-            classes.append(led_id)
-        try:
-            freqs[led_id] = room.by_id(led_id).frequency_hz
-        except KeyError:
-            raise ConfigError(f"{source}: LED {led_id!r} is not in the room file {room.source}") from None
-        decoder = FrequencyDecoder(room)
-        images = _images(source)
-        for image in tqdm(images, unit="image", desc=source.name, file=sys.stderr,
-                          disable=len(images) < 3 or not sys.stderr.isatty()):
-            view = load_file(image)
-            found = find_leds(view, room, camera)
-            make_crop = RECIPES[recipe]
-            if recipe == ROWS_RECIPE:   # the window spans a fixed time: rows = span / this image's row time
-                make_crop = partial(make_crop, rows=ROWS_SPAN_US / _row_time_us(camera, view))
-            for k, crop in enumerate(crops_of(found, view, make_crop)):
-                why = _not_the_led(decoder.decode(found[k].profile), room, led_id)
-                if why:
-                    refused.append({"image": str(image), "index": k, "class": led_id, "reason": why,
-                                    "bbox": [round(v, 2) for v in found[k].bbox]})
-                    continue
-                crops.append(quantise_crop(crop)); labels.append(classes.index(led_id))
-                sources.append({"image": str(image), "index": k, "class": led_id,
-                                "bbox": [round(v, 2) for v in found[k].bbox],
-                                "visible_fraction": round(found[k].visible_fraction, 4)})
-    if refused:
-        print(f"refused {len(refused)} luminaire(s) whose stripes are not the named LED's: "
-              + _refusal_summary(refused), file=sys.stderr)
-    if not crops:
-        raise ConfigError("no luminaire of the named LED found in any capture"
-                          + (f" ({len(refused)} of other LEDs refused)" if refused else ""))
-    train, test = balanced_split(labels, args.test_fraction, args.seed)
-    for split, idx in (("train", train), ("test", test)):
-        for i in idx:
-            name = Path(sources[i]["image"]).stem + f"_{sources[i]['index']}.png"
-            path = out / split / sources[i]["class"] / name
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, cv2.imencode(".png", crops[i])[1].tobytes())
-            sources[i]["file"] = str(path.relative_to(out))
-    manifest = {"classes": classes, "frequencies_hz": [freqs[c] for c in classes], "preprocess": recipe,
-                **({"crop_span_us": ROWS_SPAN_US} if recipe == ROWS_RECIPE else {}),
-                "train": len(train), "test": len(test), "crops": sources, "refused": refused}
-    atomic_write(out / "crops.json", json.dumps(manifest, indent=1).encode())
-    counts = np.bincount(labels, minlength=len(classes))
-    print(f"{len(crops)} crops ({', '.join(f'{c} {n}' for c, n in zip(classes, counts))}); "
-          f"balanced split: {len(train)} train, {len(test)} test -> {out}")
+    dataset = crop_dataset.build([Path(c) for c in args.captures], Path(args.out),
+                                 lambda folder: _room_camera(args, folder), recipe=args.recipe, led=args.led,
+                                 test_fraction=args.test_fraction, seed=args.seed, progress=progress)
+    if dataset.refused:
+        print(f"refused {len(dataset.refused)} luminaire(s) whose stripes are not the named LED's: "
+              + crop_dataset.refusal_summary(dataset.refused), file=sys.stderr)
+    print(f"{len(dataset.crops)} crops ({dataset.counts()}); "
+          f"balanced split: {len(dataset.train)} train, {len(dataset.test)} test -> {args.out}")
     return 0
-
-
-CONFIRM_REL_SIGMA = 0.05     # a crop's class is confirmed by a frequency measured this well
-
-
-def _not_the_led(decoded, room, led_id: str) -> str:
-    """Why a luminaire is not `led_id` by its stripes ('' when it is): the frequency decoder
-    names it another LED of the room file, matches no LED there, or measures too loosely to tell."""
-    named = room.leds[decoded.best].id if decoded.best >= 0 else None
-    est = decoded.estimate
-    measured = f"{est.frequency_hz:.0f} Hz" if est is not None else "no stripes"
-    if named == led_id:
-        if est.sigma_hz <= CONFIRM_REL_SIGMA * room.by_id(led_id).frequency_hz:
-            return ""
-        return f"{measured} ± {est.sigma_hz:.0f}: too few stripes to confirm"
-    if named is not None:
-        return f"{measured}: blinks as {named}"
-    return f"{measured}: {decoded.reason or 'matches no LED'}"
-
-
-def _refusal_summary(refused: list[dict]) -> str:
-    """'9 blink as LED8, 3 as LED13, 1 matches no LED' style counts of the refusals' reasons."""
-    counts: dict[str, int] = {}
-    for r in refused:
-        key = r["reason"].split(": ", 1)[-1].split(" (")[0]
-        counts[key] = counts.get(key, 0) + 1
-    return ", ".join(f"{n} {key}" for key, n in sorted(counts.items(), key=lambda kv: -kv[1]))
-
-
-def _row_time_us(camera, view) -> float:
-    scaled = camera.scaled_to(view.width, view.height)
-    if not scaled.row_time_us:
-        raise ConfigError(f"camera file {camera.source} has no row_time_us; the rows recipe needs it")
-    return scaled.row_time_us
-
-
-def _single_led(room, source: Path) -> str:
-    if len(room.leds) == 1:
-        return room.leds[0].id
-    raise ConfigError(f"{source}: its room file lists {len(room.leds)} LEDs; say which one was on with --led")
 
 
 # --- label -------------------------------------------------------------------------------------
@@ -270,13 +155,13 @@ def _single_led(room, source: Path) -> str:
 def run_label(args) -> int:
     from rig.learn.dataset import DatasetLabeller
 
-    sources = [(source, _images(source)) for source in map(Path, args.captures)]
+    sources = [(source, crop_dataset.images_of(source)) for source in map(Path, args.captures)]
     _refuse_shared_names(sources)
     model_path = _classifier_model(args.model) if args.model else None
-    out = _fresh_folder(Path(args.out))
+    out = crop_dataset.fresh_folder(Path(args.out))
     classifier = labeller = None
     for source, images in sources:
-        room, camera = _room_camera(args, _folder_of(source))
+        room, camera = _room_camera(args, crop_dataset.folder_of(source))
         if model_path and classifier is None:
             from rig.vision.classifier import LedClassifier
             classifier = LedClassifier(model_path, camera=camera)   # its crops need this camera's row time
@@ -413,93 +298,27 @@ def run_train_detector(args) -> int:
 # --- eval --------------------------------------------------------------------------------------
 
 def run_eval(args) -> int:
-    from rig.learn import evaluate as ev
+    from tqdm import tqdm
+
+    from rig.learn import eval_run
     from rig.learn.eval_inputs import TruthSource
     from rig.model.points import load_points
 
     if not args.height >= 0:
         raise ConfigError(f"--height {args.height:g}: expected metres above the floor, 0 or more")
-    from rig.learn.eval_inputs import read_results
+
+    def progress(images, name):
+        return tqdm(images, unit="frame", desc=name, file=sys.stderr, disable=len(images) < 3 or not sys.stderr.isatty())
 
     inputs = list(map(Path, args.inputs))
-    for given in inputs:
-        if not given.exists():
-            raise ConfigError(f"{given}: no such results file or session folder")
-        if given.is_file():
-            read_results(given)         # an image, a TOML, an empty file: said before anything else
+    eval_run.check_inputs(inputs)
     truth = TruthSource(Path(args.truth) if args.truth else None, load_points(args.points), args.height)
-    frames = []
-    for given in inputs:
-        frames += _session_frames(given, truth, args) if given.is_dir() else _result_frames(given, truth)
-    matched = ev.match_frames(frames)
-    why = ev.implausible(matched)
-    if why and not args.force:
-        raise ConfigError(f"the truth does not describe these frames: {why} (frames of another session or "
-                          "dataset?); --force evaluates anyway")
-    summary = ev.summarise(matched)
-    summary["per_point"] = ev.per_point(matched)
-    summary["failures"] = ev.failure_reasons(matched)
-    exact = ev.match_exact(frames)
-    lines = [ev.format_summary(summary), "", ev.point_table(summary["per_point"])]
-    if exact:
-        summary["exact_truth"] = ev.summarise(exact)
-        summary["truth_agreement"] = _truth_agreement(frames)
-        agree = summary["truth_agreement"]
-        lines += ["", f"against the simulator's exact pose ({len(exact)} frames; the session truth differs from it "
-                      f"by at most {100 * agree['position_m']:.2f} cm and {agree['yaw_deg']:.3f}°):",
-                  ev.format_summary(summary["exact_truth"])]
-    if summary["failures"]:
-        lines += ["", "frames without a fix: " + "; ".join(f"{n} {reason}" for reason, n in summary["failures"].items())]
-    print("\n".join(lines))
-    _write_eval(Path(args.out), summary, matched, args.no_plots)
-    return 0 if summary["fixes"] else 1
-
-
-def _result_frames(path: Path, truth) -> list:
-    from pathlib import PurePath
-
-    from rig.learn.eval_inputs import EvalFrame, read_results, result_path
-
-    frames = []
-    for result in read_results(path):
-        name = PurePath(str(result["image"])).name
-        found, exact = truth.for_frame(name, result_path(result, path))
-        frames.append(EvalFrame(name, result, found, exact))
-    return frames
-
-
-def _session_frames(folder: Path, truth, args) -> list:
-    """The frames of a session or dataset folder with their truth and pose (the sidecar's, else
-    located here with the folder's room and camera)."""
-    from tqdm import tqdm
-
-    from rig.learn.eval_inputs import EvalFrame, frames_of_folder
-
-    images = frames_of_folder(folder)
-    located = []
-    locator = None
-    for image in tqdm(images, unit="frame", desc=folder.name, file=sys.stderr,
-                      disable=len(images) < 3 or not sys.stderr.isatty()):
-        found, exact = truth.for_frame(image.name, image)
-        result = _sidecar_pose(image) if not args.relocate else None
-        if result is None:
-            if locator is None:
-                locator = _eval_locator(args, folder)
-            result = locator.locate_file(image).to_json(image.name)
-        result["path"] = str(image)
-        located.append(EvalFrame(image.name, result, found, exact))
-    return located
-
-
-def _sidecar_pose(image: Path) -> dict | None:
-    path = image.with_suffix(".json")
-    if not path.is_file():
-        return None
-    try:
-        pose = json.loads(path.read_text()).get("pose")
-    except (OSError, ValueError, AttributeError):
-        return None
-    return {"image": image.name, **pose} if isinstance(pose, dict) and "ok" in pose else None
+    evaluation = eval_run.evaluate(inputs, truth, lambda folder: _eval_locator(args, folder),
+                                   relocate=args.relocate, force=args.force, progress=progress)
+    print(evaluation.text)
+    written = eval_run.write_report(Path(args.out), evaluation, plots=not args.no_plots)
+    print(f"wrote {', '.join(written)} -> {Path(args.out)}", file=sys.stderr)
+    return 0 if evaluation.summary["fixes"] else 1
 
 
 def _eval_locator(args, folder: Path):
@@ -508,54 +327,3 @@ def _eval_locator(args, folder: Path):
     cfg = rigconfig.load(args.config)
     room, camera = rigconfig.resolve_room_and_camera(cfg, args.room, args.camera, folder)
     return locator_for_config(cfg, room, camera)
-
-
-def _truth_agreement(frames) -> dict:
-    """How far the session truth (points table, height, servo) is from the simulator's exact pose."""
-    import math
-
-    from rig.evaluation import wrap_deg
-
-    pairs = [(f.truth, f.exact) for f in frames if f.exact is not None]
-    return {"frames": len(pairs),
-            "position_m": max(math.dist(t.position_m, e.position_m) for t, e in pairs),
-            "yaw_deg": max(abs(wrap_deg(t.rpy_deg[2] - e.rpy_deg[2])) for t, e in pairs if t.rpy_deg and e.rpy_deg)}
-
-
-def _write_eval(out: Path, summary: dict, matched, no_plots: bool) -> None:
-    import csv
-    import io
-
-    from rig.learn import evaluate as ev
-    from rig.storage import atomic_write
-
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
-    atomic_write(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
-    for name, rows in (("frames.csv", ev.frame_rows(matched)), ("points.csv", _point_rows(summary["per_point"]))):
-        text = io.StringIO()
-        writer = csv.DictWriter(text, fieldnames=list(rows[0]) if rows else ["image"])
-        writer.writeheader()
-        writer.writerows(rows)
-        atomic_write(out / name, text.getvalue().encode())
-    written = ["summary.json", "frames.csv", "points.csv"]
-    if not no_plots:
-        from rig.learn.plots import draw_all
-        written += [p.name for p in draw_all(matched, out)]
-    print(f"wrote {', '.join(written)} -> {out}", file=sys.stderr)
-
-
-def _point_rows(points: dict) -> list[dict]:
-    rows = []
-    for point, s in points.items():
-        row = {"point": point, "frames": s["frames"], "fixes": s["fixes"]}
-        for key, scale, unit in (("error_2d_m", 100, "cm"), ("error_3d_m", 100, "cm"), ("yaw_error_deg", 1, "deg"),
-                                 ("rpy_error_deg", 1, "deg")):
-            stem = key.rsplit("_", 1)[0]
-            for stat in ("mean", "median", "p95"):
-                value = s.get(key, {}).get(stat)
-                row[f"{stem}_{stat}_{unit}"] = None if value is None else round(scale * value, 3)
-        rows.append(row)
-    return rows
