@@ -189,7 +189,7 @@ def run_folder(folder: str | Path, progress=None, make_locator=None) -> list[Fra
     return records
 
 
-def summarize(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = ()) -> dict:
+def scenario_summary(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = ()) -> dict:
     """The numbers the bench prints for one scenario: rig.evaluation's summary of every frame,
     its fix rate also over the frames that show >= 3 luminaires and over those not all on one line."""
     eligible = [r for r in records if r.shown >= 3]

@@ -66,12 +66,12 @@ def run_scenarios(built: list, make_locator: Callable, *, tiff_frames: int = 2,
             on_scenario(scenario.name)
         records, tiffs = locate.run_scenario(scenario, tiff_frames=tiff_frames, progress=progress,
                                              make_locator=make_locator)
-        yield locate.summarize(scenario.name, records, tiffs)
+        yield locate.scenario_summary(scenario.name, records, tiffs)
 
 
 def run_folder(folder: str | Path, make_locator: Callable) -> dict:
     """The summary of a simulated folder (room.toml, camera.yaml, truth.jsonl, images)."""
-    return locate.summarize(Path(folder).name, locate.run_folder(folder, make_locator=make_locator))
+    return locate.scenario_summary(Path(folder).name, locate.run_folder(folder, make_locator=make_locator))
 
 
 def run_track(*, quick: bool = False, seed: int = 0, progress: Callable[[], None] | None = None) -> dict:
@@ -105,7 +105,7 @@ def run_compare(names: list[str], *, model: str | None = None, yolo: str | None 
     for name in names or list(sc.QUICK_NAMES if quick else sc.NAMES):
         scenario = sc.build(name, quick=quick, full=full, seed=seed, points=points)
         for path, (records, tiffs) in locate.run_paths(scenario, makers, tiff_frames=tiff_frames).items():
-            summary = locate.summarize(f"{name} [{path}]", records, tiffs)
+            summary = locate.scenario_summary(f"{name} [{path}]", records, tiffs)
             summary["path"] = path
             yield summary
 
