@@ -3,7 +3,9 @@
 The config's allowed `backend` values and the CLI's `--backend` choices come from here, and a
 test runs the shared behaviour suite of each device kind on every registered backend against
 its twin, so a backend registered without a twin fails the suite. Openers and twins are named
-as "module:function" and imported only when called: this module imports nothing of the rig.
+as "module:function" and imported only when called: this module imports nothing of the rig, so
+it sits below the configuration (which reads its names and ports); only the devices and the
+layers above call `open`/`open_twin`.
 
 - opener(**keys) opens the backend from plain keywords, the same shape for every kind: the
   servo's [servo] keys; the display's port and baudrate; the camera's exposure, gain and index,
