@@ -21,17 +21,17 @@ from rig.errors import ConfigError
 from rig.learn.crops import dequantise_crop
 from rig.learn.report import classification_report, confusion_matrix, plot_confusion
 from rig.learn.synth import CropSet, simulate_crops
-from rig.vision.decode import combine_scores
+from rig.vision.decode import vote
 
 log = logging.getLogger("rig.learn.id_benchmark")
-MIXED_EXPOSURES_US = (None, 9.0)
-MIN_SCORE = 0.6   # FrequencyDecoder's default decision threshold, which the Locator also applies to votes   # the camera file's (today's libcamera minimum) and the thesis's 9 µs
+MIXED_EXPOSURES_US = (None, 9.0)   # the camera file's (today's libcamera minimum) and the thesis's 9 µs
+MIN_SCORE = 0.6   # FrequencyDecoder's default decision threshold, which the Locator also applies to votes
 
 
 def decoder_hook(room):
-    """A window hook: the scores (room order) the pipeline's detector + frequency decoder give the
-    LED, as the Locator sees them; None where the decoder has no evidence (the detector finds no
-    disc, or too few rows to measure stripes): it abstains, as in the Locator's vote."""
+    """A window hook: what the pipeline's detector + frequency decoder make of the LED (a Decoded,
+    scores in room order), as the Locator sees it; None where the detector finds no disc. Without
+    a disc or with too few rows to measure stripes the decoder abstains, as in the Locator's vote."""
     from rig.learn.regions import find_leds
     from rig.vision.decode import FrequencyDecoder
     from rig.vision.frames import image_to_view
@@ -44,8 +44,7 @@ def decoder_hook(room):
         if not found:
             return None
         biggest = max(found, key=lambda f: (f.bbox[2] - f.bbox[0]) * (f.bbox[3] - f.bbox[1]))
-        decoded = decoder.decode(biggest.profile)
-        return None if decoded.abstains else decoded.scores
+        return decoder.decode(biggest.profile)
     return decode
 
 
@@ -155,8 +154,9 @@ def evaluate(model_path: Path, test: CropSet) -> dict:
               "latency_ms_per_crop": single_crop_latency_ms(clf, crops[0])}
     lines.append(_line("CNN", result["cnn"]))
     if test.hooked:
-        abstained = np.array([h is None for h in test.hooked])
-        physics = np.array([np.zeros(len(test.classes)) if h is None else h for h in test.hooked])   # (N, LEDs)
+        abstained = np.array([h is None or h.abstains for h in test.hooked])
+        physics = np.array([np.zeros(len(test.classes)) if a else h.scores
+                            for h, a in zip(test.hooked, abstained)])   # (N, LEDs)
         rejected = physics.max(1) < MIN_SCORE                # alone, a decoder without evidence rejects
         dec_ok = (physics.argmax(1) == test.labels) & ~rejected
         result["decoder"] = _accuracy(dec_ok, test.cut)
@@ -168,8 +168,8 @@ def evaluate(model_path: Path, test: CropSet) -> dict:
         for t, m in enumerate(index):
             if m >= 0:
                 learned[:, t] = probs[:, m]
-        # As the Locator votes: where the decoder abstains, the CNN decides alone.
-        voted = np.array([q if a else combine_scores(p, q) for p, q, a in zip(physics, learned, abstained)])
+        # As the Locator votes (decode.vote): where the decoder abstains, the CNN decides alone.
+        voted = np.array([vote(h, q) for h, q in zip(test.hooked, learned)])
         result["vote"] = _accuracy((voted.argmax(1) == test.labels) & (voted.max(1) >= MIN_SCORE), test.cut)
         lines.append(_line("CNN voting with the decoder", result["vote"]))
     lines.append(f"CNN latency: {result['latency_ms_per_crop']:.2f} ms per crop (onnxruntime, 1 thread, median)")
