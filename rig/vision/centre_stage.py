@@ -1,9 +1,10 @@
 """The centre stage: each identified luminaire's outline, undistorted, pruned and fitted with a
 circle, as the pose stage takes it.
 
-`outline_leds` turns `IdentifiedRegion`s into `OutlinedLed`s (outline and centre in ideal
-pixels, the share of the disc in the frame, whether the border cuts it, the centre's noise), or
-the reason each one is left out; `led_fixes` turns them back into the result's `LedFix`es, their
+`outline_circle` is one measured region's outline and circle (the labeller's boxes too);
+`outline_leds` turns `IdentifiedRegion`s into `OutlinedLed`s (outline and centre in ideal pixels,
+the share of the disc in the frame, whether the border cuts it, the centre's noise), or the
+reason each one is left out; `led_fixes` turns them back into the result's `LedFix`es, their
 centres in image pixels.
 """
 
@@ -46,18 +47,14 @@ class OutlinedLed:
 
 def outline_leds(view: FrameView, identified: list[IdentifiedRegion], camera: CameraModel, geometry: Room,
                  min_visible_fraction: float, rejected: list[str]) -> list[OutlinedLed]:
-    """Each region's sub-pixel outline, undistorted (P = K), pruned of stray points unless the
-    border cuts the disc (an ellipse fitted to a short arc is no judge), and its circle. A region
-    whose outline is too short to fit, or whose disc is less than `min_visible_fraction` in the
-    frame, is left out with its reason in `rejected`. `geometry`: the room the pose is solved in."""
+    """Each region's outline and circle (`outline_circle`). A region whose outline is too short to
+    fit, or whose disc is less than `min_visible_fraction` in the frame, is left out with its
+    reason in `rejected`. `geometry`: the room the pose is solved in."""
     outlined = []
     for named in identified:
         m = named.measurement
         led = geometry.leds[named.index]
-        ideal = ctr.undistort_px(ctr.find_outline(m, view), camera.matrix, camera.distortion)
-        if not m.region.touches_border:
-            ideal = ctr.prune_outline(ideal)
-        fit = ctr.fit_circle(ideal)
+        ideal, fit = outline_circle(view, m, camera)
         if fit is None:
             rejected.append(f"{led.id}: outline too short to fit")
             continue
@@ -71,6 +68,16 @@ def outline_leds(view: FrameView, identified: list[IdentifiedRegion], camera: Ca
         outlined.append(OutlinedLed(led, named.index, named.score, named.frequency_hz, m, ideal,
                                     np.array([cx, cy]), r, fraction, cut, sigma, named.bbox or m.region.bbox))
     return outlined
+
+
+def outline_circle(view: FrameView, m: ctr.RegionMeasurement, camera: CameraModel):
+    """A measured region's sub-pixel outline in ideal pixels (undistorted, P = K), pruned of
+    stray points unless the border cuts the disc (an ellipse fitted to a short arc is no judge),
+    and its circle (cx, cy, r, rms), None when the outline is too short to fit: (outline, circle)."""
+    ideal = ctr.undistort_px(ctr.find_outline(m, view), camera.matrix, camera.distortion)
+    if not m.region.touches_border:
+        ideal = ctr.prune_outline(ideal)
+    return ideal, ctr.fit_circle(ideal)
 
 
 def led_fixes(outlined: list[OutlinedLed], camera: CameraModel) -> list[LedFix]:

@@ -34,13 +34,13 @@ from rig.model.room import Room
 from rig.vision import centre as ctr
 from rig.vision.boxes import frame_background, measure_box
 from rig.vision.centre_stage import OutlinedLed, outline_leds
-from rig.vision.decode import FrequencyDecoder, IdClassifier, vote
+from rig.vision.decode import Decoded, FrequencyDecoder, IdClassifier, vote
 from rig.vision.detect import DetectorSettings, Region, detect_regions
 from rig.vision.frames import FrameView, image_to_view, load_file
 from rig.vision.kalman import ConstantVelocityFilter, apply_filter
 from rig.vision.pose_stage import MAX_OUTLINE_COST, PoseStage
-from rig.vision.results import (IdentifiedRegion, LedFix, LocateResult, StageLaps, describe_border, describe_frame,
-                                failed)
+from rig.vision.results import (IdentifiedRegion, LedFix, LocateResult, MeasuredRegion, StageLaps, describe_border,
+                                describe_frame, failed)
 
 __all__ = ["IdentifiedRegion", "LedFix", "LocateResult", "Locator", "MAX_OUTLINE_COST", "apply_filter"]
 
@@ -160,21 +160,14 @@ class Locator:
 
     def identify(self, view: FrameView, regions: list[Region], settings: DetectorSettings, background: float,
                  camera: CameraModel) -> tuple[list[IdentifiedRegion], list[str], float]:
-        """The decode stage: each region measured (support, row profile) and named, with one row
-        time for the whole frame, fitted with the IDs over all its luminaires. Returns the named
-        regions, why the others were rejected, and the frame's row time over the camera file's."""
-        row_time_s = camera.row_time_us * 1e-6
-        found, rejected, measured = [], [], []
-        for region in regions:
-            where = f"region at {region.center_px[0]:.0f},{region.center_px[1]:.0f}"
-            m = ctr.measure_region(view, region, settings, background, row_time_s)
-            if m is None:
-                rejected.append(f"{where}: no disc inside")
-                continue
-            measured.append((where, m, self.decoder.estimate(m.profile)))
-        scale = self.decoder.common_scale([est for _, _, est in measured])
-        for where, m, est in measured:
-            decoded = self.decoder.decode(m.profile, scale, est)
+        """The decode stage: each region measured and named (`measure`, `decode`, then the
+        classifier's vote). Returns the named regions, why the others were rejected, and the
+        frame's row time over the camera file's."""
+        measured, rejected = self.measure(view, regions, settings, background, camera)
+        readings, scale = self.decode(measured)
+        found = []
+        for region, decoded in zip(measured, readings):
+            m = region.measurement
             scores = decoded.scores
             if self.classifier is not None:
                 # the crop is at 1/m.scale of the sensor's rows: its rows take m.scale row times
@@ -186,11 +179,33 @@ class Locator:
             else:
                 best, ok = decoded.best, decoded.best >= 0
             if not ok:
-                rejected.append(f"{where}: {self._unidentified_reason(decoded, scores)}")
+                rejected.append(f"{region.where}: {self._unidentified_reason(decoded, scores)}")
                 continue
             freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
             found.append(IdentifiedRegion(m, best, float(scores[best]), freq))
         return self._at_most_two_each(found, rejected), rejected, scale
+
+    def measure(self, view: FrameView, regions: list[Region], settings: DetectorSettings, background: float,
+                camera: CameraModel) -> tuple[list[MeasuredRegion], list[str]]:
+        """Each region's support and row profile (centre.measure_region) and its blink frequency
+        read; the regions with no disc inside are rejected with a reason."""
+        row_time_s = camera.row_time_us * 1e-6
+        measured, rejected = [], []
+        for region in regions:
+            where = f"region at {region.center_px[0]:.0f},{region.center_px[1]:.0f}"
+            m = ctr.measure_region(view, region, settings, background, row_time_s)
+            if m is None:
+                rejected.append(f"{where}: no disc inside")
+                continue
+            measured.append(MeasuredRegion(where, m, self.decoder.estimate(m.profile)))
+        return measured, rejected
+
+    def decode(self, measured: list[MeasuredRegion]) -> tuple[list[Decoded], float]:
+        """Every measured region's ID as the frequency decoder reads it, with one row time for the
+        whole frame, fitted with the IDs over all its luminaires; and that row time over the
+        camera file's."""
+        scale = self.decoder.common_scale([region.estimate for region in measured])
+        return [self.decoder.decode(region.measurement.profile, scale, region.estimate) for region in measured], scale
 
     def outline(self, view: FrameView, identified: list[IdentifiedRegion], camera: CameraModel,
                 rejected: list[str]) -> list[OutlinedLed]:

@@ -1,6 +1,7 @@
 """What the pipeline hands on and hands back: the records between its stages and the result.
 
-`IdentifiedRegion` is a luminaire region named as a room LED (the decode stage's output, or a
+`MeasuredRegion` is a luminaire region measured and its frequency read; `IdentifiedRegion` the
+same named as a room LED (the decode stage's output, or a
 detector's box and name), the input of the centre and pose stages. `LocateResult` is one frame's
 answer, with a `LedFix` per identified luminaire; `StageLaps` times the stages into its
 `timings`, and `describe_frame` adds the frame's row time, border and the notes they call for.
@@ -63,6 +64,15 @@ class IdentifiedRegion:
     score: float
     frequency_hz: float = float("nan")      # measured; nan when the name came without one
     bbox: tuple | None = None               # the box to report (x0, y0, x1, y1); None: the region's
+
+
+@dataclass
+class MeasuredRegion:
+    """A luminaire region measured (support, row profile) with its blink frequency read, before
+    the frame's common row time names it (`Locator.measure`)."""
+    where: str                              # "region at x,y", for the reasons a region is rejected
+    measurement: ctr.RegionMeasurement
+    estimate: object                        # rig.vision.decode's FrequencyEstimate, None without stripes
 
 
 @dataclass
