@@ -33,18 +33,13 @@ def decoder_hook(room):
     scores in room order), as the Locator sees it; None where the detector finds no disc. Without
     a disc or with too few rows to measure stripes the decoder abstains, as in the Locator's vote."""
     from rig.learn.regions import find_leds
-    from rig.vision.decode import FrequencyDecoder
     from rig.vision.frames import image_to_view
 
-    decoder = FrequencyDecoder(room)
-
-    def decode(rgb, camera) -> np.ndarray:
-        view = image_to_view(rgb)
-        found = find_leds(view, room, camera)
+    def decode(rgb, camera):
+        found = find_leds(image_to_view(rgb), room, camera)
         if not found:
             return None
-        biggest = max(found, key=lambda f: (f.bbox[2] - f.bbox[0]) * (f.bbox[3] - f.bbox[1]))
-        return decoder.decode(biggest.profile)
+        return max(found, key=lambda f: (f.bbox[2] - f.bbox[0]) * (f.bbox[3] - f.bbox[1])).decoded
     return decode
 
 

@@ -1,17 +1,20 @@
 """The positioning pipeline's own stages, as the dataset tools use them: no second pipeline.
 
-`find_leds` runs the `Locator`'s stages in its order: ROI detection (`rig.vision.detect`), region
-measurement (`rig.vision.centre.measure_region`), the sub-pixel outline (`find_outline`) and its
-circle (`fit_circle`), so a label's box is the disc the Locator would fit, also over its top and
-bottom rows, which may fall in a dark stripe, clipped to the frame as a labelled box should be.
-`identify` names each LED with the frequency decoder (`rig.vision.decode`) or an ONNX classifier;
-`name_by_pose` then checks those names against the pose the Locator solves from the same frame
-(a disc cut to a few rows by the border can decode as its neighbour: the pose knows better). When
-such a wrong name leaves the frame without a pose, the whole discs alone are solved (two of them
-fix a pose from their outlines) and the pose is confirmed with every disc renamed. Under that pose
-a disc cut by the border is boxed as the simulator's truth box is defined: the visible part of its
-projected outline, clipped to the frame (scaled by how large this frame's lit discs are against
-their projections, as every box the pose makes).
+`find_leds` runs the `Locator`'s public stages in its order: ROI detection
+(`rig.vision.detect`), region measurement and the frequency reading (`Locator.measure`), the IDs
+with the frame's one common row time (`Locator.decode`), and the centre stage's outline and
+circle (`rig.vision.centre_stage.outline_circle`: sub-pixel outline, undistorted, pruned of stray
+points unless the border cuts the disc). A label's box is that circle back in image pixels (its
+rim distorted through the lens), so it is the disc the Locator fits, also over its top and bottom
+rows, which may fall in a dark stripe, clipped to the frame as a labelled box should be.
+`identify` names each LED with that decoding or an ONNX classifier; `name_by_pose` then checks
+those names against the pose the Locator solves from the same frame (a disc cut to a few rows by
+the border can decode as its neighbour: the pose knows better). When such a wrong name leaves the
+frame without a pose, the whole discs alone are solved (two of them fix a pose from their
+outlines) and the pose is confirmed with every disc renamed. Under that pose a disc cut by the
+border is boxed as the simulator's truth box is defined: the visible part of its projected
+outline, clipped to the frame (scaled by how large this frame's lit discs are against their
+projections, as every box the pose makes).
 """
 
 from __future__ import annotations
@@ -24,11 +27,15 @@ import numpy as np
 from rig.vision.crops import MIN_VISIBLE, letterbox_crop
 from rig.model.camera import CameraModel, visible_part
 from rig.model.room import Room
-from rig.vision.centre import find_outline, fit_circle, measure_region
-from rig.vision.decode import FrequencyDecoder, RowProfile
-from rig.vision.detect import DetectorSettings, detect_regions
+from rig.vision.centre import distort_px
+from rig.vision.centre_stage import outline_circle
+from rig.vision.decode import Decoded, RowProfile
+from rig.vision.detect import detect_regions
 from rig.vision.frames import FrameView
-from rig.vision.locator import IdentifiedRegion, Locator
+from rig.vision.locator import Locator
+from rig.vision.results import IdentifiedRegion
+
+_RIM_ANGLES = np.linspace(0, 2 * np.pi, 180, endpoint=False)   # points on a disc's rim, for its box
 
 
 @dataclass
@@ -40,6 +47,7 @@ class FoundLed:
     led_id: str | None = None
     score: float = 0.0
     measurement: object = None                # the region as measured (rig.vision.centre), if found
+    decoded: Decoded | None = None            # the decoder's reading (Locator.decode), if measured
 
     @property
     def cut(self) -> bool:
@@ -47,41 +55,40 @@ class FoundLed:
                                                  and self.measurement.region.touches_border)
 
 
-def visible_fraction(circle, width: int, height: int) -> float:
-    """Share of the disc's area inside the frame [-0.5, W-0.5] × [-0.5, H-0.5]."""
-    cx, cy, r = circle
-    ang = np.linspace(0, 2 * np.pi, 180, endpoint=False)
-    rim = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang)], 1)
-    return visible_part(rim, width, height)[1]
-
-
 def find_leds(view: FrameView, room: Room, camera: CameraModel, min_visible: float = MIN_VISIBLE) -> list[FoundLed]:
-    """Every luminaire at least `min_visible` in the frame, with a tight box and its row profile."""
-    camera = camera.scaled_to(view.width, view.height)
-    settings = DetectorSettings.for_room(room, camera)
+    """Every luminaire at least `min_visible` in the frame, with a tight box, its row profile and
+    the decoder's reading of it (see the module)."""
+    locator = Locator(room, camera)
+    camera, settings = locator.for_size(view.width, view.height)
     regions, background = detect_regions(view, settings)
+    measured, _ = locator.measure(view, regions, settings, background, camera)
+    readings, _ = locator.decode(measured)
     found: list[FoundLed] = []
-    for region in regions:
-        led = _disc_of(view, region, settings, background, camera.row_time_us * 1e-6)
+    for region, decoded in zip(measured, readings):
+        led = _disc_of(view, region.measurement, decoded, camera)
         # overlapping regions can see the same disc twice
         if led is not None and led.visible_fraction >= min_visible and not any(_same_disc(led, o) for o in found):
             found.append(led)
     return found
 
 
-def _disc_of(view, region, settings, background, row_time_s) -> FoundLed | None:
-    """The disc of one region, measured and outlined as the Locator does (in image pixels)."""
-    m = measure_region(view, region, settings, background, row_time_s)
-    if m is None:
-        return None
-    fit = fit_circle(find_outline(m, view))
+def _disc_of(view: FrameView, m, decoded: Decoded, camera: CameraModel) -> FoundLed | None:
+    """The disc of one measured region, outlined and fitted as the Locator does, in image pixels:
+    the circle's rim distorted back through the lens, its box and its mean radius about the
+    distorted centre."""
+    _, fit = outline_circle(view, m, camera)
     if fit is None:
         return None
     cx, cy, r, _rms = fit
-    bbox = (max(cx - r + 0.5, 0.0), max(cy - r + 0.5, 0.0),
-            min(cx + r + 0.5, float(view.width)), min(cy + r + 0.5, float(view.height)))
-    return FoundLed(bbox, (cx, cy, r), visible_fraction((cx, cy, r), view.width, view.height), m.profile,
-                    measurement=m)
+    ideal_rim = np.stack([cx + r * np.cos(_RIM_ANGLES), cy + r * np.sin(_RIM_ANGLES)], 1)
+    rim = distort_px(np.vstack([ideal_rim, [[cx, cy]]]), camera.matrix, camera.distortion)
+    rim, centre = rim[:-1], rim[-1]
+    radius = float(np.mean(np.hypot(*(rim - centre).T)))
+    bbox = (max(float(rim[:, 0].min()) + 0.5, 0.0), max(float(rim[:, 1].min()) + 0.5, 0.0),
+            min(float(rim[:, 0].max()) + 0.5, float(view.width)), min(float(rim[:, 1].max()) + 0.5, float(view.height)))
+    circle = (float(centre[0]), float(centre[1]), radius)
+    return FoundLed(bbox, circle, visible_part(rim, view.width, view.height)[1], m.profile,
+                    measurement=m, decoded=decoded)
 
 
 def _same_disc(a: FoundLed, b: FoundLed) -> bool:
@@ -94,8 +101,9 @@ def grey_image(view: FrameView) -> np.ndarray:
 
 
 def identify(found: list[FoundLed], view: FrameView, room: Room, classifier=None) -> list[FoundLed]:
-    """Name each LED with `classifier` (a LedClassifier) or, when None, the frequency decoder.
-    LEDs that cannot be named (an unknown frequency, no stripes) are dropped."""
+    """Name each LED with `classifier` (a LedClassifier) or, when None, the frequency decoder's
+    reading of it (`find_leds`: the Locator's, with the frame's common row time). LEDs that
+    cannot be named (an unknown frequency, no stripes) are dropped."""
     named = []
     if classifier is not None:
         results = classifier.classify(grey_image(view), [f.bbox for f in found])
@@ -103,11 +111,9 @@ def identify(found: list[FoundLed], view: FrameView, room: Room, classifier=None
             led.led_id, led.score = res.led_id, res.score
             named.append(led)
         return named
-    decoder = FrequencyDecoder(room)
     for led in found:
-        decoded = decoder.decode(led.profile)
-        if decoded.best >= 0:
-            led.led_id, led.score = room.leds[decoded.best].id, decoded.score
+        if led.decoded is not None and led.decoded.best >= 0:
+            led.led_id, led.score = room.leds[led.decoded.best].id, led.decoded.score
             named.append(led)
     return named
 
