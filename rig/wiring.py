@@ -8,7 +8,7 @@ Every command that drives the rig (`vlp-rig run`, `demo`, `session`, `servo`, `c
   at least a second;
 - the session's saver count, free-disk floor, DNG choice and move timeout come from `[capture]`
   and `[servo]`;
-- positioning (`[positioning]`) is the locator `rig.vision.models` builds, or None when off.
+- positioning (`[positioning]`) is the locator `rig.vision.locator_choice` builds, or None when off.
 Backends, the pipeline and onnxruntime are imported only when a command opens them.
 """
 
@@ -56,7 +56,7 @@ def locator_from_config(cfg: Config, room=None, camera=None):
     if not cfg.positioning.enabled:
         return None
     try:
-        from rig.vision.models import locator_for_config
+        from rig.vision.locator_choice import locator_for_config
     except ImportError as exc:
         raise ConfigError(f"{cfg.source}: [positioning] enabled, but the positioning pipeline "
                           f"(rig.vision) cannot be loaded: {exc}") from exc

@@ -19,7 +19,7 @@ pytest.importorskip("onnxruntime")
 from rig.model.room import Room
 from rig.sim import scenarios as sc
 from rig.vision.locator_bench import box_iou
-from rig.vision.models import MODELS_DIR, load_yolo, resolve_model
+from rig.vision.locator_choice import MODELS_DIR, load_yolo, resolve_model
 from rig.vision.onnx import YOLO, open_model
 from rig.vision.yolo import YoloDetector, guess_layout
 from rig.vision.yolo_locate import YoloLocator

@@ -14,7 +14,7 @@ pytest.importorskip("onnxruntime")
 
 from rig.sim import scenarios as sc
 from rig.vision.locator import Locator
-from rig.vision.models import MODELS_DIR, load_classifier
+from rig.vision.locator_choice import MODELS_DIR, load_classifier
 
 
 @pytest.mark.slow                  # a full-resolution render

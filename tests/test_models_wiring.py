@@ -21,7 +21,7 @@ from rig.errors import ConfigError
 from rig.model.pose import Pose
 from rig.sim import Simulator
 from rig.sim.dataset import DatasetWriter, ShotSpec
-from rig.vision.models import MODELS_DIR, make_locator, resolve_model
+from rig.vision.locator_choice import MODELS_DIR, make_locator, resolve_model
 
 SHIPPED = MODELS_DIR / "led_id_small.onnx"
 STAND = [1.623, 1.010, 0.256]

@@ -11,7 +11,7 @@ from rig.config import defaults
 from rig.model.pose import Pose
 from rig.sim import Simulator
 from rig.vision.locator import Locator
-from rig.vision.models import locator_for_config
+from rig.vision.locator_choice import locator_for_config
 from rig.vision.pnp import reprojection, solve_pose
 from rig.vision.uncertainty import (POSTERIOR_PRIOR_DOF, pose_covariance, pose_error,
                                     position_sigma_m, shared_sigmas)

@@ -36,7 +36,7 @@ def test_the_id_benchmark_counts_an_abstaining_decoder_as_no_vote(room, camera):
     """On simulated test crops, one of them with a decoder that found nothing: the vote keeps the
     CNN's answer there, so it scores at least as well as either part."""
     from rig.learn import id_benchmark as benchmark
-    from rig.vision.models import resolve_model
+    from rig.vision.locator_choice import resolve_model
 
     _, test = benchmark.simulated_sets(room, camera, 0, 2, seed=5)
     test.hooked[0] = None

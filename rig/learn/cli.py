@@ -307,7 +307,7 @@ def _refuse_shared_names(sources) -> None:
 def _classifier_model(value: str) -> Path:
     """The LED-ID classifier a --model/--evaluate value names (a path or builtin:NAME, as for
     `locate --model`); ConfigError naming it when it is missing or a detector."""
-    from rig.vision.models import resolve_model
+    from rig.vision.locator_choice import resolve_model
     from rig.vision.onnx import YOLO, open_model
 
     path = resolve_model(value)
@@ -503,7 +503,7 @@ def _sidecar_pose(image: Path) -> dict | None:
 
 
 def _eval_locator(args, folder: Path):
-    from rig.vision.models import locator_for_config
+    from rig.vision.locator_choice import locator_for_config
 
     cfg = rigconfig.load(args.config)
     room, camera = rigconfig.resolve_room_and_camera(cfg, args.room, args.camera, folder)

@@ -39,7 +39,7 @@ class LocatorSpec:
     token: str = field(default_factory=lambda: uuid.uuid4().hex)   # one locator per spec per worker
 
     def build(self):
-        from rig.vision.models import make_locator
+        from rig.vision.locator_choice import make_locator
         return make_locator(self.room, self.camera, model=self.model, id_mode=self.id_mode, yolo=self.yolo,
                             max_tilt_deg=self.max_tilt_deg, max_position_sigma_m=self.max_position_sigma_m,
                             survey_sigma_m=self.survey_sigma_m,

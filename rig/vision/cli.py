@@ -8,7 +8,7 @@ captured folder carries them), else the embedded thesis room and camera. With --
 per image per line goes to stdout; logs and the progress bar go to stderr. A frame without a
 trustworthy pose is a line with "ok": false and a reason; the batch still exits 0.
 --model adds a learned LED-ID classifier (voting with the frequency decoder, or replacing it with
---id-mode replace); --yolo locates with a YOLO detector's boxes instead (rig.vision.models). Without
+--id-mode replace); --yolo locates with a YOLO detector's boxes instead (rig.vision.locator_choice). Without
 them, --config's [positioning] model / id_mode / yolo apply. A model that cannot be used is an
 error (exit 2) before any image is read. --jobs N and --scheduler ADDRESS locate the batch on N
 processes or a Dask cluster (rig.vision.batch) and print the same lines in the same order.
@@ -101,7 +101,7 @@ def _room_and_camera(args, images: list[Path], cfg):
 
 def run_locate(args) -> int:
     from rig.vision.frames import list_images
-    from rig.vision.models import choice_for_config, make_locator
+    from rig.vision.locator_choice import choice_for_config, make_locator
 
     for given in map(Path, args.images):
         if not given.exists():
@@ -215,7 +215,7 @@ def _run_compare(args) -> int:
     detector twice: box centres, the thesis's way, and the outlines measured in its boxes)."""
     from rig.sim import scenarios as sc
     from rig.vision import locator_bench as bench
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
+    from rig.vision.locator_choice import load_classifier, load_yolo, make_locator, resolve_model
     from rig.model.room import Room
 
     if args.data:
@@ -246,7 +246,7 @@ def _run_compare(args) -> int:
 def _bench_locator(args):
     """(room, camera) -> the locator the bench runs: --model/--id-mode/--yolo as `locate` takes
     them; the model file is checked once, before any frame is rendered."""
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
+    from rig.vision.locator_choice import load_classifier, load_yolo, make_locator, resolve_model
     from rig.model.room import Room
 
     model = resolve_model(args.model) if args.model else None
