@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rig.cli import main
-from rig.learn.crops import balanced_split
+from rig.learn.crop_sets import balanced_split
 from rig.vision.crops import keeps_region, letterbox_crop
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose

@@ -157,7 +157,7 @@ def run_crops(args) -> int:
     import cv2
     import numpy as np
 
-    from rig.learn.crops import balanced_split, quantise_crop
+    from rig.learn.crop_sets import balanced_split, quantise_crop
     from rig.vision.crops import RECIPES
     from rig.learn.regions import crops_of, find_leds
 

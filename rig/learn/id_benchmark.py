@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from rig.errors import ConfigError
-from rig.learn.crops import dequantise_crop
+from rig.learn.crop_sets import dequantise_crop
 from rig.learn.report import classification_report, confusion_matrix, plot_confusion
 from rig.learn.synth import CropSet, simulate_crops
 from rig.vision.decode import vote

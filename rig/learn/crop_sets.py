@@ -1,6 +1,7 @@
 """Crop datasets on disk: crops stored as 8-bit images, and the class-balanced train/test split.
 
-The crop recipes themselves are the classifier's run-time preprocessing (rig.vision.crops).
+The crop recipes themselves are the classifier's run-time preprocessing (rig.vision.crops); this module is
+only how their crops are stored and split.
 """
 
 from __future__ import annotations
