@@ -23,8 +23,8 @@ class Busy:
     deadline_s: float
 
 
-class Progress:
-    """The work in progress of every worker that reports here (thread-safe)."""
+class BusyWorkers:
+    """The watchdog's table: which worker is busy with what, since when and by when (thread-safe)."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic):
         self._clock = clock

@@ -37,7 +37,7 @@ from rig.capture.layout import FolderInUse, FolderLock, SessionFolder, find_unfi
 from rig.capture.request import MAX_IMAGES, MIN_STEP_DEG, validate_request
 from rig.devices.base import Camera, RawFrame, Servo, ServoFault, ServoTimeout
 from rig.errors import DeviceError, RigError
-from rig.health import Progress
+from rig.health import BusyWorkers
 from rig.model.points import SERVO_SPAN_DEG
 
 log = logging.getLogger("rig.capture")
@@ -169,7 +169,7 @@ class SessionRunner:
                  min_free_mb: float = 200.0, write_dng: bool = True, locator=None,
                  on_update: Callable[[SessionUpdate], None] | None = None,
                  move_timeout_s: float | None = None, save_workers: int = 1,
-                 progress: Progress | None = None, capture_deadline_s: float = CAPTURE_DEADLINE_S,
+                 progress: BusyWorkers | None = None, capture_deadline_s: float = CAPTURE_DEADLINE_S,
                  save_deadline_s: float = SAVE_DEADLINE_S, holder: str = "vlp-rig"):
         self.data_dir = Path(data_dir)
         self.camera = camera
@@ -183,7 +183,7 @@ class SessionRunner:
         self.overlap_writes = True             # False: save each frame before moving on (to compare)
         self.save_workers = max(1, int(save_workers))
         self.timings: list[dict] = []          # per image: move, settle, capture, write seconds
-        self.watch = progress if progress is not None else Progress()   # what the watchdog sees
+        self.watch = progress if progress is not None else BusyWorkers()   # what the watchdog sees
         self.capture_deadline_s = float(capture_deadline_s)
         self.holder = holder                   # named in the session's lock file
         self._session_lock: FolderLock | None = None

@@ -42,7 +42,7 @@ from rig.daemon.subscribers import PoseHub
 from rig.daemon.notify import Notifier
 from rig.devices.display import Display, DisplayCommand, ScreenView
 from rig.errors import RigError
-from rig.health import Progress
+from rig.health import BusyWorkers
 from rig.storage import atomic_write
 from rig.wiring import open_display, open_rig_devices, session_runner
 
@@ -67,7 +67,7 @@ class Daemon:
         self.deadlines = {**DEADLINES, **(deadlines or {})}
         self.holder = holder                    # named in the data folder's lock
         self._data_lock: FolderLock | None = None
-        self.watch = Progress()                 # the workers' work in progress
+        self.watch = BusyWorkers()              # the workers' work in progress
         self.stuck = ""                         # why the watchdog is not pinged, or ""
         self.events: queue.Queue = queue.Queue()
         self.devices: tuple | None = None       # (servo, camera, locator)
