@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rig.cli import main
-from rig.learn.evaluate import match, summarise
+from rig.learn.eval_stats import match, summarise
 
 
 def write_case(tmp_path):

@@ -29,7 +29,7 @@ def test_the_summary_rates_fixes_over_every_frame_and_counts_gross_errors():
 
 def test_bench_eval_and_demo_share_the_schema(tmp_path):
     from rig.daemon.demo import summarise as demo_summary
-    from rig.learn.evaluate import match, summarise as eval_summary
+    from rig.learn.eval_stats import match, summarise as eval_summary
     from rig.vision.locator_bench import FrameRecord, summarize as bench_summary
 
     truth = {"position_m": [1.0, 1.0, 0.25], "rpy_deg": [0.0, 0.0, 90.0]}

@@ -413,7 +413,7 @@ def run_train_detector(args) -> int:
 # --- eval --------------------------------------------------------------------------------------
 
 def run_eval(args) -> int:
-    from rig.learn import evaluate as ev
+    from rig.learn import eval_stats as ev
     from rig.learn.eval_inputs import TruthSource
     from rig.model.points import load_points
 
@@ -526,7 +526,7 @@ def _write_eval(out: Path, summary: dict, matched, no_plots: bool) -> None:
     import csv
     import io
 
-    from rig.learn import evaluate as ev
+    from rig.learn import eval_stats as ev
     from rig.storage import atomic_write
 
     try:

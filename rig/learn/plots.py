@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import ConfigError
-from rig.learn.evaluate import Matched, split_latency
+from rig.learn.eval_stats import Matched, split_latency
 
 
 def pyplot():
