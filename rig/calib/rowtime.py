@@ -26,7 +26,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from rig.errors import ImageError
-from rig.vision.frames import FrameView, _shifted, image_to_view
+from rig.vision.frames import FrameView, crop_pattern, image_to_view
 
 log = logging.getLogger("rig.calib")
 
@@ -392,7 +392,7 @@ def find_lights(view: FrameView, frequency_hz: float, expected_row_time_us: floa
 
 def _sub_view(view: FrameView, box) -> FrameView:
     x0, y0, x1, y1 = box
-    pattern = None if view.pattern is None else _shifted(view.pattern, x0, y0)
+    pattern = None if view.pattern is None else crop_pattern(view.pattern, x0, y0)
     return FrameView(view.data[y0:y1, x0:x1], pattern=pattern, black_level=view.black_level)
 
 

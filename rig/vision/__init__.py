@@ -1,6 +1,8 @@
 """The positioning pipeline: one frame in, the camera's 6-DOF pose in the room out.
 
-`Locator` / `LocateResult` are the API (see locator.py). The stages are exported for reuse:
+`Locator` / `LocateResult` are the API (see locator.py, which wires the stages; the records
+between them are in results.py, the centre and pose stages in centre_stage.py and pose_stage.py,
+and a stream's fast path in tracking.py). The stages' building blocks are exported for reuse:
 `detect_regions` (luminaire regions from a frame), `RowProfile` / `estimate_frequency` /
 `FrequencyDecoder` (blink frequency and LED ID, the `IdClassifier` interface a learned model
 implements too), `measure_region` / `find_outline` / `fit_circle` / `refine_on_plane` (centres),

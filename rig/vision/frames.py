@@ -114,7 +114,7 @@ class FrameView:
         h, w = (part.shape[0] // scale) * scale, (part.shape[1] // scale) * scale
         part = part[:h, :w]
         if scale == 1 and self.is_mosaic:
-            grey = cv2.cvtColor(np.ascontiguousarray(part), _BAYER_TO_GREY[_shifted(self.pattern, x0, y0)])
+            grey = cv2.cvtColor(np.ascontiguousarray(part), _BAYER_TO_GREY[crop_pattern(self.pattern, x0, y0)])
             grey = grey.astype(np.float32)
         elif scale > 1:                            # block means; whole Bayer cells for even scales
             part = np.ascontiguousarray(part)
@@ -161,7 +161,7 @@ class FrameView:
         return sums / np.maximum(counts, 1), counts
 
 
-def _shifted(pattern: str, x0: int, y0: int) -> str:
+def crop_pattern(pattern: str, x0: int, y0: int) -> str:
     """The Bayer pattern name of a crop that starts at (x0, y0)."""
     if x0 % 2:
         pattern = pattern[1] + pattern[0] + pattern[3] + pattern[2]
