@@ -238,3 +238,24 @@ def test_a_disc_cut_by_the_border_is_boxed_as_its_visible_outline():
         ref = [v + 0.5 for v in led.bbox]
         best = max(found + missed, key=lambda f: iou(f.bbox, ref))
         assert best.led_id == led.id and iou(best.bbox, ref) >= 0.95, (led.id, best.bbox, ref)
+
+
+def test_the_labeller_names_luminaires_at_the_frames_own_row_time():
+    """A sensor whose rows run 5 % slower than the camera file says: the labeller reads the IDs as
+    the Locator does, with the frame's one row time fitted over all its luminaires, so every
+    luminaire in view is named right (at the file's row time two of the five were not named)."""
+    from rig.learn.regions import find_leds, identify
+    from rig.vision.frames import FrameView
+
+    camera = CameraModel.load()
+    camera = camera.scaled_to(camera.width // 2, camera.height // 2)
+    room = Room.load()
+    slower = camera.with_timing(camera.row_time_us * 1.05, camera.exposure_us)
+    frame = Simulator(room, slower).render(Pose.upward([1.623, 1.010, 0.256], 40.0), seed=3)
+    view = FrameView(frame.bayer, pattern=frame.sensor.pattern, black_level=frame.sensor.black_level)
+    named = identify(find_leds(view, room, camera), view, room)
+    shown = {led.id: [v + 0.5 for v in led.bbox] for led in frame.leds if led.visible_fraction >= 1 / 3}
+    assert len(shown) >= 4
+    assert sorted(f.led_id for f in named) == sorted(shown)
+    for found in named:
+        assert iou(found.bbox, shown[found.led_id]) >= 0.9, (found.led_id, found.bbox, shown[found.led_id])
