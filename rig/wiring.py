@@ -13,7 +13,7 @@ Every command that drives the rig (`vlp-rig run`, `demo`, `session`, `servo`, `c
   at least a second;
 - the session's saver count, free-disk floor, DNG choice and move timeout come from `[capture]`
   and `[servo]`;
-- positioning (`[positioning]`) is the locator `rig.vision.models` builds, or None when off;
+- positioning (`[positioning]`) is the locator `rig.vision.locator_choice` builds, or None when off;
   `track`'s stream locator takes the same keys.
 Backends, the pipeline and onnxruntime are imported only when a command opens them.
 """
@@ -98,7 +98,7 @@ def locator_from_config(cfg: Config, room=None, camera=None):
     if not cfg.positioning.enabled:
         return None
     try:
-        from rig.vision.models import locator_for_config
+        from rig.vision.locator_choice import locator_for_config
     except ImportError as exc:
         raise ConfigError(f"{cfg.source}: [positioning] enabled, but the positioning pipeline "
                           f"(rig.vision) cannot be loaded: {exc}") from exc
@@ -117,7 +117,7 @@ def stream_locator(cfg: Config, room, camera):
     mounting tilt, fix-uncertainty limit, sigma keys and LED-ID classifier (`enabled` is for
     sessions: a stream always locates). The stream's fast path needs the ROI pipeline, so a
     `yolo` detector is named in a warning and not used."""
-    from rig.vision.models import choice_for_config, make_locator
+    from rig.vision.locator_choice import choice_for_config, make_locator
 
     choice = choice_for_config(cfg)
     if choice.pop("yolo") is not None:

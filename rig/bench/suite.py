@@ -22,7 +22,7 @@ def locator_maker(model: str | None = None, id_mode: str = "vote", yolo: str | N
     """(room, camera) -> the locator the bench runs, chosen as `locate` chooses it; a model file
     is checked once, before any frame is rendered."""
     from rig.model.room import Room
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
+    from rig.vision.locator_choice import load_classifier, load_yolo, make_locator, resolve_model
 
     model_path = resolve_model(model) if model else None
     yolo_path = resolve_model(yolo) if yolo else None
@@ -91,7 +91,7 @@ def run_compare(names: list[str], *, model: str | None = None, yolo: str | None 
     summary per scenario and path, its "path" named."""
     from rig.model.room import Room
     from rig.sim import scenarios as sc
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
+    from rig.vision.locator_choice import load_classifier, load_yolo, make_locator, resolve_model
 
     model_path = resolve_model(model or COMPARE_MODELS["model"])
     yolo_path = resolve_model(yolo or COMPARE_MODELS["yolo"])

@@ -42,7 +42,7 @@ from rig.config import Config, load
 from rig.daemon.notify import Notifier
 from rig.devices.display import Display, DisplayCommand, ScreenView
 from rig.errors import RigError
-from rig.health import Progress
+from rig.health import BusyWorkers
 from rig.service.poses import PoseHub
 from rig.service.server import CtlServer
 from rig.storage import atomic_write
@@ -93,7 +93,7 @@ class Daemon:
         self.deadlines = {**DEADLINES, **(deadlines or {})}
         self.holder = holder                    # named in the data folder's lock
         self._data_lock: FolderLock | None = None
-        self.watch = Progress()                 # the workers' work in progress
+        self.watch = BusyWorkers()                 # the workers' work in progress
         self.events: queue.Queue = queue.Queue()
         self.devices: RigDevices | None = None
         self.runner = None

@@ -77,7 +77,7 @@ def build(captures: list[Path], out: Path, room_camera: Callable, *, recipe: str
 
 
 def _collect(dataset: CropDataset, source: Path, room_and_camera, recipe: str, led: str | None, progress) -> None:
-    from rig.learn.crops import quantise_crop
+    from rig.learn.crop_sets import quantise_crop
     from rig.learn.regions import crops_of, find_leds
     from rig.vision.crops import RECIPES, ROWS_RECIPE, ROWS_SPAN_US
     from rig.vision.decode import FrequencyDecoder
@@ -114,7 +114,7 @@ def _collect(dataset: CropDataset, source: Path, room_and_camera, recipe: str, l
 def _write(dataset: CropDataset, out: Path, recipe: str, test_fraction: float, seed: int) -> None:
     import cv2
 
-    from rig.learn.crops import balanced_split
+    from rig.learn.crop_sets import balanced_split
     from rig.storage import atomic_write
     from rig.vision.crops import ROWS_RECIPE, ROWS_SPAN_US
 

@@ -1,7 +1,7 @@
 """`vlp-rig eval`: poses against the truth, from results files and session or dataset folders.
 
 `evaluate` gathers every frame with its pose (a results file's line, a sidecar's pose, or located
-here) and its truth (rig.learn.eval_inputs), matches them and summarises (rig.learn.evaluate):
+here) and its truth (rig.learn.eval_inputs), matches them and summarises (rig.learn.eval_stats):
 overall, per floor point, the failures' reasons and, where the simulator's exact pose is known,
 against it too. `write_report` writes summary.json, frames.csv, points.csv and the figures.
 """
@@ -42,7 +42,7 @@ def evaluate(inputs: list[Path], truth, make_locator: Callable, *, relocate: boo
     """Every input's frames against `truth` (an eval_inputs.TruthSource); `make_locator(folder)`
     locates a folder's frames that carry no pose (or all of them, `relocate`); `progress(images,
     name)` wraps a folder's images."""
-    from rig.learn import evaluate as ev
+    from rig.learn import eval_stats as ev
 
     check_inputs(inputs)
     frames = []
@@ -72,7 +72,7 @@ def evaluate(inputs: list[Path], truth, make_locator: Callable, *, relocate: boo
 
 def write_report(out: Path, evaluation: Evaluation, plots: bool = True) -> list[str]:
     """summary.json, frames.csv, points.csv and (with `plots`) the figures in `out`; their names."""
-    from rig.learn import evaluate as ev
+    from rig.learn import eval_stats as ev
     from rig.storage import atomic_write
 
     try:
