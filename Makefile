@@ -1,7 +1,9 @@
-# Two commands do everything: `make demo` (the simulated rig) and `make test` (the whole suite,
-# what CI runs). `make test-fast` leaves out the tests marked slow: the loop while editing.
-# Both create .venv and install the project into it first; `make test` also installs the
-# toolchains the tests need (see tools/ensure-apt.sh) when it runs as root.
+# Two commands do everything: `make demo` (the simulated rig) and `make test` (the whole
+# suite: what CI runs). `make test-fast` leaves out the tests marked slow: the loop while
+# editing, as a normal user; it builds no firmware, and the firmware tests skip, naming the tools,
+# where the arduino/ toolchain is missing. All create .venv and install the project into it
+# first; `make test` also installs the toolchains the tests need (see tools/ensure-apt.sh) when it
+# runs as root, and there a firmware test that cannot build fails (RIG_REQUIRE_FIRMWARE).
 
 PYTHON ?= python3
 VENV   := .venv
@@ -22,9 +24,9 @@ demo: setup
 	$(BIN)/vlp-rig demo --out demo-out
 
 test: setup firmware
-	$(BIN)/python -m pytest -q
+	RIG_REQUIRE_FIRMWARE=1 $(BIN)/python -m pytest -q
 
-test-fast: setup firmware
+test-fast: setup
 	$(BIN)/python -m pytest -q -m "not slow"
 
 # The Arduino bridge: apt toolchain, protocol tables current, host unit tests (g++), the Uno ELF

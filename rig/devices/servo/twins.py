@@ -15,6 +15,7 @@ rigs need the arduino/ builds, made here with `make -C arduino` when missing. Us
 from __future__ import annotations
 
 import contextlib
+import shutil
 import subprocess
 from pathlib import Path
 from typing import Iterator
@@ -37,11 +38,37 @@ def twin_backends() -> list[str]:
     return [*names("servo"), "herkulex-bridge@simavr"]
 
 
+class ToolchainMissing(DeviceError):
+    """An arduino/ artifact is not built and this machine lacks the tools to build it."""
+
+
+# What each `make -C arduino TARGET` needs: commands on PATH, or files the Debian packages install.
+_GXX = ("make", "g++")
+_UNO = ("make", "avr-gcc", "avr-g++", "avr-size", "/usr/share/arduino/Arduino.mk",
+        "/usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h")
+BUILD_TOOLS = {
+    "check": _GXX,
+    "host": _GXX,
+    "uno": _UNO,
+    "simavr": (*_UNO, "gcc", "/usr/include/simavr/sim_avr.h"),
+}
+
+
+def missing_tools(target: str) -> list[str]:
+    """The tools `make -C arduino target` needs that this machine lacks."""
+    return [tool for tool in BUILD_TOOLS[target]
+            if not (Path(tool).exists() if tool.startswith("/") else shutil.which(tool))]
+
+
 def ensure_built(artifact: Path, target: str) -> Path:
-    """Build an arduino/ artifact with make when it is missing (a source checkout is needed)."""
+    """Build an arduino/ artifact with make when it is missing (a source checkout is needed);
+    ToolchainMissing, naming what to install, when the tools to build it are not here."""
     if not artifact.exists():
         if not (ARDUINO_DIR / "Makefile").exists():
             raise DeviceError(f"{artifact} is missing and there is no arduino/ source tree to build it")
+        if missing := missing_tools(target):
+            raise ToolchainMissing(f"{artifact.name} is not built and `make -C arduino {target}` needs "
+                                   f"{', '.join(missing)}: run tools/ensure-apt.sh (as root, it installs them)")
         result = subprocess.run(["make", "-s", "-C", str(ARDUINO_DIR), target], capture_output=True, text=True)
         if result.returncode or not artifact.exists():
             raise DeviceError(f"make -C arduino {target} failed:\n{result.stdout[-2000:]}{result.stderr[-2000:]}")
