@@ -12,6 +12,8 @@ from rig.devices.servo.twins import ToolchainMissing
 from rig.model.camera import CameraModel
 from rig.model.room import Room
 
+pytest_plugins = ["pytester"]      # test_firmware_skip runs these hooks in a pytest of its own
+
 # `make test` (CI) sets it: there the firmware must build, and a missing toolchain fails the tests.
 FIRMWARE_REQUIRED = os.environ.get("RIG_REQUIRE_FIRMWARE") == "1"
 
