@@ -14,7 +14,9 @@ from rig.config import SCHEMA
 from rig.model.points import SERVO_SPAN_DEG
 
 MAX_POINT = 99_999
-MIN_STEP_DEG = float(SCHEMA["capture"]["step_deg"].min)         # the rig.toml bound
+_STEP_KEY = SCHEMA["capture"]["step_deg"]
+assert _STEP_KEY.min is not None, "rig.toml bounds [capture] step_deg below"
+MIN_STEP_DEG = float(_STEP_KEY.min)                              # the rig.toml bound
 MAX_IMAGES = int(SERVO_SPAN_DEG / MIN_STEP_DEG + 1e-9) + 1       # 3201: a full turn at the smallest step
 SHOWN = 24                                                       # characters of a bad entry echoed back
 

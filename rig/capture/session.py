@@ -114,17 +114,17 @@ class TurnPlan(Sequence):
     lower_deg: float
     upper_deg: float
     step_deg: float
-    count: int
+    images: int         # not `count`: that is Sequence's count(value)
 
     def __len__(self) -> int:
-        return self.count
+        return self.images
 
     def __getitem__(self, index):
         if isinstance(index, slice):
-            return [self[i] for i in range(*index.indices(self.count))]
+            return [self[i] for i in range(*index.indices(self.images))]
         if index < 0:
-            index += self.count
-        if not 0 <= index < self.count:
+            index += self.images
+        if not 0 <= index < self.images:
             raise IndexError(index)
         angle = self.lower_deg + round(index * self.step_deg, 6)
         return round(min(angle, self.upper_deg), 4)
@@ -232,7 +232,8 @@ class SessionRunner:
         with self._lock:
             self._require_idle()
             self._stand_at(point)
-            angles = plan_angles(step_deg, tuple(self.servo.limits_deg))
+            low, high = self.servo.limits_deg       # a backend may give a list
+            angles = plan_angles(step_deg, (low, high))
             try:
                 old = find_unfinished(self.data_dir)
                 if old is not None:
@@ -326,11 +327,10 @@ class SessionRunner:
         self.timings = []
         self._last = SessionUpdate(SessionState.RUNNING, folder.point, 0, len(done), folder.total)
         self._notify(iteration=max(done, default=0))
-        self._thread = threading.Thread(target=self._run, args=(idle,), name=f"session-{folder.point}", daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(folder, idle), name=f"session-{folder.point}", daemon=True)
         self._thread.start()
 
-    def _run(self, idle: threading.Event) -> None:
-        folder = self._folder
+    def _run(self, folder: SessionFolder, idle: threading.Event) -> None:
         jobs: queue.Queue = queue.Queue(maxsize=1)
         order = _InOrder()
         writers = [threading.Thread(target=self._write_loop, args=(folder, jobs, order),
@@ -349,7 +349,7 @@ class SessionRunner:
                                      f"image {iteration} at {angle:g} deg"):
                     failure = self._check_disk(folder, iteration)
                     shot, failure = (None, failure) if failure else self._take(folder, iteration, angle)
-                if failure:
+                if shot is None:     # failure says why
                     break
                 shot.seq, seq = seq, seq + 1
                 jobs.put(shot)

@@ -99,7 +99,7 @@ class CameraModel:
                 f"image is {width}x{height} but the camera file {self.source} is calibrated for "
                 f"{self.width}x{self.height}; only a uniform scale of that size, or one less a "
                 f"centred border of up to {MAX_BORDER:.0%} of each side, can be used")
-        border = tuple(round(b, 3) for b in border)
+        border = (round(border[0], 3), round(border[1], 3))
         return self._rescaled(scale, scale, border, 1.0 / scale)
 
     def _rescaled(self, sx: float, sy: float, border: tuple[float, float], row_ratio: float) -> "CameraModel":

@@ -39,4 +39,4 @@ def load_points(spec: str | Path = "thesis") -> dict[str, tuple[float, float, fl
     if bad or not points:
         raise ConfigError(f"{spec}: expected a JSON object {{point: [x, y, z]}}, with three numbers per point"
                           + (f" (not {bad[0]!r})" if bad else ""))
-    return points
+    return {k: (x, y, z) for k, (x, y, z) in points.items()}

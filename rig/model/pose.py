@@ -61,8 +61,8 @@ class Pose:
 
     @property
     def rpy_deg(self) -> tuple[float, float, float]:
-        angles = cv2.RQDecomp3x3(self.rotation)[0]
-        return tuple(float(a) for a in angles)
+        roll, pitch, yaw = (float(a) for a in cv2.RQDecomp3x3(self.rotation)[0])
+        return roll, pitch, yaw
 
     def to_camera(self, points_room: np.ndarray) -> np.ndarray:
         """Room points (N,3) in camera coordinates (N,3)."""

@@ -37,7 +37,7 @@ from rig.model.text_files import read_text_file
 BUILTIN = {"thesis": "thesis_room.toml", "thesis-from-below": "thesis_room_from_below.toml"}
 MIRROR_KEY = "surveyed_from_below"
 MIRROR_X = np.diag([-1.0, 1.0, 1.0])     # file coordinates <-> the right-handed room they describe
-_LED_KEYS = {"id": str, "frequency_hz": (int, float), "position_m": list, "diameter_m": (int, float)}
+_LED_KEYS: dict[str, type | tuple[type, ...]] = {"id": str, "frequency_hz": (int, float), "position_m": list, "diameter_m": (int, float)}
 
 
 @dataclass(frozen=True)
@@ -172,7 +172,8 @@ def _parse_led(entry, where: str) -> Led:
         raise ConfigError(f"{where}.diameter_m: {diameter} m is outside (0, 5] m")
     if not entry["id"]:
         raise ConfigError(f"{where}.id: empty")
-    return Led(entry["id"], freq, tuple(float(v) for v in pos), diameter)
+    x, y, z = (float(v) for v in pos)
+    return Led(entry["id"], freq, (x, y, z), diameter)
 
 
 def _check_unique(leds: list[Led], source: str) -> None:
