@@ -17,7 +17,6 @@ import pytest
 from rig.model.board import Checkerboard
 from rig.calib.intrinsics import CalibrationError, calibrate, detect_corners, view_from_image
 from rig.cli import main
-from rig.devices.base import RawFrame
 from rig.errors import ConfigError
 from rig.model.camera import CameraModel
 from rig.sim.checkerboard import BoardScene, random_board_poses, render_board

@@ -17,8 +17,8 @@ from rig.cli import COMMANDS, build_parser
 def test_light_commands_do_not_import_the_pipeline(argv):
     code = ("import sys, rig.cli\n"
             "try:\n    rig.cli.main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
-            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {{'cv2', 'numpy', 'onnxruntime', 'tqdm'}} "
-            f"or m.startswith(('rig.vision', 'rig.sim'))))")
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in {'cv2', 'numpy', 'onnxruntime', 'tqdm'} "
+            "or m.startswith(('rig.vision', 'rig.sim'))))")
     out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]", f"{argv} imported {out.stdout.splitlines()[-1]}"

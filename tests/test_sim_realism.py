@@ -80,7 +80,7 @@ def test_each_luminaire_keeps_its_duty_and_clock():
 
 def _green_rows(bayer, led, black=64):
     x0, y0, x1, y1 = (int(v) for v in led.bbox)
-    cx, cy = (x0 + x1) // 2, (y0 + y1) // 2
+    cx = (x0 + x1) // 2
     win = bayer[y0 + 6:y1 - 6, cx - 20:cx + 20].astype(float) - black
     green = (np.add.outer(np.arange(y0 + 6, y1 - 6), np.arange(cx - 20, cx + 20)) % 2) == 1
     return np.array([row[g].mean() for row, g in zip(win, green)])
