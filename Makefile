@@ -1,5 +1,5 @@
-# Two commands do everything: `make demo` (the simulated rig) and `make test` (the whole
-# suite: what CI runs). `make test-fast` leaves out the tests marked slow: the loop while
+# Two commands do everything: `make demo` (the simulated rig) and `make test` (lint, then the
+# whole suite: what CI runs). `make test-fast` leaves out the tests marked slow: the loop while
 # editing, as a normal user; it builds no firmware, and the firmware tests skip, naming the tools,
 # where the arduino/ toolchain is missing. All create .venv and install the project into it
 # first; `make test` also installs the toolchains the tests need (see tools/ensure-apt.sh) when it
@@ -10,7 +10,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test test-fast clean firmware
+.PHONY: setup demo lint lint-baseline test test-fast clean firmware
 
 setup: $(STAMP)
 
@@ -23,7 +23,15 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(BIN)/vlp-rig demo --out demo-out
 
-test: setup firmware
+# ruff and mypy, each finding checked against tools/lint-baseline.txt: a new one fails, and what
+# is left to fix is listed. After a fix (or a file moved), `make lint-baseline` writes it anew.
+lint: setup
+	$(BIN)/python tools/lint_baseline.py check
+
+lint-baseline: setup
+	$(BIN)/python tools/lint_baseline.py update
+
+test: setup lint firmware
 	RIG_REQUIRE_FIRMWARE=1 $(BIN)/python -m pytest -q
 
 test-fast: setup
