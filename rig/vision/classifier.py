@@ -156,6 +156,7 @@ class OnnxIdClassifier:
 
 
 def load_default() -> LedClassifier:
-    """The small CNN shipped in the repository's models/ folder (for a source checkout)."""
-    path = Path(__file__).resolve().parents[2] / "models" / "led_id_small.onnx"
-    return LedClassifier(path)
+    """The small CNN shipped in models/ (`builtin:led_id_small`)."""
+    from rig.vision.models import resolve_model
+
+    return LedClassifier(resolve_model("builtin:led_id_small"))

@@ -2,21 +2,23 @@
 replacing the decoder, or the thesis's YOLO detector path (`locate --model/--yolo`, rig.toml
 `[positioning] model / id_mode / yolo`).
 
-Model values: a path to an ONNX file, or `builtin:NAME` for a model shipped in the source
-checkout's models/ folder (`builtin:led_id_small`). Each file is checked for being the right kind
+Model values: a path to an ONNX file, or `builtin:NAME` for a model shipped in models/
+(`builtin:led_id_small`), package data installed with vlp-rig. Each file is checked for being the right kind
 of model before use, so a YOLO detector given as the classifier (or the reverse) is refused by
 name instead of failing on the first frame. onnxruntime is imported only when a model is asked for.
 """
 
 from __future__ import annotations
 
+from importlib.resources import files
 from pathlib import Path
 
 from rig.errors import ConfigError
 
 BUILTIN_PREFIX = "builtin:"
 ID_MODES = ("vote", "replace")
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"   # the source checkout's models/
+# models/ as package data: a wheel installs a copy as rig/_models, in a checkout it is a link to models/
+MODELS_DIR = Path(str(files("rig") / "_models"))
 
 
 def resolve_model(value: str, base_dir: Path | None = None) -> Path:
@@ -28,7 +30,7 @@ def resolve_model(value: str, base_dir: Path | None = None) -> Path:
         if not path.is_file():
             shipped = sorted(p.stem for p in MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
             raise ConfigError(f"{value}: no shipped model {path.name} (shipped: {', '.join(shipped) or 'none'}; "
-                              f"builtin models exist in a source checkout only - give the file's path)")
+                              f"or give the file's path)")
         return path
     path = Path(value).expanduser()
     if not path.is_absolute() and base_dir is not None:
