@@ -27,7 +27,9 @@ def _generator():
 
 def test_generated_tables_match_the_spec_file():
     generate = _generator()
-    for path, text in generate.outputs(generate.load()).items():
+    outputs = generate.outputs(generate.load())
+    assert sorted(p.name for p in outputs) == ["bridge_protocol.h", "bridge_spec.py"]
+    for path, text in outputs.items():
         assert path.read_text() == text, f"{path} is stale: run arduino/protocol/generate.py"
 
 

@@ -75,10 +75,9 @@ def test_frames_show_the_scene_the_fake_camera_looks_at(backend, fake_picamera2,
     with backend(0) as cam:
         frame = cam.capture()
     truth = Simulator(room, camera.with_timing(exposure_us=75.0)).render(pose).leds
-    assert len(truth) >= 3
-    for led in truth:
-        if led.visible_fraction < 1:
-            continue
+    whole = [led for led in truth if led.visible_fraction == 1]
+    assert len(whole) >= 3
+    for led in whole:
         x, y = (int(round(v)) for v in led.center_px)
         patch = frame.bayer[y - 20:y + 20, x - 20:x + 20].astype(float)
         assert patch.mean() > 64 + 40, f"{led.id} is not lit at its projected centre"

@@ -31,6 +31,7 @@ def test_the_servo_angle_turns_the_rendered_scene(room):
         # An independent projection of the same pose says where each LED must appear.
         truth = Simulator(room, cam.camera).render(Pose.upward(position, deg)).leds
         expected[deg] = {led.id: led.center_px for led in truth if led.visible_fraction == 1}
+        assert len(expected[deg]) >= 3, f"too few whole luminaires at {deg}°"
         assert frame.metadata["SimServoAngle"] == deg
         for led_id, (x, y) in expected[deg].items():
             assert _lit(frame, x, y) > 64 + 60, f"{led_id} not lit at {deg}°"

@@ -238,6 +238,7 @@ def test_crops_of_one_named_led_refuse_the_luminaires_of_other_frequencies(all_l
     assert manifest["refused"] and f"refused {len(manifest['refused'])} luminaire(s)" in err
     assert "blinks as" in err or "blink as" in err or "as LED" in err
     # every crop kept is a disc of LED7 by the truth
+    assert manifest["crops"]
     for crop in manifest["crops"]:
         stem = Path(crop["image"]).name
         doc = next(t for t in truth if t["image"] == stem)

@@ -75,7 +75,9 @@ def test_every_visible_led_is_boxed_with_its_class(labelled):
 def test_flips_move_the_boxes_with_the_pixels(labelled):
     captures, out, camera = labelled
     w, h = camera.width, camera.height
-    for label in out.glob("labels/*/VLP_*_[0-9].txt"):
+    labels = sorted(out.glob("labels/*/VLP_*_[0-9].txt"))
+    assert len(labels) == len(POSES)                # each capture's own label; its flips beside it
+    for label in labels:
         base = sorted(yolo_boxes(label, w, h))
         hflip = sorted((c, (w - b[2], b[1], w - b[0], b[3])) for c, b in base)
         vflip = sorted((c, (b[0], h - b[3], b[2], h - b[1])) for c, b in base)
@@ -96,7 +98,9 @@ def test_voc_and_coco_agree_with_yolo(labelled):
     assert [c["name"] for c in coco["categories"]] == names
     assert len(coco["images"]) == 3 * len(POSES)
     by_image = {img["id"]: img for img in coco["images"]}
-    for label in out.glob("labels/*/*.txt"):
+    labels = sorted(out.glob("labels/*/*.txt"))
+    assert len(labels) == len(coco["images"])
+    for label in labels:
         yolo = sorted(yolo_boxes(label, camera.width, camera.height))
         root = ET.parse(out / "voc" / f"{label.stem}.xml").getroot()
         assert root.findtext("filename") == f"{label.stem}.png"
@@ -122,7 +126,9 @@ def test_data_yaml_is_what_ultralytics_reads(labelled):
         for image in images:   # Ultralytics finds labels by swapping /images/ for /labels/
             assert (out / "labels" / split / f"{image.stem}.txt").is_file()
     # a capture and its flips share a split
-    for image in (out / "images" / "val").glob("*_hflip.png"):
+    flipped = sorted((out / "images" / "val").glob("*_hflip.png"))
+    assert flipped
+    for image in flipped:
         assert (out / "images" / "val" / image.name.replace("_hflip", "")).is_file()
 
 
@@ -210,9 +216,9 @@ def test_a_cut_disc_decoded_as_its_neighbour_is_named_and_boxed_by_the_whole_dis
     assert not Locator(room, camera).locate_view(view).ok      # else this frame no longer tests the fallback
     found, missed = name_by_pose(identify(find_leds(view, room, camera), view, room), view, room, camera)
     labels = found + missed
-    for led in truth["leds"]:
-        if led["visible_fraction"] < 1 / 3:
-            continue
+    boxed = [led for led in truth["leds"] if led["visible_fraction"] >= 1 / 3]
+    assert len(boxed) >= 3
+    for led in boxed:
         ref = [v + 0.5 for v in led["bbox"]]
         best = max(labels, key=lambda f: iou(f.bbox, ref))
         assert best.led_id == led["id"] and iou(best.bbox, ref) >= 0.7, (led["id"], best.led_id, best.bbox, ref)

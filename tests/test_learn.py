@@ -112,6 +112,7 @@ def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
     out = tmp_path / "dataset"
     assert main(["label", str(tmp_path / "captures"), "--out", str(out), "--model", str(MODEL), "--no-flips"]) == 0
     names = (out / "classes.txt").read_text().split()
+    checked = 0
     for stem, leds in truth.items():
         lines = next(out.glob(f"labels/*/{stem}.txt")).read_text().splitlines()
         found = {}
@@ -123,6 +124,8 @@ def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
                 x0, y0, x1, y1 = led.bbox
                 assert led.id in found, (stem, led.id)
                 assert abs(found[led.id][0] - (x0 + x1 + 1) / 2) < 4 and abs(found[led.id][1] - (y0 + y1 + 1) / 2) < 4
+                checked += 1
+    assert checked >= 6
 
 
 def tiny_model(path, recipe: str, span_us):

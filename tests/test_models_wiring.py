@@ -88,7 +88,9 @@ def test_locate_with_the_shipped_cnn_voting_gives_the_true_ids_and_pose(sim_fold
 
 def test_the_cnn_replacing_the_decoder_still_yields_the_pose(sim_folder, capsys):
     truth = truth_of(sim_folder)
-    for doc in locate_json(capsys, "--model", str(SHIPPED), "--id-mode", "replace", str(sim_folder)):
+    docs = locate_json(capsys, "--model", str(SHIPPED), "--id-mode", "replace", str(sim_folder))
+    assert [d["image"] for d in docs] == ["VLP_6_2.tiff", "VLP_6_10.tiff"]
+    for doc in docs:
         assert_true_fix(doc, truth[doc["image"]])
 
 

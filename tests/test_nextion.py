@@ -166,7 +166,7 @@ def test_a_ten_megabyte_flood_in_one_read_is_chewed_quickly():
 
 @pytest.mark.parametrize("state", [2, 0x7F, 0xFE])
 def test_a_touch_with_a_state_byte_neither_press_nor_release_is_dropped(state):
-    frames = nx.Decoder().feed(bytes([nx.TOUCH, 0, 6, state]) + nx.TERMINATOR
-                               + bytes([nx.TOUCH_XY, 0, 10, 0, 20, state]) + nx.TERMINATOR)
-    assert not any(isinstance(f, (nx.Touch, nx.TouchXY)) for f in frames)
-    assert all(isinstance(f, nx.Garbled) for f in frames)
+    touch, touch_xy = bytes([nx.TOUCH, 0, 6, state]), bytes([nx.TOUCH_XY, 0, 10, 0, 20, state])
+    frames = nx.Decoder().feed(touch + nx.TERMINATOR + touch_xy + nx.TERMINATOR + nx.encode_frame(nx.Success()))
+    # one garbage run, reported before the next real frame: its bytes are the two frames' bodies
+    assert frames == [nx.Garbled(touch + touch_xy, 0), nx.Success()]

@@ -69,6 +69,7 @@ def test_a_move_takes_time_and_passes_through_the_angles_between(rig):
 
 def test_each_fault_stops_a_move_with_its_plain_name_and_clears(rig):
     servo, twin = rig
+    assert {"overload", "overheating", "input voltage"} <= set(twin.FAULTS)   # what every servo reports
     for fault in twin.FAULTS:
         servo.move_to(30.0)
         twin.inject_fault(fault)

@@ -128,6 +128,7 @@ def test_stop_finishes_the_frame_in_hand_and_resume_completes_without_duplicates
     pending = runner.pending()
     assert pending.folder == folder and pending.state == "stopped" and pending.done == done
     before = {p.name: p.stat().st_mtime_ns for p in folder.glob("VLP_7_*")}
+    assert before
     runner.on_update = None
     assert runner.resume() == folder
     assert runner.wait(60) and runner.state == SessionState.DONE

@@ -273,6 +273,7 @@ def test_new_scenarios_deliver_what_the_locator_reads(name, size):
         assert image is None and frame.bayer.shape == (2464, 3280)
         return
     assert image.shape == size and image.dtype == np.uint8
+    assert truth["leds"]
     for led in truth["leds"]:
         x0, y0, x1, y1 = led["bbox"]
         assert -0.5 <= x0 and x1 <= size[1] - 0.5

@@ -82,6 +82,7 @@ def test_simulate_a_scenario_writes_its_delivered_frames_and_a_camera_that_fits_
     if result.ok:                               # truth is in the cut frame's pixels and pose
         assert np.hypot(*np.subtract(result.position_m, truth["position_m"])[:2]) < 0.05
     shown = [led for led in truth["leds"] if led["visible_fraction"] >= 0.999]
+    assert shown
     for led in shown:
         x0, y0, x1, y1 = led["bbox"]
         assert 0 <= x0 < x1 <= 3264 and 0 <= y0 < y1 <= 2464

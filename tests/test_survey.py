@@ -71,6 +71,7 @@ def test_fixed_truth_poses_put_every_led_within_millimetres(room, half_camera, r
     stations = [replace(st, position_m=pose.position, rotation=pose.rotation) for st, pose in zip(stations, truths)]
     result = check_survey(_displaced(room), half_camera, stations, mode="fixed")
     assert [led.id for led in result.flagged] == ["LED7"]
+    assert sorted(led.id for led in result.leds) == sorted(led.id for led in room.leds)
     for led in result.leds:
         error = np.linalg.norm(led.estimate_m - room.by_id(led.id).position)
         # LEDs at the grid's edge are seen by few captures, far off-axis: looser, but within 4 sigma.
@@ -83,6 +84,7 @@ def test_a_correct_room_file_passes(room, half_camera, rng):
     stations, _ = _stations(room, half_camera, rng)
     result = check_survey(room, half_camera, stations)
     assert result.flagged == []
+    assert sorted(led.id for led in result.leds) == sorted(led.id for led in room.leds)
     assert all(led.distance_m < (0.003 if led.stations >= 20 else 0.006) for led in result.leds)
 
 
@@ -268,5 +270,6 @@ def test_a_plan_drawn_from_below_is_told_and_checked_when_declared(room, half_ca
     assert "mirror image" in told.handedness and "add `surveyed_from_below = true`" in told.handedness
     result = check_survey(declared, half_camera, drawn)
     assert result.handedness == "" and result.flagged == [] and result.rms_px < 1.0
+    assert sorted(led.id for led in result.leds) == sorted(led.id for led in room.leds)
     for led in result.leds:                    # reported in the file's (mirrored) coordinates
         assert np.linalg.norm(led.estimate_m - declared.by_id(led.id).position) < 0.006

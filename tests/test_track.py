@@ -103,7 +103,7 @@ def test_track_sim_streams_poses_to_a_socket_subscriber(tmp_path):
     printed = [json.loads(line) for line in out.decode().splitlines()]
     assert received and [m["frame"] for m in received] == [m["frame"] for m in printed][-len(received):]
     fixes = [m for m in received if m["ok"]]
-    assert len(fixes) >= len(received) - 1
+    assert fixes and len(fixes) >= len(received) - 1
     for m in fixes:
         assert np.linalg.norm(np.subtract(m["position_m"], m["truth"]["position_m"])) < 0.05
     summary = _summary(err.decode())
