@@ -62,3 +62,19 @@ def test_a_linter_that_cannot_run_is_a_failure_not_a_clean_pass(tmp_path, monkey
     tool = _tool(tmp_path, monkeypatch)
     assert tool.main(["check"]) == 2
     assert "lint: ruff check --output-format json --no-cache . failed" in capsys.readouterr().err
+
+
+@pytest.mark.slow      # mypy, seconds
+def test_a_clean_folder_takes_no_finding_into_the_baseline(tmp_path, monkeypatch, capsys):
+    shutil.copy(REPO / "pyproject.toml", tmp_path)
+    (tmp_path / "tools").mkdir()
+    (tmp_path / "rig" / "model").mkdir(parents=True)
+    (tmp_path / "rig" / "__init__.py").write_text('"""A package."""\n')
+    (tmp_path / "rig" / "model" / "__init__.py").write_text(WRONG_RETURN)
+    tool = _tool(tmp_path, monkeypatch)
+    assert tool.main(["update", "--accept-new"]) == 1
+    assert "must stay clean" in capsys.readouterr().err
+    (tmp_path / "tools" / "lint-baseline.txt").write_text(   # written by hand: still refused
+        'mypy rig/model/__init__.py: Incompatible return value type (got "str", expected "int")  [return-value]\n')
+    assert tool.main(["check"]) == 1
+    assert "1 new finding(s)" in capsys.readouterr().err

@@ -9,7 +9,8 @@
 
 A finding is "TOOL PATH: message" without its line and column, so an edit that only moves code
 keeps it matched; the baseline (tools/lint-baseline.txt) holds one line per finding. Both tools
-read their settings from pyproject.toml ([tool.ruff], [tool.mypy]).
+read their settings from pyproject.toml ([tool.ruff], [tool.mypy]). The folders in CLEAN have no
+findings and the baseline cannot take any there: add a folder once it is clean.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BASELINE = ROOT / "tools" / "lint-baseline.txt"
 HEADER = ("# Findings of ruff and mypy not fixed yet (tools/lint_baseline.py): `make lint` fails on any\n"
           "# other. Fix one, then `make lint-baseline` to shrink this file; never add to it by hand.\n")
+CLEAN = ("rig/model/", "rig/capture/")
 MYPY_ERROR = re.compile(r"^(?P<path>[^:\s]+):\d+(?::\d+)?: error: (?P<message>.*)$")
 
 
@@ -59,11 +61,16 @@ def mypy_findings() -> list[str]:
     return found
 
 
+def _in_clean(finding: str) -> bool:
+    return finding.split(" ", 1)[1].startswith(CLEAN)
+
+
 def read_baseline() -> Counter:
+    """The baselined findings, less any in a CLEAN folder (there every finding is new)."""
     if not BASELINE.exists():
         return Counter()
     lines = BASELINE.read_text(encoding="utf-8").splitlines()
-    return Counter(line for line in lines if line and not line.startswith("#"))
+    return Counter(line for line in lines if line and not line.startswith("#") and not _in_clean(line))
 
 
 def write_baseline(findings: Counter) -> None:
@@ -103,6 +110,10 @@ def check(current: Counter, baseline: Counter) -> int:
 
 def update(current: Counter, baseline: Counter, accept_new: bool) -> int:
     new = current - baseline
+    if clean := sorted(line for line in new.elements() if _in_clean(line)):
+        print(f"lint: {', '.join(CLEAN)} must stay clean; fix:", file=sys.stderr)
+        print("\n".join(f"  {line}" for line in clean), file=sys.stderr)
+        return 1
     if new and not accept_new:
         print(f"lint: the baseline would grow by {sum(new.values())} finding(s); fix them, or after a move "
               "run with --accept-new:", file=sys.stderr)
