@@ -85,8 +85,11 @@ class Eep(enum.IntEnum):
 EEP_TO_RAM_OFFSET = 6   # RAM n holds EEPROM n + 6 after boot
 
 # EEPROM 4 (baud rate): code -> rate, from the DRS-0101 manual; a new rate applies from the next boot.
+# A public HerkuleX register table gives the register's range as 0x01-0x22, so the slower codes
+# a divisor table would suggest (0x67 for 19200, 0xCF for 9600) are not offered.
+BAUD_CODE_RANGE = (0x01, 0x22)
 BAUD_RATES = {0x02: 666_666, 0x03: 500_000, 0x04: 400_000, 0x07: 250_000, 0x09: 200_000,
-              0x10: 115_200, 0x22: 57_600, 0x67: 19_200, 0xCF: 9_600}
+              0x10: 115_200, 0x22: 57_600}
 
 
 def baud_code(rate: int) -> int:

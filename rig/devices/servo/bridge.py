@@ -40,7 +40,7 @@ class BridgeLink:
             if servo_baud is not None and self.info.servo_baud != servo_baud:
                 raise DeviceError(f"the bridge firmware on {self.description} drives the servo at "
                                   f"{self.info.servo_baud} baud, but [servo] baudrate is {servo_baud}: set "
-                                  f"[servo] baudrate = {self.info.servo_baud} (or 0), or flash a firmware "
+                                  f"[servo] baudrate = {self.info.servo_baud}, or flash a firmware "
                                   f"built with servo_baud = {servo_baud} in arduino/protocol/bridge.toml")
         except BaseException:
             port.close()
