@@ -297,12 +297,24 @@ def test_pi5_unpacked_raw_is_16_bit_and_keeps_its_levels(backend, fake_picamera2
 def test_pi5_compressed_raw_is_named_and_refused_in_plain_words(backend):
     from rig.devices.camera.picamera2_backend import check_unpacked, parse_raw_format
 
-    assert parse_raw_format("BGGR16_PISP_COMP1") == ("BGGR", 16, "PISP_COMP1")
+    assert parse_raw_format("BGGR_PISP_COMP1") == ("BGGR", 16, "PISP_COMP1")
+    assert parse_raw_format("BGGR16_PISP_COMP1") == ("BGGR", 16, "PISP_COMP1")   # before libcamera's rename
     assert parse_raw_format("SBGGR16") == ("BGGR", 16, None)
-    with pytest.raises(CameraError, match=r"PiSP-compressed raw BGGR16_PISP_COMP1.*SRGGB10 was asked for"):
-        check_unpacked("BGGR16_PISP_COMP1", "SRGGB10")
+    with pytest.raises(CameraError, match="not a Bayer format"):
+        parse_raw_format("SBGGR_CSI2P")
+    with pytest.raises(CameraError, match=r"PiSP-compressed raw BGGR_PISP_COMP1.*SRGGB10 was asked for"):
+        check_unpacked("BGGR_PISP_COMP1", "SRGGB10")
     with pytest.raises(CameraError, match=r"packed raw SBGGR10_CSI2P"):
         check_unpacked("SBGGR10_CSI2P", "SRGGB10")
+
+
+def test_the_pi5_twin_names_compressed_raw_as_picamera2_does(fake_picamera2):
+    fake_picamera2.RIG.platform = "pisp"
+    with fake_picamera2.Picamera2(0) as cam:
+        with pytest.raises(RuntimeError, match="Unrecognised raw format BGGR16_PISP_COMP1"):
+            cam.configure(cam.create_still_configuration(raw={"format": "BGGR16_PISP_COMP1"}))
+        cam.configure(cam.create_still_configuration(raw={"format": "SRGGB10_CSI2P", "size": (3280, 2464)}))
+        assert cam.camera_configuration()["raw"]["format"] == "BGGR_PISP_COMP1"
 
 
 @pytest.mark.slow
@@ -357,3 +369,27 @@ def test_dng_writing_without_pidng_says_how_to_get_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "pidng.core", None)
     with pytest.raises(ImageError, match=r"needs PiDNG.*python3-pidng.*vlp-rig\[dng\]"):
         dng_bytes(np.zeros((4, 4), np.uint16), "BGGR", 64, 1023)
+
+
+@pytest.mark.parametrize("loop_batch, oldest_age_frames", [(1, 0), (3, 2)])
+def test_under_load_the_newest_request_is_not_always_the_newest_frame(fake_picamera2, loop_batch,
+                                                                      oldest_age_frames):
+    """picamera2 runs a waiting capture before it trims its completed requests: when its event loop
+    takes several frames a pass, a waiting capture_request gets the oldest of them."""
+    from rig.model.clock import sensor_clock_ns
+
+    frame_us = 50_000
+    fake_picamera2.RIG.loop_batch = loop_batch
+    with fake_picamera2.Picamera2(0) as cam:
+        cam.configure(cam.create_video_configuration(raw={"format": "SRGGB10", "size": (640, 480)},
+                                                     controls={"FrameDurationLimits": (frame_us, frame_us)}))
+        cam.start()
+        ages = []
+        for _ in range(4):
+            request = cam.capture_request()
+            md = request.get_metadata()
+            started_ns = md["SensorTimestamp"] - 1000 * md["ExposureTime"]
+            ages.append((sensor_clock_ns() - started_ns) / 1e3 / frame_us)
+            request.release()
+    # an age counts from the frame's start, so a frame handed over as it completes is 1 frame old
+    assert max(ages) == pytest.approx(1 + oldest_age_frames, abs=0.5)

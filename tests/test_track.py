@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.model.clock import sensor_clock_ns
 from rig.cli import main
 from rig.daemon import ctl
 from rig.daemon.subscribers import subscribe
@@ -26,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _frame(n: int) -> StreamFrame:
-    return StreamFrame(n, np.zeros((4, 4), np.uint16), "BGGR", 64, time.monotonic_ns())
+    return StreamFrame(n, np.zeros((4, 4), np.uint16), "BGGR", 64, sensor_clock_ns())
 
 
 def test_latest_frame_keeps_only_the_newest_and_counts_the_rest():
@@ -205,9 +206,9 @@ def test_a_consumer_slower_than_the_camera_gets_the_newest_frame_and_the_misses_
     frames = []                # (frame, when the consumer asked for the next one)
     for frame in camera_frames(sim, binning=8, fps=1 / period_s):
         # a consumer busy for three frame periods after the frame began
-        while time.monotonic_ns() < frame.sensor_ns + 3 * period_s * 1e9:
+        while sensor_clock_ns() < frame.sensor_ns + 3 * period_s * 1e9:
             time.sleep(0.005)
-        frames.append((frame, time.monotonic_ns()))
+        frames.append((frame, sensor_clock_ns()))
         if len(frames) == 5:
             break
     sim.close()

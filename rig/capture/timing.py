@@ -21,6 +21,7 @@ import tempfile
 import time
 
 from rig.devices.base import Camera, RawFrame
+from rig.model.clock import sensor_clock_ns
 
 FRAME_S = 0.04719          # IMX219 3280x2464 at 21.19 fps
 
@@ -37,7 +38,7 @@ class ReplayCamera(Camera):
     def capture(self) -> RawFrame:
         since = (time.monotonic() - self._t0) % FRAME_S
         time.sleep((FRAME_S - since) + FRAME_S)
-        md = dict(self.frame.metadata, SensorTimestamp=time.monotonic_ns())
+        md = dict(self.frame.metadata, SensorTimestamp=sensor_clock_ns())
         return RawFrame(self.frame.bayer, self.frame.pattern, self.frame.black_level,
                         self.frame.white_level, md, self.frame.dng)
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Iterator
 
 from rig.errors import DeviceError, RigError
+from rig.model.clock import sensor_clock_ns  # noqa: F401 - the camera backends' clock
 
 if TYPE_CHECKING:          # numpy only for the annotation: `vlp-rig servo` starts without it
     import numpy as np

@@ -23,6 +23,7 @@ from typing import Callable, Iterator, NamedTuple
 import numpy as np
 
 from rig.model.camera import CameraModel
+from rig.model.clock import sensor_clock_ns
 from rig.track.stream import StreamFrame, camera_quaternion
 
 log = logging.getLogger("rig.track")
@@ -49,7 +50,7 @@ def camera_frames(camera, stop: Callable[[], bool] = lambda: False, *, binning: 
                   fps: float = 30.0) -> Iterator[StreamFrame]:
     """Frames of a rig Camera's video stream (`Camera.stream(binning=, fps=)`), stamped with the
     sensor's timestamp where the backend gives one (libcamera's SensorTimestamp,
-    CLOCK_MONOTONIC ns), else the time it arrived. Frames the camera produced but the stream
+    CLOCK_BOOTTIME ns, rig.model.clock), else the time it arrived. Frames the camera produced but the stream
     never delivered (a gap of n frame durations between timestamps) are counted in `missed`."""
     index, previous = 0, None
     frames = camera.stream(binning=binning, fps=fps)
@@ -58,7 +59,7 @@ def camera_frames(camera, stop: Callable[[], bool] = lambda: False, *, binning: 
             if stop():
                 return
             stamp = raw.metadata.get("SensorTimestamp")
-            sensor_ns = int(stamp) if stamp else time.monotonic_ns()
+            sensor_ns = int(stamp) if stamp else sensor_clock_ns()
             yield StreamFrame(raw.metadata.get("SimFrame", index), raw.bayer, raw.pattern, raw.black_level,
                               sensor_ns, raw.metadata.get("SimTruth"),
                               missed=missed_frames(previous, stamp, raw.metadata.get("FrameDuration")))
@@ -115,13 +116,13 @@ class SimTrajectory:
         timestamps show it). The stream ends with the trajectory. `binning` and `fps` are the
         trajectory's own (the frames are rendered at the camera model's size)."""
         period_ns = round(1e9 / self.fps)
-        start = time.monotonic_ns()
+        start = sensor_clock_ns()
         last = -1
         while last + 1 < len(self.frames_rendered):
             # the trajectory's last frame is the newest there will be, however late the reader
-            n = min(max(last + 1, (time.monotonic_ns() - start) // period_ns), len(self.frames_rendered) - 1)
+            n = min(max(last + 1, (sensor_clock_ns() - start) // period_ns), len(self.frames_rendered) - 1)
             due = start + n * period_ns
-            wait = (due - time.monotonic_ns()) * 1e-9
+            wait = (due - sensor_clock_ns()) * 1e-9
             if wait > 0:
                 time.sleep(wait)
             last = n

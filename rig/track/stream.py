@@ -8,7 +8,7 @@ The source runs in its own thread and puts each frame in the slot as it arrives;
 the newest one, locates it (rig.vision.tracking's StreamLocator: the fast path from the pose the
 last fixes predict, the full pipeline where that cannot vouch for the frame), filters it and
 hands the message to every sink. Latency is from the frame's sensor timestamp
-(time.monotonic_ns's clock, as libcamera's SensorTimestamp) to the moment the message is handed
+(CLOCK_BOOTTIME, libcamera's clock for SensorTimestamp: rig.model.clock) to the moment the message is handed
 to the sinks.
 """
 
@@ -21,6 +21,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from rig.model.clock import sensor_clock_ns
 from rig.vision.kalman import ConstantVelocityFilter
 from rig.vision.locator import apply_filter
 from rig.vision.tracking import StreamLocator
@@ -35,7 +36,7 @@ class StreamFrame:
     bayer: np.ndarray
     pattern: str
     black_level: float
-    sensor_ns: int                 # time.monotonic_ns clock
+    sensor_ns: int                 # CLOCK_BOOTTIME ns (rig.model.clock)
     truth: dict | None = None      # the simulator's pose of the frame, where known
     missed: int = 0                # frames the camera took before this one that never arrived
 
@@ -160,7 +161,7 @@ class Tracker:
         apply_filter(self.filter, result, frame.sensor_ns * 1e-9)
         self.stats.locate_ms.append((time.perf_counter() - started) * 1e3)
         message = pose_message(frame, result, fix, self.filter)
-        now = time.monotonic_ns()
+        now = sensor_clock_ns()
         latency_ms = (now - frame.sensor_ns) * 1e-6
         message["latency_ms"] = round(latency_ms, 2)
         message["dropped"] = self.slot.dropped

@@ -13,17 +13,19 @@ libcamera and probes devices at import). The camera is configured once:
 - on a Pi 4 (Unicam) the unpacked raw is 16-bit words holding 10 bits; on a Pi 5 (PiSP) it is
   `SBGGR16`, the sensor's bits at the top of each sample (black 4096, white 65535); a packed
   (`_CSI2P`) or PiSP-compressed (`_PISP_COMP1`) stream is refused.
-Each capture is `capture_request(flush=True)` (a frame whose exposure began after the call,
-i.e. after the servo stopped), its raw array cropped out of the padded stride, its metadata,
+Each capture is `capture_request(flush=<now>)` (a frame whose exposure began after the call,
+i.e. after the servo stopped; the time is given on SensorTimestamp's own clock, CLOCK_BOOTTIME,
+where picamera2's `flush=True` would take CLOCK_MONOTONIC, which lags it after a suspend), its raw array cropped out of the padded stride, its metadata,
 its DNG (`save_dng`), then `release()`.
 
 `stream(binning, fps)` (for `vlp-rig track`) switches to a video configuration
 (`create_video_configuration`, picamera2.py) whose raw stream is the sensor mode of that
 binning (the IMX219's 1640x1232 2x2-binned mode, up to 41.85 fps), with FrameDurationLimits
 pinning the frame rate and the same manual exposure and gain; it then calls
-`capture_request()` in a loop on the started camera (no flush: each is the newest completed
-frame: picamera2.py `_process_requests` keeps at most one completed request and recycles the
-others to libcamera, so a slow consumer misses frames and never queues them), reads
+`capture_request()` in a loop on the started camera (no flush: picamera2.py `process_requests`
+keeps at most one completed request and recycles the others to libcamera, so a slow consumer
+misses frames and never queues them; but it runs a waiting capture before it trims, so under
+load the frame handed over is the oldest of the event loop's pass, not always the newest), reads
 `make_array("raw")`, the metadata (SensorTimestamp, FrameDuration) and releases the request
 at once so the buffer goes back to the queue. No DNG per frame. When the stream ends the still
 configuration is restored.
@@ -44,24 +46,28 @@ import re
 
 import numpy as np
 
-from rig.devices.base import Camera, CameraError, RawFrame
+from rig.devices.base import Camera, CameraError, RawFrame, sensor_clock_ns
 
 log = logging.getLogger(__name__)
 
 # picamera2's raw formats (formats.BAYER_FORMATS): S<order><bits>[_CSI2P], and the Pi 5's
-# <order>16_PISP_COMP1 (no S).
-_BAYER = re.compile(r"^S?(RGGB|GRBG|GBRG|BGGR)(\d+)(?:_(\w+))?$")
+# compressed <order>_PISP_COMP1 (no S, no bits: 16-bit samples); picamera2 releases before
+# libcamera's rename called it <order>16_PISP_COMP1, which is still read.
+_BAYER = re.compile(r"^S?(RGGB|GRBG|GBRG|BGGR)(\d+)?(?:_(\w+))?$")
+PISP_COMPRESSED_BITS = 16
 MAIN_STREAM_SIZE = (640, 480)     # unused by vlp-rig; kept small to spare the ISP and memory
 MANUAL = 1                        # libcamera's ExposureTimeModeManual / AnalogueGainModeManual
 
 
 def parse_raw_format(fmt: str) -> tuple[str, int, str | None]:
     """'SBGGR10' -> ('BGGR', 10, None); 'SBGGR10_CSI2P' -> ('BGGR', 10, 'CSI2P');
-    'BGGR16_PISP_COMP1' -> ('BGGR', 16, 'PISP_COMP1')."""
+    'BGGR_PISP_COMP1' -> ('BGGR', 16, 'PISP_COMP1')."""
     match = _BAYER.match(str(fmt))
-    if not match:
+    packing = match.group(3) if match else None
+    if not match or (match.group(2) is None and packing != "PISP_COMP1"):
         raise CameraError(f"raw format {fmt!r} is not a Bayer format (S<order><bits>[_packing])")
-    return match.group(1), int(match.group(2)), match.group(3)
+    bits = int(match.group(2)) if match.group(2) else PISP_COMPRESSED_BITS
+    return match.group(1), bits, packing
 
 
 def check_unpacked(delivered: str, asked: str) -> None:
@@ -202,7 +208,8 @@ class Picamera2Camera(Camera):
 
     def _request(self, flush: bool):
         try:
-            return self._cam.capture_request(flush=flush or None, wait=self.capture_timeout_s)
+            return self._cam.capture_request(flush=sensor_clock_ns() if flush else None,
+                                             wait=self.capture_timeout_s)
         except TimeoutError as exc:
             # The timed-out job stays queued; left there it would take the next frame for nobody
             # (keeping its buffer) and make stop() wait behind it for ever.

@@ -17,9 +17,12 @@ request. Beyond that it models what matters for raw capture:
 - the video path: `create_video_configuration` with picamera2's defaults (six buffers, a
   1280x720 main stream, FrameDurationLimits (33333, 33333)); the frame clock runs at the
   configured FrameDurationLimits, clamped to the mode's fastest frame, from start() on, so
-  SensorTimestamp steps by whole frame durations and a consumer slower than the clock gets the
-  newest completed frame (the ones between are gone: picamera2.py `_process_requests` keeps
-  one completed request and recycles the rest to libcamera);
+  SensorTimestamp (CLOCK_BOOTTIME, `rig.devices.base.sensor_clock_ns`) steps by whole frame
+  durations. picamera2.py `process_requests` keeps one completed request and recycles the rest,
+  but runs a waiting job before it trims: a consumer slower than the clock gets the kept (newest)
+  frame when one is at hand, else the *oldest* of the event loop's next pass; with
+  `RIG.loop_batch` > 1 (a loaded CPU, several frames a pass) that is up to loop_batch - 1 frames
+  older than the newest. `flush=True` takes time.monotonic_ns(), as picamera2 does;
   the raw stream of the mode libcamera would pick for the size asked (1640x1232 for 2x2 binning);
 - pictures rendered with vlp-rig's simulator from `RIG.pose()`, and DNGs that rawpy reads;
 - picamera2's job queue (picamera2.py `dispatch_functions`, job.py): a `capture_request` that
@@ -29,7 +32,7 @@ request. Beyond that it models what matters for raw capture:
   (stop_preview) before it stops the camera, so it never waits on the queue;
 - the platform: `RIG.platform = "vc4"` (Pi 4 and earlier, Unicam) or `"pisp"` (Pi 5): there an
   unpacked raw stream is 16 bits per sample (`SBGGR16`, the sample in the top bits) and a
-  packed one is PiSP-compressed (`BGGR16_PISP_COMP1`).
+  packed one is PiSP-compressed (`BGGR_PISP_COMP1`, as picamera2's formats.py names it).
 
 Two deliberate differences: capturing before start() or with every buffer held raises at once
 (the real library would wait forever), and an ExposureTime or AnalogueGain outside the limits
@@ -51,6 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.devices.base import sensor_clock_ns
+
 __version__ = "0.3.99-fake"
 
 LINE_TIME_US = 18.904          # 3448 px line at 182.4 MHz
@@ -66,7 +71,8 @@ class SensorFormat:
     def __init__(self, fmt_string: str):
         pixels, _, packing = fmt_string.partition("_")
         self.packing = packing or None
-        self.bit_depth = int(re.search(r"\d+$", pixels).group())
+        bits = re.search(r"\d+$", pixels)
+        self.bit_depth = int(bits.group()) if bits else 16     # <order>_PISP_COMP1: 16-bit samples
         self.bayer_order = re.search(r"[RGB]+", pixels).group()
 
     @property
@@ -90,8 +96,8 @@ _MODES = [
     ("SRGGB8", (640, 480), 103.33), ("SRGGB8", (1640, 1232), 41.85),
     ("SRGGB8", (1920, 1080), 47.57), ("SRGGB8", (3280, 2464), 21.19),
 ]
-# picamera2's formats.BAYER_FORMATS: S<order><bits>[_CSI2P] and the Pi 5's <order>16_PISP_COMP1.
-_RAW_FORMAT = re.compile(r"^(S(RGGB|GRBG|GBRG|BGGR)(8|10|12|16)(_CSI2P)?|(RGGB|GRBG|GBRG|BGGR)16_PISP_COMP1)$")
+# picamera2's formats.BAYER_FORMATS: S<order><bits>[_CSI2P] and the Pi 5's <order>_PISP_COMP1.
+_RAW_FORMAT = re.compile(r"^(S(RGGB|GRBG|GBRG|BGGR)(8|10|12|16)(_CSI2P)?|(RGGB|GRBG|GBRG|BGGR)_PISP_COMP1)$")
 _PIXEL_FORMATS = {"BGR888": 3, "RGB888": 3, "XBGR8888": 4, "XRGB8888": 4, "YUV420": 1.5}
 _STREAM_KEYS = ("format", "size", "stride", "preserve_ar")
 _IGNORED_RAW_KEYS = ("bit_depth", "crop_limits", "exposure_limits", "fps", "unpacked")
@@ -113,6 +119,7 @@ class FakeRig:
     rotation: int = 180                 # camera_properties["Rotation"]: 180 flips the native RGGB to BGGR
     platform: str = "vc4"               # "vc4" (Pi 4, Unicam) or "pisp" (Pi 5)
     dng_model_argument: bool = False    # picamera2 >= 0.3.2x calls Picamera2Camera(config, metadata, model)
+    loop_batch: int = 1                 # frames picamera2's event loop takes a pass (a busy CPU: > 1)
     opened: list = field(default_factory=list)
     stuck: threading.Event = field(default_factory=threading.Event)   # set by reset(): frees a hung stop()
     stuck_limit_s: float = 60.0         # ... or this long, so a test of a hanging backend ends
@@ -221,7 +228,7 @@ class Picamera2:
                     raise RuntimeError(f"{name} {value} is outside [{lo}, {hi}]")
         with self._lock:
             if self.started:
-                self._schedule.append((self._frame_after(time.monotonic_ns()) + CONTROL_DELAY_FRAMES, dict(controls)))
+                self._schedule.append((self._frame_after(sensor_clock_ns()) + CONTROL_DELAY_FRAMES, dict(controls)))
             else:
                 self._pending_controls.update(controls)
 
@@ -356,7 +363,7 @@ class Picamera2:
         # it with the same delay as any other.
         self._frame_duration_us = self._frame_duration(
             {**(self.camera_config.get("controls") or {}), **self._pending_controls})
-        self._t0_ns = time.monotonic_ns()
+        self._t0_ns = sensor_clock_ns()
         self._schedule = [(0, {"AeEnable": True, "AwbEnable": True}),
                           (CONTROL_DELAY_FRAMES, dict(self._pending_controls))]
         self._pending_controls = {}
@@ -449,12 +456,19 @@ class Picamera2:
         return self._next_frame(flush)
 
     def _next_frame(self, flush):
-        now = time.monotonic_ns()
-        flush_ns = now if flush is True else (flush or 0)
-        # The newest completed frame is at hand; with flush, the first that began after flush_ns.
-        frame = max(self._frame_after(flush_ns), self._last_frame + 1,
-                    math.floor((now - self._t0_ns) / (self._frame_us * 1000)) - 1)
-        ready_ns = self._t0_ns + int((frame + 1) * self._frame_us * 1000)
+        """picamera2.py `process_requests`: the event loop appends the requests completed since
+        it last ran, runs the waiting job (which pops the *oldest*), then trims the list to the
+        newest one. So a request kept from an earlier pass comes at once; otherwise the job gets
+        the oldest qualifying frame of the next pass, which under load (`RIG.loop_batch` frames
+        a pass) is older than the newest by up to loop_batch - 1 frames."""
+        now = sensor_clock_ns()
+        flush_ns = time.monotonic_ns() if flush is True else (flush or 0)   # picamera2 takes monotonic
+        batch = max(1, int(RIG.loop_batch))
+        processed = batch * math.floor((now - self._t0_ns) / (self._frame_us * 1000) / batch)
+        kept = processed - 1                           # the one completed request the loop keeps
+        first = max(self._frame_after(flush_ns), self._last_frame + 1)
+        frame = kept if first <= kept else max(first, processed)
+        ready_ns = self._t0_ns + int(math.ceil((frame + 1) / batch) * batch * self._frame_us * 1000)
         if ready_ns > now:
             time.sleep((ready_ns - now) / 1e9)
         self._last_frame = frame
@@ -617,7 +631,7 @@ def _delivered_raw_format(asked: str, native_order: str) -> str:
     fmt = SensorFormat(asked)
     order = _rotated(native_order, RIG.rotation)
     if RIG.platform == "pisp":
-        return f"{order}16_PISP_COMP1" if fmt.packing else f"S{order}16"
+        return f"{order}_PISP_COMP1" if fmt.packing else f"S{order}16"
     fmt.bayer_order = order
     return fmt.format
 

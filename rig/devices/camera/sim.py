@@ -17,6 +17,7 @@ from typing import Callable
 from rig.devices.base import Camera, CameraError, RawFrame, Servo
 from rig.imaging.raw import dng_bytes
 from rig.model.camera import CameraModel
+from rig.model.clock import sensor_clock_ns
 from rig.model.pose import Pose
 from rig.model.room import Room
 
@@ -108,7 +109,7 @@ class SimCamera(Camera):
             pose = Pose.upward(self.position_m, angle)
             seed = self.seed * 1_000_003 + self._count
             self._count += 1
-        started_ns = time.monotonic_ns()
+        started_ns = sensor_clock_ns()
         if self.board is not None:
             return self._board_frame(seed, started_ns, with_dng)
         frame = self.simulator.render(pose, seed=seed)
@@ -142,12 +143,12 @@ class SimCamera(Camera):
         if fps <= 0:
             raise CameraError(f"frame rate {fps:g}: give a positive rate")
         period_ns = round(1e9 / fps)
-        t0 = time.monotonic_ns()
+        t0 = sensor_clock_ns()
         last = -1
         while not self._closed:
-            n = max(last + 1, (time.monotonic_ns() - t0) // period_ns)
+            n = max(last + 1, (sensor_clock_ns() - t0) // period_ns)
             start_ns = t0 + n * period_ns
-            wait_s = (start_ns - time.monotonic_ns()) * 1e-9
+            wait_s = (start_ns - sensor_clock_ns()) * 1e-9
             if wait_s > 0:
                 time.sleep(wait_s)
             last = n
