@@ -38,6 +38,13 @@ def _open(args, angle: float | None = None):
     cfg = rigconfig.load(args.config)
     if args.binning:
         cfg = cfg.with_overrides({"sim": {"binning": args.binning}})
+    if (args.backend or cfg.camera.backend) == "picamera2":
+        from rig.devices.holders import camera_busy
+        from rig.errors import DeviceError
+
+        busy = camera_busy()       # said before libcamera is asked for the camera
+        if busy:
+            raise DeviceError(busy)
     servo = None if angle is None else (lambda: angle)
     return open_camera(cfg, servo, backend=args.backend)
 

@@ -134,7 +134,7 @@ class NextionDisplay(Display):
 
     def _connect(self) -> None:
         self._port = serial.serial_for_url(self.port_url, baudrate=self.baudrate, timeout=0.05,
-                                           write_timeout=2)
+                                           write_timeout=2, exclusive=True)   # ours alone (flock)
         self._decoder = nx.Decoder(self.spec.encoding)
         self._inbox.clear()
         self._pending.clear()

@@ -4,7 +4,8 @@
 angle and any fault in plain words. `baud RATE` (HerkuleX) writes the servo's UART rate to its
 EEPROM, reads it back, reboots it and reconnects at the new rate (through the bridge, whose
 firmware drives the servo at a fixed rate, it says which firmware to flash instead). Exit codes: 0 ok, 3 the servo reports a fault, 4 it timed out or did not
-answer, 2 any other error (bad config, port that will not open, angle outside the limits).
+answer, 2 any other error (bad config, port that will not open or is held by the service or
+another program, angle outside the limits). A held port is named before anything is opened.
 """
 
 from __future__ import annotations
@@ -67,6 +68,10 @@ def run(args) -> int:
     cfg = rigconfig.load(args.config)
     overrides = {"backend": args.backend, "port": args.port, "timeout_s": args.timeout, "baudrate": args.baudrate}
     cfg = cfg.with_overrides({"servo": {k: v for k, v in overrides.items() if v is not None}})
+    busy = _port_busy(cfg.servo)
+    if busy:                       # said before the port is opened: opening an Uno resets it
+        print(f"servo: {busy}", file=sys.stderr)
+        return 2
     servo = None
     try:
         servo = open_servo(cfg, for_session=False)   # by hand, the servo settles itself
@@ -84,6 +89,16 @@ def run(args) -> int:
     finally:
         if servo is not None:
             servo.close()
+
+
+def _port_busy(section) -> str | None:
+    """Why the configured servo port cannot be used now (the service or another program holds it)."""
+    if section.backend == "sim":
+        return None
+    from rig.devices.holders import serial_busy
+    from rig.devices.servo.backends import DEFAULT_PORTS
+
+    return serial_busy(section.port or DEFAULT_PORTS[section.backend])
 
 
 def _act(servo, args, home_deg: float) -> int:

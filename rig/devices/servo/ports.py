@@ -1,4 +1,8 @@
-"""Opening serial ports by pyserial URL: a device path, `loop://`, `socket://host:port`, `spy://...`."""
+"""Opening serial ports by pyserial URL: a device path, `loop://`, `socket://host:port`, `spy://...`.
+
+A device path is opened `exclusive=True` (pyserial's flock on the port): a second vlp-rig beside
+the service cannot split the replies between two readers; the refusal names the holder.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,9 @@ def open_port(url: str, baudrate: int, timeout_s: float = 0.01):
     import serial   # pyserial, imported when a port is really opened
 
     try:
-        return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout_s, write_timeout=1.0)
+        return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout_s, write_timeout=1.0, exclusive=True)
     except (serial.SerialException, OSError, ValueError) as exc:
-        raise DeviceError(f"cannot open serial port {url!r}: {exc}") from exc
+        from rig.devices.holders import serial_busy
+
+        busy = serial_busy(url) if "lock" in str(exc).lower() or "busy" in str(exc).lower() else None
+        raise DeviceError(busy or f"cannot open serial port {url!r}: {exc}") from exc
