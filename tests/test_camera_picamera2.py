@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -393,3 +394,55 @@ def test_under_load_the_newest_request_is_not_always_the_newest_frame(fake_picam
             request.release()
     # an age counts from the frame's start, so a frame handed over as it completes is 1 frame old
     assert max(ages) == pytest.approx(1 + oldest_age_frames, abs=0.5)
+
+
+@pytest.fixture
+def broken_picamera2(tmp_path, monkeypatch):
+    """A `picamera2` whose import fails as it does with a pip numpy 2 shadowing apt's 1.24."""
+    package = tmp_path / "broken" / "picamera2"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text(
+        'raise ValueError("numpy.dtype size changed, may indicate binary incompatibility. '
+        'Expected 96 from C header, got 88 from PyObject")\n')
+    monkeypatch.syspath_prepend(str(package.parent))
+    monkeypatch.delitem(sys.modules, "picamera2", raising=False)
+    return package
+
+
+def test_a_numpy_abi_break_at_the_picamera2_import_names_the_fix(broken_picamera2):
+    from rig.devices.base import InstallError
+    from rig.devices.camera.picamera2_backend import Picamera2Camera
+
+    with pytest.raises(InstallError, match=r"picamera2 cannot be imported with numpy .*dtype size changed.*"
+                                           r"pip numpy shadows the apt numpy.*pip uninstall numpy") as caught:
+        Picamera2Camera(0)
+    assert caught.value.retry is False
+
+
+def test_the_daemon_shows_a_broken_install_once_and_stops_retrying(broken_picamera2, tmp_path):
+    from tests.test_daemon import Rig, rig_config
+
+    attempts = []
+
+    def devices(cfg):
+        attempts.append(1)
+        return open_rig_devices_with_picamera2(cfg)
+
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    try:
+        status = rig.wait_for(lambda s: s["reason"].startswith("install:"))
+        assert status["state"] == "error" and "pip uninstall numpy" in status["reason"]
+        assert "not retried" in status["reason"]
+        seen = len(attempts)
+        deadline = time.monotonic() + 1.0     # five retry periods of 0.2 s: none may open again
+        while time.monotonic() < deadline:
+            rig.status()
+        assert len(attempts) == seen == 1
+    finally:
+        rig.stop()
+
+
+def open_rig_devices_with_picamera2(cfg):
+    from rig.wiring import open_rig_devices
+
+    return open_rig_devices(cfg.with_overrides({"camera": {"backend": "picamera2"}}))

@@ -317,18 +317,20 @@ class Daemon:
                 self.events.put(("devices", (opened, "")))
             except Exception as exc:   # every failure to open is a state to show, not a crash
                 log.debug("opening devices failed", exc_info=True)
-                self.events.put(("devices", (None, _device_reason(exc))))
+                self.events.put(("devices", (None, _device_reason(exc), getattr(exc, "retry", True))))
 
         threading.Thread(target=work, name="devices", daemon=True).start()
 
-    def _on_devices(self, opened, error: str) -> None:
+    def _on_devices(self, opened, error: str, retry: bool = True) -> None:
         self._devices_busy = False
         if opened is None:
+            if not retry:          # a broken install: retrying repeats the same error for ever
+                error = f"install: {error} (not retried: mend it, then restart the service)"
             if error != self.device_error:
-                log.error("%s (retrying every %g s)", error, self.cfg.daemon.device_retry_s)
+                log.error("%s%s", error, f" (retrying every {self.cfg.daemon.device_retry_s:g} s)" if retry else "")
                 self.fault = error
             self.device_error = error
-            self._retry_at = time.monotonic() + self.cfg.daemon.device_retry_s
+            self._retry_at = time.monotonic() + self.cfg.daemon.device_retry_s if retry else None
             return
         if self.stopping:
             _close_devices(opened)

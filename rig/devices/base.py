@@ -34,6 +34,12 @@ class CameraError(DeviceError):
     """The camera failed to configure or capture."""
 
 
+class InstallError(DeviceError):
+    """The software a device needs is missing or broken (an import fails): retrying cannot mend
+    it, only the installation can, so the daemon shows it once and stops retrying."""
+    retry = False
+
+
 @dataclass(frozen=True)
 class ServoStatus:
     angle_deg: float

@@ -46,7 +46,7 @@ import re
 
 import numpy as np
 
-from rig.devices.base import Camera, CameraError, RawFrame, sensor_clock_ns
+from rig.devices.base import Camera, CameraError, InstallError, RawFrame, sensor_clock_ns
 
 log = logging.getLogger(__name__)
 
@@ -85,13 +85,38 @@ def gain_code(gain: float) -> float:
     return 256.0 - 256.0 / gain
 
 
+APT_NUMPY_FIX = ("a pip numpy shadows the apt numpy that python3-simplejpeg and picamera2 are built "
+                 "against; remove it from the virtual environment (`pip uninstall numpy` there, then "
+                 "systemd/install.sh again, which pins numpy to the system's)")
+
+
 def _import_picamera2():
+    """picamera2, or an InstallError naming the fix: missing (apt), or broken by a numpy that is not
+    the one apt's compiled modules were built against (picamera2 issues #1088/#1211: numpy 1.x and
+    2.x are binary incompatible, seen as ValueError "numpy.dtype size changed" or an ImportError
+    "compiled using NumPy 1.x cannot be run in NumPy 2")."""
     try:
         return importlib.import_module("picamera2")
-    except ImportError as exc:
-        raise CameraError("the picamera2 backend needs picamera2: on the Pi run `sudo apt install "
-                          "python3-picamera2 --no-install-recommends` and make the virtual environment with "
-                          f"--system-site-packages ({exc})") from exc
+    except ModuleNotFoundError as exc:
+        if exc.name not in ("picamera2", "libcamera"):
+            raise InstallError(f"picamera2 cannot be imported: {exc}: install the apt packages "
+                               "(sudo apt install python3-picamera2 --no-install-recommends)") from exc
+        raise InstallError("the picamera2 backend needs picamera2: on the Pi run `sudo apt install "
+                           "python3-picamera2 --no-install-recommends` and make the virtual environment with "
+                           f"--system-site-packages ({exc})") from exc
+    except (ImportError, ValueError, AttributeError, TypeError) as exc:
+        detail = f"{type(exc).__name__}: {exc}"
+        if _is_numpy_abi(detail):
+            raise InstallError(f"picamera2 cannot be imported with numpy {np.__version__} ({detail}): "
+                               f"{APT_NUMPY_FIX}") from exc
+        raise InstallError(f"picamera2 cannot be imported ({detail}); `vlp-rig doctor` checks the install") from exc
+
+
+def _is_numpy_abi(detail: str) -> bool:
+    """Whether an import error reads like a numpy binary incompatibility."""
+    words = ("dtype size changed", "binary incompatibility", "numpy 1.x", "numpy 2", "_array_api",
+             "multiarray failed to import", "numpy.core.multiarray")
+    return any(w in detail.lower() for w in words)
 
 
 class Picamera2Camera(Camera):
