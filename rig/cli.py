@@ -30,6 +30,7 @@ COMMANDS = {   # module: the subcommands it registers
     "rig.daemon.run": ("run",),
     "rig.daemon.ctl": ("ctl",),
     "rig.daemon.demo": ("demo",),
+    "rig.doctor.cli": ("doctor",),
 }
 
 log = logging.getLogger("rig")

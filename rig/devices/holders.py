@@ -4,9 +4,11 @@ to free it.
 A serial port opened by two programs splits the replies between two readers, and opening an
 Uno's port resets it (DTR) under the program already using it, so a hand command must know
 before it opens anything. Holders are found the way `fuser` finds them: each /proc/PID/fd link
-that resolves to the device. Another user's /proc/PID/fd is unreadable without root, so the
-service is also asked after through systemctl (`is-active`, `MainPID`); a process whose cgroup
-names the unit is the service.
+that resolves to the device; and, as pyserial's `exclusive=True` takes an flock, each FLOCK on
+the device's inode in /proc/locks. A pseudo-terminal is always held by the program that made it
+(a twin, a bridge harness), so there only the flocks count. Another user's /proc/PID/fd is
+unreadable without root, so the service is also asked after through systemctl (`is-active`,
+`MainPID`); a process whose cgroup names the unit is the service.
 """
 
 from __future__ import annotations
@@ -36,12 +38,35 @@ def holders_of(paths: tuple[str, ...] | list[str], proc: Path = Path("/proc"), *
     """The processes (other than this one) with an fd on one of `paths` (or, with prefix, on a
     device whose path starts with one of them), as far as /proc lets this user see."""
     targets = tuple(p if prefix else os.path.realpath(p) for p in paths)
-    found = []
-    for pid_dir in _pid_dirs(proc):
-        if _holds(pid_dir, targets, prefix):
-            pid = int(pid_dir.name)
-            found.append(Holder(pid, _read(pid_dir / "comm") or "?", SERVICE in _read(pid_dir / "cgroup")))
-    return found
+    return [_holder(proc, pid_dir.name) for pid_dir in _pid_dirs(proc) if _holds(pid_dir, targets, prefix)]
+
+
+def lockers_of(path: str, proc: Path = Path("/proc")) -> list[Holder]:
+    """The processes (other than this one) holding an flock on the device `path` (/proc/locks:
+    `1: FLOCK ADVISORY WRITE <pid> <major>:<minor>:<inode> 0 EOF`, major and minor in hex)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return []
+    wanted = (os.major(st.st_dev), os.minor(st.st_dev), st.st_ino)
+    pids = []
+    for entry in _read(proc / "locks").splitlines():
+        fields = entry.split()
+        if len(fields) >= 6 and fields[1] == "FLOCK" and _lock_key(fields[5]) == wanted and fields[4] != str(os.getpid()):
+            pids.append(fields[4])
+    return [_holder(proc, pid) for pid in dict.fromkeys(pids)]
+
+
+def _lock_key(field: str) -> tuple[int, int, int] | None:
+    try:
+        major, minor, inode = field.split(":")
+        return int(major, 16), int(minor, 16), int(inode)
+    except ValueError:
+        return None
+
+
+def _holder(proc: Path, pid: str) -> Holder:
+    return Holder(int(pid), _read(proc / pid / "comm") or "?", SERVICE in _read(proc / pid / "cgroup"))
 
 
 def _pid_dirs(proc: Path):
@@ -116,7 +141,10 @@ def serial_busy(port: str, *, proc: Path = Path("/proc"), systemctl: str | None 
     """busy_reason for a serial port (a device path; pyserial URLs such as socket:// are never busy)."""
     if "://" in port or not port.startswith("/dev/"):
         return None
-    return busy_reason(f"serial port {port}", holders_of([port], proc), service_state(systemctl))
+    pty = os.path.realpath(port).startswith("/dev/pts/")     # its maker holds it: only locks count
+    found = lockers_of(port, proc) + ([] if pty else holders_of([port], proc))
+    unique = list({h.pid: h for h in found}.values())
+    return busy_reason(f"serial port {port}", unique, service_state(systemctl))
 
 
 def camera_busy(*, proc: Path = Path("/proc"), systemctl: str | None = None) -> str | None:
