@@ -81,8 +81,10 @@ def test_baud_writes_reads_back_reboots_and_reconnects_at_the_new_rate(twin, cap
     assert "servo at" in capsys.readouterr().out
 
 
-def test_baud_refuses_a_rate_the_servo_does_not_have(twin, capsys):
+@pytest.mark.parametrize("rate", ["12345", "9600", "19200"])   # the baud register takes 0x01-0x22 only
+def test_baud_refuses_a_rate_the_servo_does_not_have(twin, capsys, rate):
     with pytest.raises(SystemExit) as exit_info:
-        main(["servo", "baud", "12345", "--backend", "herkulex", "--port", twin.port])
+        main(["servo", "baud", rate, "--backend", "herkulex", "--port", twin.port])
     assert exit_info.value.code == 2
     assert twin.eeprom[4] == 0x10                           # nothing written
+    assert "57600" in capsys.readouterr().err and twin.received == []
