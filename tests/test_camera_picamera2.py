@@ -360,7 +360,7 @@ def test_the_pi_install_never_pulls_pypi_pidng():
         "a base dependency on PyPI's pidng shadows the apt python3-pidng picamera2 needs"
     assert any(d.startswith("pidng") for d in project["optional-dependencies"]["dng"])
     install = (root / "systemd" / "install.sh").read_text()
-    assert "python3-pidng" in install and 'pip" install --upgrade "$SRC"' in install
+    assert "python3-pidng" in install and '--only-binary "$COMPILED" "$SRC"\n' in install   # no [dng] extra
 
 
 def test_dng_writing_without_pidng_says_how_to_get_it(monkeypatch):

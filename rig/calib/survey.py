@@ -33,7 +33,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
 from rig.errors import RigError
-from rig.model.camera import CameraModel
+from rig.model.camera import CameraModel, undistort_points
 from rig.model.room import MIRROR_KEY, MIRROR_X, Room
 
 log = logging.getLogger("rig.calib")
@@ -397,8 +397,8 @@ def _build(room: Room, camera: CameraModel, stations: list[Station], mode: str, 
     for k, st in enumerate(stations):
         cam = camera if st.image_size in (None, camera.size) else camera.scaled_to(*st.image_size)
         px = np.array([s.center_px for s in st.sightings], np.float64).reshape(-1, 1, 2)
-        norm = cv2.undistortPoints(px, cam.matrix, cam.distortion, R=np.eye(3), P=np.eye(3),
-                                   criteria=_UNDISTORT).reshape(-1, 2)
+        norm = undistort_points(px, cam.matrix, cam.distortion, np.eye(3), np.eye(3),
+                                _UNDISTORT).reshape(-1, 2)
         observed.append(norm)
         station_index += [k] * len(norm)
         led_index += [index[s.led_id] for s in st.sightings]

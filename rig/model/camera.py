@@ -34,6 +34,17 @@ SENSOR_SIZE = (3280, 2464)     # the IMX219's full frame, which the rig and the 
 MAX_BORDER = 0.02              # a centred border of at most 2 % of each side is a converter's crop
 
 
+
+def undistort_points(points: np.ndarray, matrix: np.ndarray, distortion: np.ndarray, R: np.ndarray,
+                     P: np.ndarray, criteria: tuple) -> np.ndarray:
+    """cv2.undistortPoints iterated to `criteria`. OpenCV 4 names that variant undistortPointsIter
+    (its undistortPoints takes no criteria); OpenCV 5 folds it into undistortPoints. The Pi's
+    Bookworm install gets 4.x (the last built for its numpy 1.24), a fresh one 5.x."""
+    iterate = getattr(cv2, "undistortPointsIter", None)
+    if iterate is not None:
+        return iterate(points, matrix, distortion, R, P, criteria)
+    return cv2.undistortPoints(points, matrix, distortion, R=R, P=P, criteria=criteria)
+
 @dataclass(frozen=True)
 class CameraModel:
     matrix: np.ndarray            # 3x3 intrinsic matrix, pixels

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from rig.model.board import Checkerboard
-from rig.model.camera import CameraModel
+from rig.model.camera import CameraModel, undistort_points
 from rig.sim.sensor import SensorModel
 
 GREY_CARD_RGB = (0.62, 1.0, 0.78)    # sensor response to the paper under white light (as WHITE_LED_RGB)
@@ -126,8 +126,8 @@ def _board_coordinates(camera: CameraModel, rot: np.ndarray, tvec: np.ndarray, w
     y0, y1, x0, x1 = window
     xs, ys = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
     pix = np.stack([xs.ravel(), ys.ravel()], 1).reshape(-1, 1, 2)
-    norm = cv2.undistortPoints(pix, camera.matrix, camera.distortion, R=np.eye(3), P=np.eye(3),
-                               criteria=_UNDISTORT).reshape(y1 - y0, x1 - x0, 2)
+    norm = undistort_points(pix, camera.matrix, camera.distortion, np.eye(3), np.eye(3),
+                            _UNDISTORT).reshape(y1 - y0, x1 - x0, 2)
     rays = np.concatenate([norm, np.ones(norm.shape[:2] + (1,))], axis=2)
     normal = rot[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):

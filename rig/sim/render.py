@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from rig.model.camera import CameraModel, visible_part
+from rig.model.camera import CameraModel, visible_part, undistort_points
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
 from rig.sim.appearance import DiscView, IdealDiffuser
@@ -211,8 +211,8 @@ class Simulator:
         """Room-frame ray directions (h, w, 3) of each pixel centre and cos of its field angle."""
         xs, ys = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
         pix = np.stack([xs.ravel(), ys.ravel()], 1).reshape(-1, 1, 2)
-        norm = cv2.undistortPoints(pix, self.camera.matrix, self.camera.distortion, R=np.eye(3),
-                                   P=np.eye(3), criteria=_UNDISTORT)
+        norm = undistort_points(pix, self.camera.matrix, self.camera.distortion, np.eye(3), np.eye(3),
+                                _UNDISTORT)
         norm = norm.reshape(y1 - y0, x1 - x0, 2)
         ray_cam = np.concatenate([norm, np.ones(norm.shape[:2] + (1,))], axis=2)
         cos_field = 1.0 / np.linalg.norm(ray_cam, axis=2)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from rig.model.camera import undistort_points
 from rig.model.pose import Pose
 from rig.stats import median
 from rig.vision.decode import RowProfile
@@ -289,8 +290,8 @@ def undistort_px(points: np.ndarray, matrix: np.ndarray, distortion: np.ndarray)
     """Image pixels -> pixels of the ideal (distortion-free) pinhole camera with the same matrix."""
     if len(points) == 0:
         return np.empty((0, 2))
-    out = cv2.undistortPoints(np.asarray(points, np.float64).reshape(-1, 1, 2), matrix, distortion,
-                              R=np.eye(3), P=matrix, criteria=_UNDISTORT)
+    out = undistort_points(np.asarray(points, np.float64).reshape(-1, 1, 2), matrix, distortion,
+                           np.eye(3), matrix, _UNDISTORT)
     return out.reshape(-1, 2)
 
 
