@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Iterator
 
 from rig.errors import DeviceError, RigError
+from rig.model.clock import sensor_clock_ns  # noqa: F401 - the camera backends' clock
 
 if TYPE_CHECKING:          # numpy only for the annotation: `vlp-rig servo` starts without it
     import numpy as np
@@ -31,6 +32,12 @@ class ServoTimeout(DeviceError, TimeoutError):
 
 class CameraError(DeviceError):
     """The camera failed to configure or capture."""
+
+
+class InstallError(DeviceError):
+    """The software a device needs is missing or broken (an import fails): retrying cannot mend
+    it, only the installation can, so the daemon shows it once and stops retrying."""
+    retry = False
 
 
 @dataclass(frozen=True)

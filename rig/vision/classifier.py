@@ -157,6 +157,6 @@ class OnnxIdClassifier:
 
 def load_default() -> LedClassifier:
     """The small CNN shipped in models/ (`builtin:led_id_small`)."""
-    from rig.vision.locator_choice import resolve_model
+    from rig.vision.shipped_models import resolve_model
 
     return LedClassifier(resolve_model("builtin:led_id_small"))

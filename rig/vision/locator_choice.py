@@ -10,32 +10,12 @@ name instead of failing on the first frame. onnxruntime is imported only when a 
 
 from __future__ import annotations
 
-from importlib.resources import files
 from pathlib import Path
 
 from rig.errors import ConfigError
+from rig.vision.shipped_models import BUILTIN_PREFIX, MODELS_DIR, resolve_model  # noqa: F401 (re-exported)
 
-BUILTIN_PREFIX = "builtin:"
 ID_MODES = ("vote", "replace")
-# models/ as package data: a wheel installs a copy as rig/_models, in a checkout it is a link to models/
-MODELS_DIR = Path(str(files("rig") / "_models"))
-
-
-def resolve_model(value: str, base_dir: Path | None = None) -> Path:
-    """The file a model value names: `builtin:NAME` (models/NAME.onnx) or a path, relative to
-    `base_dir` (a config file's folder) when given, else to the working directory."""
-    if value.startswith(BUILTIN_PREFIX):
-        name = value[len(BUILTIN_PREFIX):]
-        path = MODELS_DIR / f"{name}.onnx"
-        if not path.is_file():
-            shipped = sorted(p.stem for p in MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
-            raise ConfigError(f"{value}: no shipped model {path.name} (shipped: {', '.join(shipped) or 'none'}; "
-                              f"or give the file's path)")
-        return path
-    path = Path(value).expanduser()
-    if not path.is_absolute() and base_dir is not None:
-        path = base_dir / path
-    return path
 
 
 def load_classifier(path: Path, room, id_mode: str = "vote"):
