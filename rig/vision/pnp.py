@@ -124,6 +124,9 @@ def _planar_twin(pose: Pose, obj, img, matrix, limit, max_tilt_deg: float, agree
                          or np.any(np.linalg.norm(reprojection(raw, obj, matrix) - img, axis=1) > 4 * limit)):
             continue                           # the pose itself, or a twin far outside the noise
         try:
+            if not screened:   # OpenCV 4's LM stalls at a level seed where OpenCV 5's walks on
+                _, rvec, tvec = cv2.solvePnP(obj, img, matrix, None, rvec.copy(), tvec.copy(),
+                                             useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
             rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec.copy(), tvec.copy(), criteria=_LM)
         except cv2.error:
             continue
