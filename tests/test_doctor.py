@@ -91,6 +91,15 @@ def test_a_pip_numpy_2_shadowing_bookworms_numpy_is_named_with_its_fix(tmp_path)
     assert same.level == "ok" and "compatible" in same.detail
 
 
+@pytest.mark.parametrize("apt, running, level", [("2.2.4", "1.26.4", "ok"), ("2.2.4", "1.24.2", "fail"),
+                                                 ("1.24.2", "1.26.4", "ok")])
+def test_numpy_2_builds_run_on_numpy_1_25_and_later(tmp_path, apt, running, level):
+    dist = apt_dist(tmp_path, apt)
+    check = host.numpy_abi_check(dist=dist, numpy_version=running, search_path=[str(dist)],
+                                 numpy_file="/v/lib/site-packages/numpy/__init__.py")
+    assert check.level == level
+
+
 def test_numpy_is_fine_where_no_apt_module_can_see_it(tmp_path):
     dist = apt_dist(tmp_path, "1.24.2")
     check = host.numpy_abi_check(dist=dist, numpy_version="2.2.6", numpy_file="/v/numpy/__init__.py", search_path=[])

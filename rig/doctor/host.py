@@ -88,7 +88,7 @@ def numpy_abi_check(*, dist: Path = APT_DIST, numpy_version: str | None = None, 
     here = f"numpy {numpy_version} from {Path(numpy_file).parent.parent}"
     if not compiled or not visible or not apt_version:
         return ok("numpy ABI", f"{here}; no apt module compiled against numpy is visible here")
-    if _major(apt_version) != _major(numpy_version):
+    if not _abi_compatible(built_for=apt_version, running=numpy_version):
         return fail("numpy ABI", f"{here} shadows apt's numpy {apt_version}, which {', '.join(compiled)} "
                                  "(imported by picamera2) is built against",
                     "remove it from the virtual environment (`pip uninstall numpy` there) and rerun "
@@ -182,8 +182,19 @@ def service_check(state) -> Check:
     return ok("service", f"vlp-rig.service is {state.state}: hand commands have the devices to themselves")
 
 
-def _major(version: str) -> str:
-    return version.split(".")[0]
+def _abi_compatible(built_for: str, running: str) -> bool:
+    """Whether modules compiled against numpy `built_for` import under numpy `running`: numpy 1.x
+    builds do not run on numpy 2; numpy 2 builds run on 1.25 and later (NumPy's own statement,
+    repeated by Debian's numpy 2 transition)."""
+    built, run = _version(built_for), _version(running)
+    if built[0] < 2:
+        return run[0] < 2
+    return run >= (1, 25)
+
+
+def _version(text: str) -> tuple[int, int]:
+    parts = (re.findall(r"\d+", text) + ["0", "0"])[:2]
+    return int(parts[0]), int(parts[1])
 
 
 def _read(path: Path) -> str:
