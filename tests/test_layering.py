@@ -37,7 +37,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("tools above the pipeline and the devices", ("rig.capture", "rig.calib", "rig.learn", "rig.track")),
     ("the wiring point", ("rig.wiring",)),
     ("the benches", ("rig.bench",)),
-    ("the daemon and the self-check", ("rig.daemon", "rig.doctor")),
+    ("the daemon", ("rig.daemon",)),
+    ("the doctor", ("rig.doctor",)),
     ("the commands", ("rig.cli", "rig.config_cli", "rig.*.cli", "rig.*.__main__")),
     ("the entry point", ("rig.__main__",)),
 )

@@ -94,10 +94,10 @@ def camera_checks(cfg) -> list[Check]:
 
 
 def servo_checks(cfg) -> list[Check]:
-    from rig.devices.servo import servo_settings
     from rig.devices.servo.backends import DEFAULT_PORTS, servo_baud
+    from rig.wiring import servo_keywords
 
-    values = servo_settings(cfg.servo)
+    values = servo_keywords(cfg)
     backend, timeout = values["backend"], values["reply_timeout_s"]
     if backend == "sim":
         from rig.devices.servo.sim_drs0101 import SimulatedDRS0101
