@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.model.clock import sensor_clock_ns
 from rig.cli import main
-from rig.daemon import ctl
-from rig.daemon.subscribers import subscribe
+from rig.service import client as ctl_client
+from rig.service.poses import subscribe
 from rig.sim.trajectory import thesis_loop
 from rig.track.sources import SimTrajectory, binned_mode
 from rig.track.stream import LatestFrame, StreamFrame, Tracker
@@ -26,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _frame(n: int) -> StreamFrame:
-    return StreamFrame(n, np.zeros((4, 4), np.uint16), "BGGR", 64, time.monotonic_ns())
+    return StreamFrame(n, np.zeros((4, 4), np.uint16), "BGGR", 64, sensor_clock_ns())
 
 
 def test_latest_frame_keeps_only_the_newest_and_counts_the_rest():
@@ -105,7 +106,7 @@ def test_track_sim_streams_poses_to_a_socket_subscriber(tmp_path):
     try:
         _wait_for(lambda: sock.exists() or proc.poll() is not None)
         assert proc.poll() is None, proc.stderr.read().decode()
-        assert ctl.request(sock, {"cmd": "status"})["status"]["state"] == "tracking"
+        assert ctl_client.request(sock, {"cmd": "status"})["status"]["state"] == "tracking"
         received = []
         reader = threading.Thread(target=lambda: received.extend(subscribe(sock, timeout_s=120)), daemon=True)
         reader.start()
@@ -119,7 +120,7 @@ def test_track_sim_streams_poses_to_a_socket_subscriber(tmp_path):
     printed = [json.loads(line) for line in out.decode().splitlines()]
     assert received and [m["frame"] for m in received] == [m["frame"] for m in printed][-len(received):]
     fixes = [m for m in received if m["ok"]]
-    assert len(fixes) >= len(received) - 1
+    assert fixes and len(fixes) >= len(received) - 1
     for m in fixes:
         assert np.linalg.norm(np.subtract(m["position_m"], m["truth"]["position_m"])) < 0.05
     summary = _summary(err.decode())
@@ -221,9 +222,9 @@ def test_a_consumer_slower_than_the_camera_gets_the_newest_frame_and_the_misses_
     frames = []                # (frame, when the consumer asked for the next one)
     for frame in camera_frames(sim, binning=8, fps=1 / period_s):
         # a consumer busy for three frame periods after the frame began
-        while time.monotonic_ns() < frame.sensor_ns + 3 * period_s * 1e9:
+        while sensor_clock_ns() < frame.sensor_ns + 3 * period_s * 1e9:
             time.sleep(0.005)
-        frames.append((frame, time.monotonic_ns()))
+        frames.append((frame, sensor_clock_ns()))
         if len(frames) == 5:
             break
     sim.close()
@@ -282,3 +283,19 @@ def test_the_simulated_camera_streams_buffers_and_keeps_dngs_for_stills(room, ca
     still = sim.capture()
     assert still.dng is not None and still.dng[:4] in (b"II*\x00", b"MM\x00*")
     sim.close()
+
+
+def test_track_honours_the_configs_positioning_keys(tmp_path, capsys):
+    """`track --config`: [positioning] max_position_sigma_m turns every fix the stream would
+    give into a refusal that names the key; without it the same frames are located."""
+    run = ["track", "--sim", "--duration", "0.2", "--fps", "5"]
+    assert main(run) == 0
+    free = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(free) == 1 and all(m["ok"] for m in free)
+    rig_toml = tmp_path / "rig.toml"
+    rig_toml.write_text("[positioning]\nmax_position_sigma_m = 0.000001\n")
+    assert main(run + ["--config", str(rig_toml)]) == 0
+    limited = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [m["frame"] for m in limited] == [m["frame"] for m in free]
+    assert not any(m["ok"] for m in limited)
+    assert all("[positioning] max_position_sigma_m" in m["reason"] for m in limited)

@@ -37,7 +37,7 @@ from rig.capture.layout import FolderInUse, FolderLock, SessionFolder, find_unfi
 from rig.capture.request import MAX_IMAGES, MIN_STEP_DEG, validate_request
 from rig.devices.base import Camera, RawFrame, Servo, ServoFault, ServoTimeout
 from rig.errors import DeviceError, RigError
-from rig.health import Progress
+from rig.health import BusyWorkers
 from rig.model.points import SERVO_SPAN_DEG
 
 log = logging.getLogger("rig.capture")
@@ -114,17 +114,17 @@ class TurnPlan(Sequence):
     lower_deg: float
     upper_deg: float
     step_deg: float
-    count: int
+    images: int         # not `count`: that is Sequence's count(value)
 
     def __len__(self) -> int:
-        return self.count
+        return self.images
 
     def __getitem__(self, index):
         if isinstance(index, slice):
-            return [self[i] for i in range(*index.indices(self.count))]
+            return [self[i] for i in range(*index.indices(self.images))]
         if index < 0:
-            index += self.count
-        if not 0 <= index < self.count:
+            index += self.images
+        if not 0 <= index < self.images:
             raise IndexError(index)
         angle = self.lower_deg + round(index * self.step_deg, 6)
         return round(min(angle, self.upper_deg), 4)
@@ -169,9 +169,11 @@ class SessionRunner:
                  min_free_mb: float = 200.0, write_dng: bool = True, locator=None,
                  on_update: Callable[[SessionUpdate], None] | None = None,
                  move_timeout_s: float | None = None, save_workers: int = 1,
-                 progress: Progress | None = None, capture_deadline_s: float = CAPTURE_DEADLINE_S,
-                 save_deadline_s: float = SAVE_DEADLINE_S, holder: str = "vlp-rig"):
+                 progress: BusyWorkers | None = None, capture_deadline_s: float = CAPTURE_DEADLINE_S,
+                 save_deadline_s: float = SAVE_DEADLINE_S, holder: str = "vlp-rig",
+                 place_rig: Callable[[str], None] | None = None):
         self.data_dir = Path(data_dir)
+        self.place_rig = place_rig      # told each session's floor point (the simulated rig goes there)
         self.camera = camera
         self.servo = servo
         self.settle_s = float(settle_s)
@@ -183,7 +185,7 @@ class SessionRunner:
         self.overlap_writes = True             # False: save each frame before moving on (to compare)
         self.save_workers = max(1, int(save_workers))
         self.timings: list[dict] = []          # per image: move, settle, capture, write seconds
-        self.watch = progress if progress is not None else Progress()   # what the watchdog sees
+        self.watch = progress if progress is not None else BusyWorkers()   # what the watchdog sees
         self.capture_deadline_s = float(capture_deadline_s)
         self.holder = holder                   # named in the session's lock file
         self._session_lock: FolderLock | None = None
@@ -232,7 +234,8 @@ class SessionRunner:
         with self._lock:
             self._require_idle()
             self._stand_at(point)
-            angles = plan_angles(step_deg, tuple(self.servo.limits_deg))
+            low, high = self.servo.limits_deg       # a backend may give a list
+            angles = plan_angles(step_deg, (low, high))
             try:
                 old = find_unfinished(self.data_dir)
                 if old is not None:
@@ -299,12 +302,11 @@ class SessionRunner:
             raise SessionError("a session is already running; stop it first")
 
     def _stand_at(self, point: str) -> None:
-        """Tell the camera where the rig stands (the simulated one renders from there); a camera
-        that is not a `Camera` (a wrapper) has nowhere to be told."""
-        stand_at = getattr(self.camera, "stand_at", None)
+        """Tell `place_rig` where the rig stands (a simulated rig renders from there); a real rig
+        is carried there and has nothing to be told."""
         try:
-            if stand_at is not None:
-                stand_at(point)
+            if self.place_rig is not None:
+                self.place_rig(point)
         except DeviceError as exc:
             raise SessionError(str(exc)) from exc
 
@@ -326,11 +328,10 @@ class SessionRunner:
         self.timings = []
         self._last = SessionUpdate(SessionState.RUNNING, folder.point, 0, len(done), folder.total)
         self._notify(iteration=max(done, default=0))
-        self._thread = threading.Thread(target=self._run, args=(idle,), name=f"session-{folder.point}", daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(folder, idle), name=f"session-{folder.point}", daemon=True)
         self._thread.start()
 
-    def _run(self, idle: threading.Event) -> None:
-        folder = self._folder
+    def _run(self, folder: SessionFolder, idle: threading.Event) -> None:
         jobs: queue.Queue = queue.Queue(maxsize=1)
         order = _InOrder()
         writers = [threading.Thread(target=self._write_loop, args=(folder, jobs, order),
@@ -349,7 +350,7 @@ class SessionRunner:
                                      f"image {iteration} at {angle:g} deg"):
                     failure = self._check_disk(folder, iteration)
                     shot, failure = (None, failure) if failure else self._take(folder, iteration, angle)
-                if failure:
+                if shot is None:     # failure says why
                     break
                 shot.seq, seq = seq, seq + 1
                 jobs.put(shot)

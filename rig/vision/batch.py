@@ -47,7 +47,7 @@ class LocatorSpec:
     token: str = field(default_factory=lambda: uuid.uuid4().hex)   # one locator per spec per worker
 
     def build(self):
-        from rig.vision.models import make_locator
+        from rig.vision.locator_choice import make_locator
         return make_locator(self.room, self.camera, model=self.model, id_mode=self.id_mode, yolo=self.yolo,
                             max_tilt_deg=self.max_tilt_deg, max_position_sigma_m=self.max_position_sigma_m,
                             survey_sigma_m=self.survey_sigma_m,
@@ -143,7 +143,7 @@ def _chunk_results(client, remote_spec, chunk: list[str], future) -> list:
 
 
 def _cluster_failure(path: str, exc: Exception):
-    from rig.vision.locator import LocateResult
+    from rig.vision.results import LocateResult
     return LocateResult(False, f"{Path(path).name}: the cluster could not locate it "
                                f"({type(exc).__name__}: {_one_line(exc)})")
 

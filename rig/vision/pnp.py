@@ -124,6 +124,9 @@ def _planar_twin(pose: Pose, obj, img, matrix, limit, max_tilt_deg: float, agree
                          or np.any(np.linalg.norm(reprojection(raw, obj, matrix) - img, axis=1) > 4 * limit)):
             continue                           # the pose itself, or a twin far outside the noise
         try:
+            if not screened:   # OpenCV 4's LM stalls at a level seed where OpenCV 5's walks on
+                _, rvec, tvec = cv2.solvePnP(obj, img, matrix, None, rvec.copy(), tvec.copy(),
+                                             useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
             rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, rvec.copy(), tvec.copy(), criteria=_LM)
         except cv2.error:
             continue
@@ -146,6 +149,25 @@ def _choose_by_outlines(pose: Pose, twin: Pose, verify, max_cost: float):
         return (pose, twin)[best], ""
     return None, (f"two poses fit the coplanar LEDs alike (outline costs {costs[0]:.3f} and {costs[1]:.3f}); "
                   "a tighter [positioning] max_tilt_deg or more LEDs in view would decide")
+
+
+def refine_from(start: Pose, object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, *,
+                max_residual_px: float, max_tilt_deg: float = 60.0) -> PoseSolution | None:
+    """Levenberg-Marquardt from `start` on every point (ideal pixels), in place of the search over
+    subsets and solvers: the solution, or None unless each point fits within `max_residual_px`
+    and the pose is physically plausible (a stream's fast path, rig.vision.pose_stage)."""
+    obj = np.asarray(object_points, np.float64).reshape(-1, 3)
+    img = np.asarray(image_points, np.float64).reshape(-1, 2)
+    try:
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, matrix, None, start.rvec.reshape(3, 1).copy(),
+                                          start.tvec.reshape(3, 1).copy(), criteria=_LM)
+    except cv2.error:
+        return None
+    pose = Pose.from_opencv(rvec, tvec)
+    res = np.linalg.norm(reprojection(pose, obj, matrix) - img, axis=1)
+    if not np.all(res <= max_residual_px) or not _plausible(pose, obj, max_tilt_deg):
+        return None
+    return PoseSolution(pose, np.ones(len(obj), bool), res, float(np.sqrt(np.mean(res ** 2))))
 
 
 def collinear(obj: np.ndarray, min_ratio: float = 0.08) -> bool:

@@ -26,7 +26,7 @@ from typing import Iterator
 
 from rig.errors import ConfigError
 
-PRELOAD = ["rig.vision.batch", "rig.vision.models"]
+PRELOAD = ["rig.vision.batch", "rig.vision.locator_choice"]
 EXIT_PARENT_GONE = 70
 STOP_WAIT_S = 2.0
 
@@ -126,7 +126,7 @@ class _Pool:
         self._replace(worker, done, todo)
 
     def _replace(self, worker: _Worker, done: dict, todo: deque) -> None:
-        from rig.vision.locator import LocateResult
+        from rig.vision.results import LocateResult
 
         how = worker.how_it_died()
         if worker.task is not None:
@@ -170,7 +170,7 @@ def serve(spec, conn, lifeline) -> None:
 
 def _locate(locator, path: str):
     """The file's LocateResult; an error in the pipeline is this file's failure, not the batch's."""
-    from rig.vision.locator import LocateResult
+    from rig.vision.results import LocateResult
 
     try:
         return locator.locate_file(path)

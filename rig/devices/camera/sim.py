@@ -18,6 +18,7 @@ from typing import Callable
 from rig.devices.base import Camera, CameraError, RawFrame, Servo
 from rig.imaging.raw import dng_bytes
 from rig.model.camera import CameraModel
+from rig.model.clock import sensor_clock_ns
 from rig.model.pose import Pose
 from rig.model.room import Room
 
@@ -116,7 +117,7 @@ class SimCamera(Camera):
             pose = Pose.upward(list(position), angle)
             seed = self.seed * 1_000_003 + self._count
             self._count += 1
-        started_ns = time.monotonic_ns()
+        started_ns = sensor_clock_ns()
         if self.board is not None:
             return self._board_frame(seed, started_ns, with_dng)
         frame = simulator.render(pose, seed=seed)
@@ -158,15 +159,15 @@ class SimCamera(Camera):
             raise CameraError(f"frame rate {fps:g}: give a positive rate")
         simulator = self._stream_simulator(binning)
         period_ns = round(1e9 / fps)
-        t0 = time.monotonic_ns()
+        t0 = sensor_clock_ns()
         last, loop = -1, None
         while not self._closed:
             pose = self._pose_now()
             if loop is None or loop[0] != pose:
                 loop = (pose, self._render_loop(simulator, pose))
-            n = max(last + 1, (time.monotonic_ns() - t0) // period_ns)
+            n = max(last + 1, (sensor_clock_ns() - t0) // period_ns)
             start_ns = t0 + n * period_ns
-            wait_s = (start_ns - time.monotonic_ns()) * 1e-9
+            wait_s = (start_ns - sensor_clock_ns()) * 1e-9
             if wait_s > 0:
                 time.sleep(wait_s)
             last = n
