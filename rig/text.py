@@ -1,5 +1,5 @@
 """Numbers as people read them in the command line's output: no "-0.0", sizes in kB or MB as
-fits, "1 frame" but "2 frames". No I/O."""
+fits, "1 frame" but "2 frames", "3 min 08 s". No I/O."""
 
 from __future__ import annotations
 
@@ -24,3 +24,16 @@ def size(n_bytes: int) -> str:
 def count(n: int, noun: str, plural: str | None = None) -> str:
     """"1 frame", "3 frames"."""
     return f"{n} {noun if n == 1 else plural or noun + 's'}"
+
+
+def duration(seconds: float) -> str:
+    """A time span as a person reads it: "0.4 s", "12 s", "3 min 08 s", "1 h 02 min"."""
+    seconds = max(float(seconds), 0.0)
+    if seconds < 10:
+        return f"{seconds:.1f} s"
+    whole = round(seconds)
+    if whole < 60:
+        return f"{whole} s"
+    if whole < 3600:
+        return f"{whole // 60} min {whole % 60:02d} s"
+    return f"{whole // 3600} h {whole % 3600 // 60:02d} min"

@@ -15,10 +15,9 @@ import logging
 import sys
 import time
 
-from tqdm import tqdm
-
 from rig import config as rigconfig
 from rig.errors import ConfigError
+from rig.progress import Progress, progress
 from rig.text import count, size
 from rig.model.points import SERVO_SPAN_DEG, THESIS_POINTS
 
@@ -120,8 +119,7 @@ def run(args) -> int:
     writer = DatasetWriter(args.out, sim, write_dng=not args.no_dng, image_format=args.format)
     started = time.perf_counter()
     render_s = 0.0
-    bar = tqdm(shots, unit="frame", disable=len(shots) < 2 or not sys.stderr.isatty(), file=sys.stderr)
-    for n, shot in enumerate(bar):
+    for n, shot in enumerate(progress(shots, "simulate")):
         t = time.perf_counter()
         frame = sim.render(shot.pose, seed=args.seed * 1_000_003 + n)
         render_s += time.perf_counter() - t
@@ -143,7 +141,9 @@ def _run_scenario(args) -> int:
         print(f"vlp-rig simulate: --scenario: {exc}", file=sys.stderr)
         return 2
     started = time.perf_counter()
-    count = write_scenario(scenario, args.out, args.limit)
+    frames = min(len(scenario.shots), args.limit or len(scenario.shots))
+    with Progress(frames, f"simulate {scenario.name}") as bar:
+        count = write_scenario(scenario, args.out, args.limit, progress=bar.update)
     print(f"wrote {count} frames of scenario {scenario.name} ({scenario.description}) to {args.out} "
           f"in {time.perf_counter() - started:.1f} s")
     return 0
@@ -172,9 +172,8 @@ def _run_random_poses(args) -> int:
         scenario.shots = sc.random_shots(rng, args.count, *sc.footprint(scenario.room, args.margin),
                                          point=args.scenario, **poses)
     started = time.perf_counter()
-    bar = tqdm(total=args.count, unit="frame", disable=not sys.stderr.isatty(), file=sys.stderr)
-    out = write_delivered(scenario, args.out, args.format if args.format != "tiff" else "png",
-                          progress=lambda: bar.update())
-    bar.close()
+    with Progress(args.count, f"simulate {args.scenario}") as bar:
+        out = write_delivered(scenario, args.out, args.format if args.format != "tiff" else "png",
+                              progress=bar.update)
     print(f"wrote {args.count} {args.scenario} frames to {out} in {time.perf_counter() - started:.1f} s")
     return 0
