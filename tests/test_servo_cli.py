@@ -86,3 +86,31 @@ def test_baud_refuses_a_rate_the_servo_does_not_have(twin, capsys):
         main(["servo", "baud", "12345", "--backend", "herkulex", "--port", twin.port])
     assert exit_info.value.code == 2
     assert twin.eeprom[4] == 0x10                           # nothing written
+
+
+def test_home_from_home_says_no_move_and_a_miss_names_the_servos_margin(twin, capsys):
+    args = ["--backend", "herkulex", "--port", twin.port]
+    assert main(["servo", "home", *args]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("already home at 0.00° (home_deg 0.00°): no move")
+    assert "moved" not in out and twin.position_deg() == pytest.approx(0, abs=1e-6)
+    assert main(["servo", "move", "90", *args]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    # 90° is 276.9 counts from centre: the servo rests on a whole count, at most one short of it
+    assert _angle(first, "moved to") == pytest.approx(90, abs=2 * 0.3255)
+    if "commanded" in first:
+        assert first.endswith("(commanded 90.00°, within the servo's margin of ±0.98°)")
+
+
+def test_the_simulated_servo_rests_short_of_its_goal_never_past_it(capsys):
+    from rig.protocols import herkulex as hx
+
+    for seed in range(6):
+        with SimulatedDRS0101(seed=seed) as twin:
+            assert main(["servo", "move", "40", "--backend", "herkulex", "--port", twin.port]) == 0
+            rest = round(twin.position())
+            assert hx.angle_to_count(40.0) - 1 <= rest <= hx.angle_to_count(40.0)
+            assert main(["servo", "step", "-20", "--backend", "herkulex", "--port", twin.port]) == 0
+            goal = hx.angle_to_count(hx.count_to_angle(rest) - 20.0)
+            assert goal <= round(twin.position()) <= goal + 1
+    capsys.readouterr()

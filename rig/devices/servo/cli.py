@@ -90,13 +90,42 @@ def _act(servo, args, home_deg: float) -> int:
     if args.action == "torque":
         servo.set_torque(args.state == "on")
     elif args.action in ("move", "step", "home"):
+        before = servo.status()
         target = {"move": lambda: args.degrees, "home": lambda: home_deg,
-                  "step": lambda: servo.status().angle_deg + args.degrees}[args.action]()
-        measured = servo.move_to(target)
-        print(f"moved to {number(measured, 2)}° (commanded {number(target, 2)}°)")
+                  "step": lambda: before.angle_deg + args.degrees}[args.action]()
+        measured = servo.move_to(target)      # also turns the torque on, to hold it there
+        if args.action == "home" and _was_there(before, target):
+            print(f"already home at {number(measured, 2)}° (home_deg {number(home_deg, 2)}°): no move")
+        else:
+            print(_arrival(measured, target, servo))
     status = servo.status()
     print(describe(status))
     return EXIT_FAULT if status.faults else 0
+
+
+def _margin_deg(servo) -> float:
+    """How far from its goal the servo counts as arrived: a HerkuleX's own in-position margin
+    (RAM 44), otherwise the configured tolerance."""
+    from rig.protocols.herkulex import DEG_PER_COUNT
+
+    counts = getattr(servo, "in_position_margin", None)
+    return counts * DEG_PER_COUNT if counts is not None else servo.tolerance_deg
+
+
+def _was_there(status: ServoStatus, target: float) -> bool:
+    """At rest within a count of `target` before the move (the smallest step a servo makes)."""
+    from rig.protocols.herkulex import DEG_PER_COUNT
+
+    return not status.moving and abs(status.angle_deg - target) <= DEG_PER_COUNT + 1e-9
+
+
+def _arrival(measured: float, target: float, servo) -> str:
+    """'moved to 89.67° (commanded 90.00°, within the servo's margin of ±0.98°)': a servo rests
+    where its position loop stops, which may be short of the goal by less than its margin."""
+    if round(measured, 2) == round(target, 2):
+        return f"moved to {number(measured, 2)}°"
+    return (f"moved to {number(measured, 2)}° (commanded {number(target, 2)}°, within the servo's margin "
+            f"of ±{number(_margin_deg(servo), 2)}°)")
 
 
 def _change_baud(servo, cfg, rate: int) -> int:

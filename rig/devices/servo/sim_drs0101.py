@@ -2,8 +2,9 @@
 
 It keeps the servo's EEPROM and RAM register maps (RAM 0..47 loaded from EEPROM 6..53 at boot),
 answers according to its ACK policy (factory default: READ and STAT only, never to broadcast),
-moves at a finite speed over the commanded playtime and stops anywhere within its in-position
-margin of the goal (RAM 44, factory 3 counts), reports moving / in position / motor on,
+moves at a finite speed over the commanded playtime and comes to rest as an unloaded one does (at
+most a count short of the goal; a goal where it is already is no move), reports "in position"
+within its in-position margin of the goal (RAM 44, factory 3 counts), moving and motor on,
 refuses targets outside its position limits (pot limit), and can be told to raise any fault.
 Faults in the torque policy (voltage, overheating, overload, driver) free the motor, as the real
 servo does.
@@ -53,8 +54,8 @@ class SimulatedDRS0101(PtyTwin):
     def __init__(self, servo_id: int = hx.DEFAULT_ID, max_speed_dps: float = MAX_SPEED_DPS,
                  start_count: int = hx.COUNT_CENTRE, park_counts: int | None = None, seed: int = 0,
                  clock=time.monotonic, baud: int = 115_200):
-        """park_counts: where a move stops relative to its goal; None: anywhere within the
-        in-position margin register, at random (seeded). baud: the rate in its EEPROM (115200
+        """park_counts: where a move stops relative to its goal; None: as an unloaded servo
+        does (`_settling_error`, the one count of friction at random, seeded). baud: the rate in its EEPROM (115200
         from the factory)."""
         super().__init__()
         self.clock = clock
@@ -272,14 +273,23 @@ class SimulatedDRS0101(PtyTwin):
             self._halt()
             return
         start = self.position()
-        margin = self.in_position_margin()
-        park = self.park_counts if self.park_counts is not None else self._rng.randint(-margin, margin)
+        park = self.park_counts if self.park_counts is not None else self._settling_error(start, jog.position)
         stop = float(min(max(jog.position + park, low), high))
         distance_deg = abs(stop - start) * hx.DEG_PER_COUNT
         duration = max(jog.playtime * hx.PLAYTIME_S, distance_deg / self.max_speed_dps)
         self._move_from, self._goal, self._rest = start, float(jog.position), stop
         self._move_start = self.clock()
         self._move_end = self._move_start + duration
+
+    def _settling_error(self, start: float, goal: int) -> float:
+        """Where an unloaded DRS-0101 comes to rest, relative to its goal (counts): the position
+        loop drives the error into the dead zone (RAM 10, factory 0), and the horn's friction can
+        leave one count more, short of the goal on the side it came from. A goal within a count
+        of where it rests is already reached: it does not move."""
+        if abs(goal - start) <= 1:
+            return start - goal
+        short = self.ram[hx.Ram.DEAD_ZONE] + self._rng.randint(0, 1)
+        return -short if goal > start else short
 
     def _rollback(self, packet):
         keep_id = bool(packet.data[0]) if packet.data else False
