@@ -9,6 +9,7 @@ import OpenCV and the pipeline; `vlp-rig --help` and a misspelt command register
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import logging
 import os
@@ -55,6 +56,29 @@ def _modules_for(argv: list[str] | None) -> list[str]:
     return list(COMMANDS)
 
 
+def _refuse_unknown(parser: argparse.ArgumentParser, argv: list[str], unknown: list[str]) -> None:
+    """Exit 2 with the usage of the (sub)command the flags were given to and the nearest flag it has."""
+    command = _innermost_parser(parser, argv)
+    known = [o for action in command._actions for o in action.option_strings if o.startswith("--")]
+    hints = []
+    for word in unknown:
+        flag = word.split("=", 1)[0]
+        near = difflib.get_close_matches(flag, known, n=1, cutoff=0.6) if flag.startswith("-") else []
+        hints.append(f"{word} (did you mean {near[0]}?)" if near else word)
+    command.error(f"unrecognized arguments: {' '.join(hints)}")
+
+
+def _innermost_parser(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.ArgumentParser:
+    """The parser of the deepest subcommand `argv` names (`calibrate camera`, `servo move`)."""
+    words = iter(argv)
+    while True:
+        choices = next((a.choices for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+        chosen = next((choices[w] for w in words if choices and w in choices), None)
+        if chosen is None:
+            return parser
+        parser = chosen
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # The pipeline's matrices are tiny: a BLAS thread pool costs more than it saves there, and
@@ -67,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     verbose = [a for a in extra if a == "--verbose" or (len(a) > 1 and a.strip("v") == "-")]
     unknown = [a for a in extra if a not in verbose]
     if unknown:
-        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+        _refuse_unknown(parser, argv, unknown)
     args.verbose += sum(1 if a == "--verbose" else len(a) - 1 for a in verbose)
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2), stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")

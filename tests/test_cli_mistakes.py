@@ -49,6 +49,11 @@ def _mistakes(r) -> dict[str, tuple[list[str], str]]:
         "simulate missing room": (["simulate", "--out", str(r / "s"), "--room", str(r / "nope.toml")], "nope.toml"),
         "locate missing image": (["locate", str(r / "nothere.tiff")], "nothere.tiff"),
         "locate empty folder": (["locate", str(r / "empty")], "empty"),
+        "locate a room file": (["locate", str(r / "room.toml")], "room.toml: not an image"),
+        "locate misspelt flag": (["locate", "--jsn", str(r / "img.png")], "(did you mean --json?)"),
+        "calibrate camera misspelt flag": (["calibrate", "camera", str(r / "img.png"), "--board", "9x6",
+                                            "--square-mm", "30", "--out", str(r / "c.yaml"), "--fixk3"],
+                                           "--fixk3 (did you mean --fix-k3?)"),
         "locate camera without row time": (["locate", str(r / "img.png"), "--camera", str(r / "untimed.yaml")],
                                            "row_time_us"),
         "locate camera of another shape": (["locate", str(r / "img.png"), "--camera", str(r / "square.yaml")],
@@ -95,6 +100,16 @@ def test_a_common_mistake_gives_one_line_and_exit_2(name, files, capsys):
     assert code == 2, (code, err)
     message = [line for line in err.splitlines() if "error" in line]
     assert message and word in message[-1], err
+
+
+def test_a_misspelt_flag_shows_the_subcommands_usage_not_the_top_levels(files, capsys):
+    with pytest.raises(SystemExit) as exit:
+        main(["servo", "move", "10", "--backend", "sim", "--timout", "2"])
+    err = capsys.readouterr().err
+    assert exit.value.code == 2
+    assert err.startswith("usage: vlp-rig servo move ")
+    assert err.splitlines()[-1] == ("vlp-rig servo move: error: unrecognized arguments: --timout "
+                                    "(did you mean --timeout?) 2")
 
 
 def test_a_session_folder_without_images_and_a_results_file_of_no_lines(files, tmp_path, capsys):

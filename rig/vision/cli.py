@@ -100,12 +100,16 @@ def _room_and_camera(args, images: list[Path], cfg):
 
 
 def run_locate(args) -> int:
-    from rig.vision.frames import list_images
+    from rig.vision.frames import IMAGE_SUFFIXES, list_images
     from rig.vision.models import choice_for_config, make_locator
 
     for given in map(Path, args.images):
         if not given.exists():
             raise ConfigError(f"{given}: no such image or folder")
+        if given.is_file() and given.suffix.lower() not in IMAGE_SUFFIXES:
+            # named by hand, so a slip (`locate rig.toml`): refused before any frame is read
+            raise ConfigError(f"{given}: not an image (DNG, TIFF, PNG or JPEG); a room or camera file goes "
+                              "with --room / --camera")
         if given.is_dir() and not list_images([given]):
             raise ConfigError(f"{given}: no images in it (DNG, TIFF, PNG, JPEG)")
     images = list_images(args.images, args.raw)
