@@ -175,3 +175,45 @@ def test_from_rig_with_squares_counted_instead_of_inner_corners_stops_early_with
                  "--board", "10x7", "--square-mm", "30", "--out", str(tmp_path / "camera.yaml")])
     err = capsys.readouterr().err
     assert code == 2 and "give --board 9x6" in err and "view_003" in err and "view_004" not in err
+
+
+# --- a wrong --board: given up after the first views, the size that shows named -----------------
+
+@pytest.fixture(scope="module")
+def small_board_photos(tmp_path_factory):
+    """Five photographs of the 9x6 board at 820x616, and five of a grey wall."""
+    camera = CameraModel.load().scaled_to(820, 616)
+    root = tmp_path_factory.mktemp("boards")
+    boards, walls = [], []
+    for k, (rvec, tvec) in enumerate(random_board_poses(camera, BOARD, 5, seed=5)):
+        boards.append(root / f"board_{k}.png")
+        cv2.imwrite(str(boards[-1]), render_board(camera, BOARD, rvec, tvec, seed=k).grey())
+        walls.append(root / f"wall_{k}.png")
+        cv2.imwrite(str(walls[-1]), np.full((616, 820), 90 + k, np.uint8))
+    return [str(p) for p in boards], [str(p) for p in walls]
+
+
+@pytest.mark.parametrize("given, works", [("10x7", "9x6"), ("7x10", "6x9")])
+def test_a_slip_in_board_stops_after_three_images_and_names_the_size_that_works(small_board_photos, tmp_path,
+                                                                                capsys, given, works):
+    """Squares counted (and, for 7x10, the sides swapped too: OpenCV finds a 9x6 board as 6x9 as well)."""
+    boards, _ = small_board_photos
+    code = main(["calibrate", "camera", *boards, "--board", given, "--square-mm", "30",
+                 "--out", str(tmp_path / "c.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.splitlines()[-1].endswith(f"give --board {works}") and "in the first 3 of 5 images" in err
+    assert f"calibrate: looking for the {given} board: 1/5 images" in err      # said after the first
+    assert "4/5" not in err and "5/5" not in err
+    assert not (tmp_path / "c.yaml").exists()
+
+
+def test_images_without_any_board_stop_after_three_saying_what_was_tried(small_board_photos, tmp_path, capsys):
+    _, walls = small_board_photos
+    code = main(["calibrate", "camera", *walls, "--board", "9x6", "--square-mm", "30",
+                 "--out", str(tmp_path / "c.yaml")])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 2
+    assert err[-1] == ("vlp-rig calibrate: error: no board of 9x6 inner corners (nor 8x5, 6x9, 5x8) in the first "
+                       "3 of 5 images; stopped there: check --board (inner corners, COLSxROWS) and that the images "
+                       "show the whole board")

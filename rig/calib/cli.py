@@ -116,8 +116,9 @@ def _write(path: str | Path, text: str) -> None:
 def run_camera(args) -> int:
     from rig.model.board import Checkerboard
     from rig.calib.images import load_grey
-    from rig.calib.intrinsics import calibrate, carry_timing, view_from_image
+    from rig.calib.intrinsics import calibrate, carry_timing, find_views
     from rig.model.camera import CameraModel
+    from rig.progress import Progress
 
     board = Checkerboard.parse(args.board, args.square_mm)
     if args.from_rig:
@@ -125,7 +126,9 @@ def run_camera(args) -> int:
     else:
         if not args.images:
             raise ConfigError("give checkerboard images, or --from-rig N")
-        views = [view_from_image(Path(p).name, load_grey(p), board) for p in args.images]
+        images = [(Path(p).name, lambda p=p: load_grey(p)) for p in args.images]
+        with Progress(len(images), f"calibrate: looking for the {args.board} board", "image") as bar:
+            views = find_views(images, board, on_view=lambda view: bar.update())
     result = calibrate(views, board, fix_k3=args.fix_k3)
     out = Path(args.out)
     previous = CameraModel.load(out) if out.exists() else None
@@ -202,17 +205,14 @@ def _save_view(path: Path, grey) -> None:
 
 
 def _refuse_wrong_board_size(args, board, grey) -> None:
-    """Squares counted instead of inner corners: the board shows at one less each way."""
-    from rig.calib.intrinsics import detect_corners
-    from rig.model.board import Checkerboard
+    """A slip in --board (squares counted, sides swapped): the board shows at that size."""
+    from rig.calib.intrinsics import detect_corners, likely_slips
 
-    if board.cols < 3 or board.rows < 3:
-        return
-    smaller = Checkerboard(board.cols - 1, board.rows - 1, board.square_m)
-    if detect_corners(grey, smaller) is not None:
+    slip = next((s for s in likely_slips(board) if detect_corners(grey, s) is not None), None)
+    if slip is not None:
         raise ConfigError(f"--board {args.board}: no board of {board.cols}x{board.rows} inner corners in 3 views, "
-                          f"but one of {smaller.cols}x{smaller.rows}: --board counts inner corners (squares less "
-                          f"one each way); give --board {smaller.cols}x{smaller.rows}")
+                          f"but one of {slip.cols}x{slip.rows}: --board counts inner corners (squares less "
+                          f"one each way), COLSxROWS; give --board {slip.cols}x{slip.rows}")
 
 
 def _camera_json(result, camera, out: str) -> dict:

@@ -21,7 +21,7 @@ from rig.model.board import Checkerboard
 from rig.calib.images import grey_from_raw
 from rig.imaging.grey import stretch_to_uint8, to_grey
 from rig.devices.base import RawFrame
-from rig.errors import ImageError, RigError
+from rig.errors import ConfigError, ImageError, RigError
 from rig.model.camera import CameraModel
 
 log = logging.getLogger("rig.calib")
@@ -29,10 +29,15 @@ log = logging.getLogger("rig.calib")
 DETECT_MAX_SIDE = 1800   # larger images are searched for the board on a reduced copy
 _SUBPIX = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-4)
 _CALIB = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-12)
+GIVE_UP_AFTER = 3        # images in a row without the board, from the first, before the likely slips are tried
 
 
 class CalibrationError(RigError):
     """Not enough usable views to calibrate."""
+
+
+class BoardSizeError(CalibrationError, ConfigError):
+    """The views show a board of another size than the one given (a slip in --board)."""
 
 
 @dataclass
@@ -100,6 +105,56 @@ def _refine_window(corners: np.ndarray, board: Checkerboard) -> int:
 def view_from_image(name: str, image: np.ndarray, board: Checkerboard) -> View:
     grey = to_grey(image)
     return View(name, detect_corners(grey, board), (grey.shape[1], grey.shape[0]))
+
+
+def likely_slips(board: Checkerboard) -> list[Checkerboard]:
+    """The sizes a person means when the board is not found at the one given: squares counted
+    instead of inner corners (one less each way), columns and rows swapped, or both."""
+    sizes = [(board.cols - 1, board.rows - 1), (board.rows, board.cols), (board.rows - 1, board.cols - 1)]
+    slips = []
+    for cols, rows in dict.fromkeys(sizes):
+        if min(cols, rows) >= 3 and cols != rows:
+            slips.append(Checkerboard(cols, rows, board.square_m))
+    return slips
+
+
+def find_views(images: Sequence[tuple[str, Callable[[], np.ndarray]]], board: Checkerboard,
+               give_up_after: int = GIVE_UP_AFTER, on_view: Callable[[View], None] | None = None) -> list[View]:
+    """The corners in each (name, load) image, in order; `on_view` hears of each as it is done.
+
+    When none of the first `give_up_after` images shows the board, the rest are not searched
+    (a failed search is the slow one): the likely slips are tried on those images, and the error
+    names the size that shows, or says that none did.
+    """
+    views: list[View] = []
+    misses: list[np.ndarray] = []
+    for name, load in images:
+        grey = to_grey(load())
+        view = View(name, detect_corners(grey, board), (grey.shape[1], grey.shape[0]))
+        views.append(view)
+        if on_view is not None:
+            on_view(view)
+        if view.corners is None and len(misses) == len(views) - 1:
+            misses.append(grey)
+            if len(misses) == give_up_after:
+                _refuse_board_size(board, misses, len(images))
+    if misses and len(misses) == len(views):     # fewer images than it gives up after, none with the board
+        _refuse_board_size(board, misses, len(images))
+    return views
+
+
+def _refuse_board_size(board: Checkerboard, greys: list[np.ndarray], n_images: int) -> None:
+    """Raise naming the board size the first images show (BoardSizeError), or that none did."""
+    first = f"the first {len(greys)} of {n_images} images" if len(greys) < n_images else f"the {n_images} image(s)"
+    for slip in likely_slips(board):
+        if any(detect_corners(grey, slip) is not None for grey in greys):
+            raise BoardSizeError(f"--board {board.cols}x{board.rows}: no board of {board.cols}x{board.rows} inner "
+                                 f"corners in {first}, but one of {slip.cols}x{slip.rows}: --board counts inner "
+                                 f"corners (squares less one each way), COLSxROWS; give --board {slip.cols}x{slip.rows}")
+    tried = ", ".join(f"{s.cols}x{s.rows}" for s in likely_slips(board))
+    raise CalibrationError(f"no board of {board.cols}x{board.rows} inner corners (nor {tried}) in {first}; "
+                           "stopped there: check --board (inner corners, COLSxROWS) and that the images show "
+                           "the whole board")
 
 
 def calibrate(views: Sequence[View], board: Checkerboard, fix_k3: bool = False,
