@@ -238,3 +238,31 @@ def test_a_disc_cut_by_the_border_is_boxed_as_its_visible_outline():
         ref = [v + 0.5 for v in led.bbox]
         best = max(found + missed, key=lambda f: iou(f.bbox, ref))
         assert best.led_id == led.id and iou(best.bbox, ref) >= 0.95, (led.id, best.bbox, ref)
+
+
+def test_a_detector_that_finds_nothing_is_said_to_and_validation_figures_are_printed(labelled, tmp_path, capsys):
+    pytest.importorskip("torch")
+    _, dataset, _ = labelled
+    out = tmp_path / "d.onnx"
+    # two epochs at a learning rate of nothing: a network that boxes nothing, as a too-short run does
+    assert main(["train-detector", str(dataset), "--out", str(out), "--imgsz", "224x288", "--epochs", "2",
+                 "--lr", "1e-9"]) == 0
+    captured = capsys.readouterr()
+    line = next(l for l in captured.out.splitlines() if l.startswith("validation:"))
+    assert line.endswith(": 0 boxed (0.0 %), 0 named right (0.0 %), 0 boxes around nothing")
+    assert "train-detector: 1/2 epochs" in captured.err and "train-detector: 2/2 epochs" in captured.err
+    assert ("warning: the model boxes no luminaire in the 3 validation frames, so `locate --yolo` would find "
+            "none with it") in captured.err
+
+
+def test_the_shipped_detector_boxes_and_names_the_labelled_luminaires(labelled):
+    pytest.importorskip("torch")
+    from rig.learn import detector_train
+    from rig.vision.models import MODELS_DIR
+
+    _, dataset, _ = labelled
+    data = detector_train.load_datasets([dataset], (672, 896))       # the shipped model's input
+    checked = detector_train.validate(MODELS_DIR / "led_detector.onnx", data)
+    assert checked.frames == 3 and checked.luminaires > 10
+    assert checked.boxed >= 0.9 * checked.luminaires and checked.named >= 0.9 * checked.luminaires
+    assert checked.line().startswith(f"validation: 3 frames, {checked.luminaires} luminaires: {checked.boxed} boxed")

@@ -10,8 +10,12 @@ from pathlib import Path
 
 from rig import config as rigconfig
 from rig.errors import ConfigError
+from rig.progress import Progress, progress
 
 log = logging.getLogger("rig.learn")
+
+TEST_PER_CLASS = 400            # simulated test crops per LED after training
+EVALUATE_TEST_PER_CLASS = 50    # ... when only judging a model: its figures in under a minute
 
 
 def register(sub) -> None:
@@ -73,7 +77,9 @@ def _register_train(sub) -> None:
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--out", help="ONNX file to write")
-    p.add_argument("--test-per-class", type=int, default=400, help="simulated test crops per LED")
+    p.add_argument("--test-per-class", type=int,
+                   help=f"simulated test crops per LED (default {TEST_PER_CLASS}; with --evaluate "
+                        f"{EVALUATE_TEST_PER_CLASS}, under a minute)")
     p.add_argument("--report", help="folder for report.txt, report.json and confusion_matrix.png")
     p.add_argument("--no-decoder", action="store_true", help="do not compare with the frequency decoder")
     p.add_argument("--seed", type=int, default=0)
@@ -164,7 +170,6 @@ def run_crops(args) -> int:
     from functools import partial
 
     from rig.vision.crops import DISC_RECIPE, LETTERBOX_RECIPE, ROWS_RECIPE, ROWS_SPAN_US
-    from tqdm import tqdm
 
     from rig.storage import atomic_write
     from rig.vision.decode import FrequencyDecoder
@@ -184,8 +189,7 @@ def run_crops(args) -> int:
             raise ConfigError(f"{source}: LED {led_id!r} is not in the room file {room.source}") from None
         decoder = FrequencyDecoder(room)
         images = _images(source)
-        for image in tqdm(images, unit="image", desc=source.name, file=sys.stderr,
-                          disable=len(images) < 3 or not sys.stderr.isatty()):
+        for image in progress(images, f"crops: {source.name}", "image"):
             view = load_file(image)
             found = find_leds(view, room, camera)
             make_crop = RECIPES[recipe]
@@ -347,12 +351,10 @@ def run_train(args) -> int:
     if args.data:
         train_set, test_set = benchmark.load_crops_folder(Path(args.data))
     else:
-        from tqdm import tqdm
-
-        total = (args.simulate + args.test_per_class) * len(room.leds)
-        with tqdm(total=total, unit="crop", desc="simulating crops", file=sys.stderr,
-                  disable=not sys.stderr.isatty()) as bar:
-            train_set, test_set = benchmark.simulated_sets(room, camera, args.simulate, args.test_per_class,
+        test_per_class = args.test_per_class or (EVALUATE_TEST_PER_CLASS if args.evaluate else TEST_PER_CLASS)
+        total = (args.simulate + test_per_class) * len(room.leds)
+        with Progress(total, "train: simulating crops", "crop") as bar:
+            train_set, test_set = benchmark.simulated_sets(room, camera, args.simulate, test_per_class,
                                                            args.seed, decoder=not args.no_decoder, progress=bar.update)
     if not args.evaluate and not args.verbose:
         logging.getLogger("rig.learn").setLevel(logging.INFO)     # one line per epoch
@@ -407,6 +409,12 @@ def run_train_detector(args) -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     detector.export(net, args.out, data.names, imgsz, extra)
     print(f"trained on {n_train} frames in {seconds:.0f} s -> {args.out} ({Path(args.out).stat().st_size} bytes)")
+    checked = detector_train.validate(Path(args.out), data)
+    print(checked.line())
+    if checked.finds_nothing:
+        print(f"vlp-rig train-detector: warning: the model boxes no luminaire in the {checked.frames} validation "
+              f"frames, so `locate --yolo` would find none with it; train longer (--epochs, default 45) or on "
+              "more frames", file=sys.stderr)
     return 0
 
 
@@ -471,15 +479,13 @@ def _result_frames(path: Path, truth) -> list:
 def _session_frames(folder: Path, truth, args) -> list:
     """The frames of a session or dataset folder with their truth and pose (the sidecar's, else
     located here with the folder's room and camera)."""
-    from tqdm import tqdm
 
     from rig.learn.eval_inputs import EvalFrame, frames_of_folder
 
     images = frames_of_folder(folder)
     located = []
     locator = None
-    for image in tqdm(images, unit="frame", desc=folder.name, file=sys.stderr,
-                      disable=len(images) < 3 or not sys.stderr.isatty()):
+    for image in progress(images, f"eval: {folder.name}"):
         found, exact = truth.for_frame(image.name, image)
         result = _sidecar_pose(image) if not args.relocate else None
         if result is None:

@@ -22,6 +22,7 @@ from rig.errors import ConfigError
 from rig.learn.labels import FLIPS, LabelledImage, coco_document, data_yaml, flip, split_names, voc_xml, yolo_text
 from rig.learn.regions import find_leds, grey_image, identify, name_by_pose
 from rig.model.room import Room
+from rig.progress import progress
 from rig.storage import atomic_write
 from rig.vision.frames import FrameView, load_file
 
@@ -59,7 +60,7 @@ class DatasetLabeller:
                                       "separate datasets, or rename one")
                 first[p.stem] = p
         splits = split_names(stems, val_fraction, seed)
-        for path, room, camera in self.sources:
+        for path, room, camera in progress(self.sources, "label", "image"):
             self._label_one(path, room, camera, splits[path.stem])
         _put(self.out / "coco.json", json.dumps(coco_document(self.items, self.names), indent=1).encode())
         _put(self.out / "data.yaml", data_yaml(str(self.out), self.names).encode())

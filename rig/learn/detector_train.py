@@ -21,6 +21,7 @@ import torch
 
 from rig.errors import ConfigError
 from rig.learn import detector as det
+from rig.progress import progress
 from rig.vision.yolo import letterbox
 
 log = logging.getLogger("rig.learn.detector")
@@ -113,7 +114,7 @@ def train(data: DetectionSet, epochs: int, batch: int, seed: int, lr: float = 3e
     h, w = data.images.shape[1:]
     grid = (h // det.STRIDE, w // det.STRIDE)
     started = time.perf_counter()
-    for epoch in range(epochs):
+    for epoch in progress(range(epochs), "train-detector", "epoch"):
         net.train()
         order = rng.permutation(train_idx)
         sums = {"loss": 0.0, "obj": 0.0, "names": 0.0, "l1": 0.0, "iou": 0.0}
@@ -135,3 +136,52 @@ def train(data: DetectionSet, epochs: int, batch: int, seed: int, lr: float = 3e
             log.info("epoch %d/%d  %s  %.0f s", epoch + 1, epochs,
                      "  ".join(f"{k} {v / max(n, 1):.3f}" for k, v in sums.items()), time.perf_counter() - started)
     return net.eval(), time.perf_counter() - started
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The exported detector on the validation frames: of the labelled luminaires, how many it
+    boxes (IoU at least 0.5 with one of its boxes) and names right, and its boxes around nothing."""
+    frames: int
+    luminaires: int
+    boxed: int
+    named: int
+    extra: int
+
+    def line(self) -> str:
+        if not self.frames:
+            return "validation: no val frames in the datasets (`vlp-rig label --val-fraction`), nothing measured"
+        share = lambda n: f"{100 * n / max(self.luminaires, 1):.1f} %"      # noqa: E731
+        return (f"validation: {self.frames} frames, {self.luminaires} luminaires: {self.boxed} boxed "
+                f"({share(self.boxed)}), {self.named} named right ({share(self.named)}), "
+                f"{self.extra} boxes around nothing")
+
+    @property
+    def finds_nothing(self) -> bool:
+        return self.luminaires > 0 and self.boxed == 0
+
+
+MATCH_IOU = 0.5
+
+
+def validate(model_path: Path, data: DetectionSet) -> Validation:
+    """`model_path` run on the val split as `locate --yolo` runs it (onnxruntime, its NMS)."""
+    from rig.vision.yolo import YoloDetector, iou_one_to_many
+
+    detector = YoloDetector(model_path)
+    val = [i for i, part in enumerate(data.split) if part == "val"]
+    luminaires = boxed = named = extra = 0
+    for i in val:
+        found = detector.detect(data.images[i])
+        boxes = np.array([d.bbox for d in found], float).reshape(-1, 4)
+        free = np.ones(len(found), bool)
+        for box, cls in zip(data.boxes[i], data.classes[i]):
+            luminaires += 1
+            overlap = np.where(free, iou_one_to_many(box, boxes), 0.0) if len(found) else np.zeros(0)
+            if len(overlap) and overlap.max() >= MATCH_IOU:
+                best = int(overlap.argmax())
+                free[best] = False
+                boxed += 1
+                named += found[best].class_index == int(cls)
+        extra += int(free.sum())
+    return Validation(len(val), luminaires, boxed, named, extra)

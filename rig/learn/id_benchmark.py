@@ -21,6 +21,7 @@ from rig.errors import ConfigError
 from rig.learn.crops import dequantise_crop
 from rig.learn.report import classification_report, confusion_matrix, plot_confusion
 from rig.learn.synth import CropSet, simulate_crops
+from rig.text import size
 from rig.vision.decode import combine_scores
 
 log = logging.getLogger("rig.learn.id_benchmark")
@@ -111,7 +112,7 @@ def train_and_export(arch: str, train_set: CropSet, room, path: Path, epochs: in
                    extra={"train_crops": len(train_set.labels), "epochs": epochs, "seed": seed,
                           "train_seconds": round(time.perf_counter() - started)},
                    recipe=recipe, span_us=train_set.row_span_us or trainer.ROWS_SPAN_US)
-    log.warning("wrote %s (%.0f kB)", path, path.stat().st_size / 1024)
+    print(f"wrote {path} ({size(path.stat().st_size)})")
 
 
 def _recipe_for(arch: str, train_set: CropSet, preferred: str) -> str:

@@ -24,6 +24,7 @@ from torch import nn
 
 from rig import __version__
 from rig.learn.onnx_meta import stamp_metadata
+from rig.progress import progress
 from rig.vision.crops import CROP_SIZE, DISC_RECIPE, LETTERBOX_RECIPE, ROWS_RECIPE, ROWS_SPAN_US
 
 log = logging.getLogger("rig.learn.train")
@@ -136,7 +137,7 @@ def train(arch: str, crops: np.ndarray, labels: np.ndarray, n_classes: int, epoc
     x_all = torch.from_numpy(np.ascontiguousarray(crops, np.float32)).unsqueeze(1)
     y_all = torch.from_numpy(np.asarray(labels, np.int64))
     gen = torch.Generator().manual_seed(seed)
-    for epoch in range(epochs):
+    for epoch in progress(range(epochs), "train", "epoch"):
         net.train()
         order = torch.randperm(len(x_all), generator=gen)
         started, total, correct = time.perf_counter(), 0.0, 0
