@@ -177,3 +177,15 @@ def test_fixed_time_model_crops_by_its_span_and_the_image_row_time(tmp_path):
     slow = LedClassifier(tmp_path / "rows.onnx", camera=camera.with_timing(row_time_us=2 * camera.row_time_us))
     assert stripe_period(slow.crop(full, (420, 1120, 580, 1280))) == pytest.approx(2 * period_full, abs=0.6)
     assert len(clf.classify(full, [(420, 1120, 580, 1280)])) == 1
+
+
+@pytest.mark.slow
+def test_judging_the_shipped_model_takes_50_crops_per_led_and_says_how_far_it_has_got(capsys):
+    from rig.cli import main
+
+    assert main(["train", "--simulate", "0", "--evaluate", "builtin:led_id_small", "--no-decoder"]) == 0
+    captured = capsys.readouterr()
+    leds = len(Room.load().leds)
+    assert f"CNN: 100.00 % of {50 * leds} (0 wrong)" in captured.out
+    assert f"train: simulating crops: {50 * leds}/{50 * leds} crops, " in captured.err
+    assert "left" in captured.err.splitlines()[0]
