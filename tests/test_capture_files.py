@@ -86,7 +86,11 @@ def test_camera_info_lists_modes_limits_and_the_configured_format(quick_config, 
     assert info["raw_format"]["bayer_order"] == "BGGR" and info["raw_format"]["size"] == [820, 616]
     assert info["sensor_modes"] and "ExposureTime" in info["controls"]
     assert main(["camera", "info", "--config", quick_config]) == 0
-    assert "Bayer order BGGR" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "Bayer order BGGR" in out
+    # the mode the captures use and the binned one `track` streams, each said
+    assert "820x616  21.19 fps  exposure from 75.616 µs  <- capture, session, run (the configured raw size)" in out
+    assert "410x308  41.85 fps  exposure from 75.616 µs  <- track (--binning 2, its default)" in out
 
 
 def test_picamera2_backend_off_the_pi_says_how_to_install_it(capsys):

@@ -57,13 +57,25 @@ def run_info(args) -> int:
     for mode in info["sensor_modes"]:
         size = mode.get("size", ["?", "?"])
         limits = mode.get("exposure_limits") or []
+        used = _used_by(size, raw["size"])
         print(f"  {mode.get('format', '?'):>14} {size[0]}x{size[1]}  {mode.get('fps', '?')} fps  "
-              f"exposure from {limits[0] if limits else '?'} µs")
+              f"exposure from {limits[0] if limits else '?'} µs{f'  <- {used}' if used else ''}")
     print("control limits (min, max, default):")
     for name in ("ExposureTime", "AnalogueGain", "FrameDurationLimits", "ColourGains"):
         if name in info["controls"]:
             print(f"  {name}: {tuple(info['controls'][name])}")
     return 0
+
+
+def _used_by(size, raw_size) -> str:
+    """Which commands stream a mode: the configured raw size is the captures', its 2x2 binning
+    the live stream's (`track --binning`, default 2)."""
+    size, raw_size = tuple(size), tuple(raw_size)
+    if size == raw_size:
+        return "capture, session, run (the configured raw size)"
+    if size == (raw_size[0] // 2, raw_size[1] // 2):
+        return "track (--binning 2, its default)"
+    return ""
 
 
 def run_capture(args) -> int:

@@ -22,6 +22,7 @@ from rig.model.room import Room
 
 # The IMX219's full-resolution mode frame time (≈ 21.2 fps); the simulated sensor keeps it.
 FRAME_DURATION_US = 47183
+BINNED_FPS = 41.85      # its 2x2-binned mode, the one `track` streams (rig/track/sources.py)
 BIT_DEPTH = 10
 
 
@@ -72,8 +73,10 @@ class SimCamera(Camera):
             "backend": "sim",
             "model": "imx219 (simulated)",
             "sensor_modes": [{"format": f"{fmt}_CSI2P", "unpacked": fmt, "bit_depth": BIT_DEPTH,
-                              "size": [cam.width, cam.height], "fps": round(1e6 / FRAME_DURATION_US, 2),
-                              "exposure_limits": [round(self.min_exposure_us, 3), 11_766_829]}],
+                              "size": [width, height], "fps": fps,
+                              "exposure_limits": [round(self.min_exposure_us, 3), 11_766_829]}
+                             for width, height, fps in ((cam.width, cam.height, round(1e6 / FRAME_DURATION_US, 2)),
+                                                        (cam.width // 2, cam.height // 2, BINNED_FPS))],
             "controls": {"ExposureTime": [int(self.min_exposure_us), 11_766_829, None],
                          "AnalogueGain": [1.0, 10.666667, None]},
             "raw_format": {"format": fmt, "size": [cam.width, cam.height], "stride": cam.width * 2,
