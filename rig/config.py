@@ -80,7 +80,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "save_workers": Key(int, 1, "", 1, 8, help="frames saved in parallel while the rig moves on"),
     },
     "positioning": {
-        "enabled": Key(bool, False),
+        "enabled": Key(bool, False, help="locate every frame as it is saved: poses on the touchscreen, to "
+                                         "`ctl subscribe` and in the sidecars; `run --sim` and `demo` turn it on "
+                                         "unless the file sets it"),
         "model": Key(str, "", help="LED-ID classifier ONNX (path, or builtin:led_id_small); empty: frequency decoder only"),
         "id_mode": Key(str, "vote", choices=("vote", "replace"),
                        help="the classifier votes with the frequency decoder, or replaces it"),
@@ -121,10 +123,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
 class Config:
     """Validated configuration: `cfg.section.key`, plus `path_of` for path keys."""
 
-    def __init__(self, values: dict[str, dict[str, Any]], source: str, base_dir: Path):
+    def __init__(self, values: dict[str, dict[str, Any]], source: str, base_dir: Path,
+                 given: frozenset[tuple[str, str]] = frozenset()):
         self._values = values
         self.source = source
         self.base_dir = base_dir
+        self._given = given
         for name, section in values.items():
             setattr(self, name, _Section(name, section))
 
@@ -139,6 +143,10 @@ class Config:
     def get(self, section: str, key: str) -> Any:
         return self._values[section][key]
 
+    def given(self, section: str, key: str) -> bool:
+        """Whether the file (or a command-line override) set this key, rather than its default."""
+        return (section, key) in self._given
+
     def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> "Config":
         """A copy with some keys replaced (command-line flags), validated like the file."""
         merged = {s: dict(v) for s, v in self._values.items()}
@@ -146,7 +154,8 @@ class Config:
             for key, value in keys.items():
                 merged[section][key] = _check(section, key, value, f"{self.source} (override)")
         _check_ports(merged, f"{self.source} (override)")
-        return Config(merged, self.source, self.base_dir)
+        given = self._given | {(section, key) for section, keys in overrides.items() for key in keys}
+        return Config(merged, self.source, self.base_dir, given)
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         return {s: dict(v) for s, v in self._values.items()}
@@ -192,7 +201,8 @@ def parse(text: str, source: str = "<rig.toml>", base_dir: Path | None = None) -
         for key, value in table.items():
             values[section][key] = _check(section, key, value, source)
     _check_ports(values, source)
-    return Config(values, source, base_dir or Path.cwd())
+    given = frozenset((section, key) for section, table in doc.items() for key in table)
+    return Config(values, source, base_dir or Path.cwd(), given)
 
 
 def serial_ports_in_use(values: dict[str, dict[str, Any]]) -> dict[str, str]:
@@ -249,6 +259,19 @@ def _check(section: str, key: str, value: Any, source: str) -> Any:
         if not all(math.isfinite(v) for v in value):
             raise ConfigError(f"{where}: must be finite numbers, got {value!r}")
     return value
+
+
+def positioning_summary(cfg: Config) -> str:
+    """One line saying whether the rig locates its frames, and with what; or how to turn it on."""
+    pos = cfg.positioning
+    where = "" if cfg.source == DEFAULT_SOURCE else f" in {cfg.source}"
+    if not pos.enabled:
+        return (f"positioning off ([positioning] enabled = false{where}): frames are saved, not located; "
+                "set enabled = true to see poses")
+    how = (f"YOLO detector {pos.yolo}" if pos.yolo else
+           f"ROI + frequency decoder, LED-ID classifier {pos.model} ({pos.id_mode})" if pos.model else
+           "ROI + frequency decoder")
+    return f"positioning on: every frame is located as it is saved ({how})"
 
 
 def check_host(cfg: Config) -> None:

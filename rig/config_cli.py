@@ -27,4 +27,5 @@ def _check(args) -> int:
     room, camera = rigconfig.load_room_and_camera(cfg)
     print(f"{args.file}: ok; room {room.source} ({len(room.leds)} LEDs), camera {camera.source} "
           f"({camera.width}x{camera.height}, row time {camera.row_time_us} µs, exposure {camera.exposure_us} µs)")
+    print(rigconfig.positioning_summary(cfg))
     return 0

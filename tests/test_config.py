@@ -170,3 +170,26 @@ def test_a_fifo_given_as_the_config_is_refused_without_blocking(tmp_path, capsys
     os.mkfifo(fifo)
     code, err = config_check(fifo, capsys)
     assert code == 2 and f"{fifo}: not a regular file" in err
+
+
+def test_the_simulated_rig_locates_its_frames_and_a_real_config_says_whether_it_does(tmp_path, capsys):
+    from rig.cli import main
+    from rig.daemon.run import config_for_run
+
+    assert config_for_run(None).positioning.enabled                  # `vlp-rig run`: the simulated rig
+    quiet = tmp_path / "rig.toml"
+    quiet.write_text('[capture]\ndata_dir = "captures"\n')
+    assert config_for_run(str(quiet), sim=True).positioning.enabled  # `run --sim` with a file silent on it
+    assert not config_for_run(str(quiet)).positioning.enabled        # a real rig: off unless it says
+    off = tmp_path / "off.toml"
+    off.write_text("[positioning]\nenabled = false\n")
+    assert not config_for_run(str(off), sim=True).positioning.enabled   # what the file says wins
+    assert main(["config", "check", str(quiet)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        f"positioning off ([positioning] enabled = false in {quiet}): frames are saved, not located; "
+        "set enabled = true to see poses")
+    (tmp_path / "on.toml").write_text('[positioning]\nenabled = true\nmodel = "builtin:led_id_small"\n')
+    assert main(["config", "check", str(tmp_path / "on.toml")]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        "positioning on: every frame is located as it is saved (ROI + frequency decoder, LED-ID classifier "
+        "builtin:led_id_small (vote))")

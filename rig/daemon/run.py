@@ -488,6 +488,8 @@ def config_for_run(config: str | None, sim: bool = False, data: str | None = Non
         overrides["capture"] = {"write_dng": False}
     if sim:
         overrides.update(servo={"backend": "sim"}, camera={"backend": "sim"}, display={"backend": "sim"})
+    if (sim or config is None) and not cfg.given("positioning", "enabled"):
+        overrides["positioning"] = {"enabled": True}      # the simulated rig shows what it is for: poses
     if data:
         overrides.setdefault("capture", {})["data_dir"] = str(Path(data).resolve())
     if socket:
@@ -511,6 +513,9 @@ def run_daemon(args) -> int:
         logging.getLogger("rig").setLevel(logging.INFO)   # journald keeps what the daemon says
     from rig.config import check_host
 
+    from rig.config import positioning_summary
+
     cfg = config_for_run(args.config, args.sim, args.data, args.socket, args.binning, args.no_dng)
     check_host(cfg)
+    log.info("%s", positioning_summary(cfg))
     return Daemon(cfg).run()
