@@ -74,6 +74,8 @@ def run(args) -> int:
     data_dir = cfg.path_of("capture", "data_dir") or Path("captures")
     with FolderLock.take(data_dir, "vlp-rig session", kind="data folder"), \
             wiring.open_servo(cfg) as servo, wiring.open_camera(cfg, servo) as camera:
+        if not args.resume:
+            print(_cost(cfg, camera, point, step, data_dir), file=sys.stderr)
         runner = wiring.session_runner(cfg, camera, servo, wiring.locator_from_config(cfg),
                                        on_update=_print_update, holder="vlp-rig session")
         runner.overlap_writes = not args.no_overlap
@@ -99,6 +101,22 @@ def run(args) -> int:
     if interrupted and runner.state != SessionState.DONE:
         return 130                      # stopped by Ctrl-C: not a finished session
     return 1 if runner.state == SessionState.ERROR else 0
+
+
+def _cost(cfg, camera, point: str, step: float, data_dir: Path) -> str:
+    """What the session will write, said before the first move; ConfigError when the disk
+    cannot hold it and the [capture] min_free_mb floor."""
+    from rig import costs
+    from rig.model.points import servo_angles
+    from rig.text import count
+
+    width, height = camera.info()["raw_format"]["size"]
+    images = len(servo_angles(step))
+    need = images * costs.frame_bytes(width, height, cfg.capture.write_dng)
+    disk = costs.disk_cost(data_dir, need, f"{count(images, 'image')} of {width}x{height}", "--step",
+                           "a larger --step, --no-dng, or --data on another disk",
+                           keep_free=int(cfg.capture.min_free_mb * 1e6))
+    return f"session: {count(images, 'image')} of {width}x{height} at point {point}, one every {step:g}°: {disk}"
 
 
 def _resume_flags(args) -> str:

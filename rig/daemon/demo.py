@@ -20,7 +20,7 @@ from pathlib import Path
 
 from rig.config import defaults
 from rig.daemon.run import Daemon
-from rig.errors import RigError
+from rig.errors import ConfigError, RigError
 from rig.evaluation import error_line, pose_errors
 from rig.evaluation import summarise as summarise_errors
 
@@ -40,6 +40,10 @@ def demo_config(out: Path, socket_path: Path, binning: int, write_dng: bool, sav
 def run_demo(out: Path, point: int = 6, step: int = 40, binning: int = 1, write_dng: bool = True,
              timeout_s: float = 600.0, say=print, save_workers: int = 1) -> dict:
     """Run the story; returns the summary (also written to out/summary.json)."""
+    _refuse_foreign_folder(out)
+    config = demo_config(out, Path("ctl.sock"), binning, write_dng, save_workers)   # the flags checked
+    if 0 < step <= 320:                 # any other step: the screen refuses it, and says why
+        say(_cost(out, point, step, config))
     out.mkdir(parents=True, exist_ok=True)
     cleared = clear_previous_demo(out)
     if cleared:
@@ -88,6 +92,34 @@ def run_demo(out: Path, point: int = 6, step: int = 40, binning: int = 1, write_
 
 
 DEMO_MARKER = ".vlp-rig-demo"
+
+
+def _refuse_foreign_folder(out: Path) -> None:
+    """The demo replaces its own earlier output; a folder holding anything else (a `simulate`
+    dataset, captures) is refused rather than mixed with a session."""
+    if not out.is_dir() or (out / DEMO_MARKER).exists():
+        return
+    others = sorted(p.name for p in out.iterdir())
+    if others:
+        shown = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
+        raise ConfigError(f"--out {out}: holds files the demo did not write ({shown}); give a new or empty folder")
+
+
+def _cost(out: Path, point: int, step: int, config) -> str:
+    """'demo: 9 images of 3280x2464 at point 6: up to 581.7 MB in demo-out (…free)', said before
+    anything runs; ConfigError when the disk cannot hold them."""
+    from rig import costs
+    from rig.config import load_room_and_camera
+    from rig.model.points import servo_angles
+    from rig.text import count
+
+    camera = load_room_and_camera(config)[1]           # the sim camera renders its size / binning
+    width, height = round(camera.width / config.sim.binning), round(camera.height / config.sim.binning)
+    images = len(servo_angles(step))
+    need = images * costs.frame_bytes(width, height, config.capture.write_dng)
+    disk = costs.disk_cost(out, need, f"{count(images, 'image')} of {width}x{height}", "--out",
+                           "--binning 2 or 4, --no-dng, or a folder on another disk")
+    return f"demo: {count(images, 'image')} of {width}x{height} at point {point}: {disk}"
 
 
 def clear_previous_demo(out: Path) -> int:

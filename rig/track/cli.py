@@ -20,6 +20,8 @@ import time
 
 from rig import config as rigconfig
 from rig.errors import ConfigError
+from rig.progress import Progress
+from rig.text import count
 
 log = logging.getLogger("rig.track")
 
@@ -117,10 +119,22 @@ def _sim_frames(args, room, stream_camera, tracker):
     args.duration = 2.0 if args.duration is None else args.duration
     if args.speed <= 0 or args.duration <= 0 or args.fps <= 0:
         raise ConfigError("--speed, --duration and --fps must be positive")
-    log.warning("rendering %d simulated frames first", round(args.duration * args.fps))
-    sim = SimTrajectory(room, stream_camera, thesis_loop(args.speed), fps=args.fps, duration_s=args.duration,
-                        seed=args.seed)
+    frames = max(1, round(args.duration * args.fps))
+    print(f"track: rendering {count(frames, 'simulated frame')} ({stream_camera.width}x{stream_camera.height}) "
+          f"first, then streaming them at {args.fps:g} fps: {_sim_memory(frames, stream_camera)}", file=sys.stderr)
+    with Progress(frames, "track: rendering") as bar:
+        sim = SimTrajectory(room, stream_camera, thesis_loop(args.speed), fps=args.fps, duration_s=args.duration,
+                            seed=args.seed, progress=bar.update)
     return sim.frames(stop=tracker.stopped)
+
+
+def _sim_memory(frames: int, camera) -> str:
+    """The rendered frames are held in memory until streamed: say how much, refuse beyond what is free."""
+    from rig import costs
+
+    need = frames * camera.width * camera.height * costs.MOSAIC_BYTES_PER_PIXEL
+    return costs.memory_cost(need, f"--duration and --fps: {count(frames, 'frame')} of "
+                                   f"{camera.width}x{camera.height}", "a shorter --duration, a lower --fps or --binning 4")
 
 
 def _camera_frames(cfg, tracker, room, camera_model, args):
