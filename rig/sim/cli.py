@@ -74,16 +74,13 @@ def _points(spec: str | None) -> list[str] | None:
 
 def _state_disk_use(args, camera, frames: int) -> None:
     """Say how much the frames take before rendering them; refuse when the disk cannot hold them."""
-    import shutil
-    from pathlib import Path
+    from rig import costs
 
     pixels = camera.width * camera.height
-    per_frame = {"tiff": 6 * pixels, "png": 6 * pixels, "jpg": 3 * pixels // 4}[args.format]  # png/jpg: at most
-    per_frame += 0 if args.no_dng else 2 * pixels
-    need = frames * per_frame
-    where = Path(args.out)
-    probe = next((p for p in (where, *where.parents) if p.exists()), Path("."))
-    free = shutil.disk_usage(probe).free
+    per_pixel = {"tiff": costs.TIFF_BYTES_PER_PIXEL, "png": costs.TIFF_BYTES_PER_PIXEL, "jpg": 0.75}[args.format]
+    per_pixel += 0 if args.no_dng else costs.DNG_BYTES_PER_PIXEL          # png/jpg: at most
+    need = frames * round(pixels * per_pixel)
+    free = costs.free_disk(args.out)
     print(f"rendering {count(frames, 'frame')} ({camera.width}x{camera.height}): up to {size(need)} in {args.out} "
           f"({size(free)} free)", file=sys.stderr)
     if need > free:
