@@ -23,6 +23,7 @@ from rig.daemon.run import Daemon
 from rig.errors import ConfigError, RigError
 from rig.evaluation import error_line, pose_errors
 from rig.evaluation import summarise as summarise_errors
+from rig.progress import PLAIN_EVERY_S
 
 log = logging.getLogger("rig.daemon.demo")
 
@@ -159,13 +160,19 @@ def _follow(daemon: Daemon, screen, timeout_s: float, say) -> tuple[dict, list[f
     status = _wait(daemon, lambda s: s["state"] != "standby" or s["message"] != "", 30)
     if status["state"] != "running":
         return status, times                # refused: the message says why
+    said = started
     while True:
         status = daemon.call({"cmd": "status"})["status"]
+        now = time.monotonic()
         if status["done"] > seen:
-            seen = status["done"]
-            times.append(time.monotonic())
-            say(f"  {time.monotonic() - started:6.1f} s  image {seen}/{status['total']}  {status['last_file']}  "
+            seen, said = status["done"], now
+            times.append(now)
+            say(f"  {now - started:6.1f} s  image {seen}/{status['total']}  {status['last_file']}  "
                 f"{status['pose'] or '(locating)'}")
+        elif now - said >= PLAIN_EVERY_S and status["state"] == "running":
+            said = now                      # a full-size frame takes seconds: never a silent wait
+            say(f"  {now - started:6.1f} s  image {seen + 1}/{status['total'] or '?'} under way "
+                "(turn, capture, save, locate)")
         if status["state"] != "running":
             return status, times
         if time.monotonic() - started > timeout_s:
