@@ -22,20 +22,22 @@ T = TypeVar("T")
 class Progress:
     """Counts steps of `total` (None: unknown) and says so; a context manager that closes the bar.
 
-    `what` names the work ("simulate", "calibrate: views"); `unit` the thing counted.
+    `what` names the work ("simulate", "calibrate: views"); `unit` the thing counted; `plain`
+    False leaves out the plain lines (a loop that prints a line of its own for every step).
     """
 
     def __init__(self, total: int | None, what: str, unit: str = "frame", *, stream: TextIO | None = None,
                  every_s: float = PLAIN_EVERY_S, clock: Callable[[], float] = time.monotonic,
-                 tty: bool | None = None):
+                 tty: bool | None = None, plain: bool = True):
         self.total, self.what, self.unit = total, what, unit
         self.stream = stream if stream is not None else sys.stderr
         self.every_s, self.clock = every_s, clock
         self.done = 0
         self.started = clock()
         self._said_at: float | None = None
-        self.silent = total is not None and total < 2     # one step needs no progress report
         use_bar = _is_tty(self.stream) if tty is None else tty
+        # one step needs no progress report
+        self.silent = (total is not None and total < 2) or not (use_bar or plain)
         self._bar = self._open_bar() if use_bar and not self.silent else None
 
     def _open_bar(self):
@@ -67,12 +69,13 @@ class Progress:
             text += f", about {duration(elapsed / self.done * (self.total - self.done))} left"
         return text
 
-    def write(self, text: str) -> None:
-        """A line of its own, above the bar on a terminal (the bar is not torn)."""
+    def write(self, text: str, file: TextIO | None = None) -> None:
+        """A line of its own (on `file`, default the progress stream), above the bar on a terminal
+        (the bar is not torn)."""
         if self._bar is not None:
-            self._bar.write(text, file=self.stream)
+            self._bar.write(text, file=file or self.stream)
         else:
-            print(text, file=self.stream, flush=True)
+            print(text, file=file or self.stream, flush=True)
 
     def close(self) -> None:
         if self._bar is not None:

@@ -57,3 +57,19 @@ def test_simulate_says_how_far_it_has_got(tmp_path, capsys):
     assert err[0].startswith("rendering 3 frames (410x308)")
     assert err[1].startswith("simulate: 1/3 frames, ") and err[1].endswith(" left")
     assert err[-1].startswith("simulate: 3/3 frames, ")
+
+
+def test_locate_in_a_pipe_prints_no_bar_and_with_json_says_how_far_it_has_got(tmp_path, capsys):
+    from rig.cli import main
+
+    assert main(["simulate", "--out", str(tmp_path / "s"), "--points", "6", "--step", "160", "--binning", "8",
+                 "--no-dng"]) == 0
+    capsys.readouterr()
+    assert main(["locate", str(tmp_path / "s")]) == 0
+    captured = capsys.readouterr()
+    images = [line.split(":")[0] for line in captured.out.splitlines() if not line.startswith("  note")]
+    assert images == ["VLP_6_1.tiff", "VLP_6_2.tiff", "VLP_6_3.tiff"]
+    assert captured.err == "3 of 3 images located\n"          # the lines are its progress; no bar's debris
+    assert main(["locate", "--json", str(tmp_path / "s")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("locate: 1/3 images, ") and err[-1].startswith("locate: 3/3 images, ")

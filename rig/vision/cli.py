@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from rig import config as rigconfig
 from rig.errors import ConfigError
+from rig.progress import Progress
 from rig.text import number
 
 log = logging.getLogger("rig.vision")
@@ -126,10 +127,9 @@ def run_locate(args) -> int:
                                yolo_centres=args.yolo_centres)
     locator = make_locator(room, camera, **choice, kalman=args.kalman)   # a bad model fails before any image
     results = _located(args, images, locator, room, camera, choice)
-    bar = tqdm(zip(images, results), total=len(images), unit="image", file=sys.stderr,
-               disable=args.json or len(images) < 2)
+    bar = Progress(len(images), "locate", "image", plain=args.json)    # text mode: a line per image anyway
     fixes, reasons = 0, set()
-    for path, result in bar:
+    for path, result in zip(images, results):
         fixes += result.ok
         reasons.add("" if result.ok else _without_name(result.reason, path))
         doc = result.to_json(path.name)
@@ -144,6 +144,8 @@ def run_locate(args) -> int:
         except BrokenPipeError:                # e.g. `vlp-rig locate --json DIR | head`
             sys.stdout = open(os.devnull, "w")
             return 0
+        bar.update()
+    bar.close()
     if not args.json:
         print(f"{fixes} of {len(images)} images located", file=sys.stderr)
     (reason,) = reasons if len(reasons) == 1 else ("",)
