@@ -62,7 +62,7 @@ def test_simulate_says_how_far_it_has_got(tmp_path, capsys):
 def test_locate_in_a_pipe_prints_no_bar_and_with_json_says_how_far_it_has_got(tmp_path, capsys):
     from rig.cli import main
 
-    assert main(["simulate", "--out", str(tmp_path / "s"), "--points", "6", "--step", "160", "--binning", "8",
+    assert main(["simulate", "--out", str(tmp_path / "s"), "--points", "6", "--step", "160", "--binning", "4",
                  "--no-dng"]) == 0
     capsys.readouterr()
     assert main(["locate", str(tmp_path / "s")]) == 0
