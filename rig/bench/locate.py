@@ -1,4 +1,4 @@
-"""`vlp-rig bench`: accuracy, ID accuracy and latency of the Locator on frames with ground truth.
+"""The locate bench: accuracy, ID accuracy and latency of the Locator on frames with ground truth.
 
 The locator is the ROI + decoder by default, or, as `locate` takes them, with a learned LED-ID
 classifier voting or replacing the decoder (--model, --id-mode) or a YOLO detector (--yolo), so
@@ -29,8 +29,8 @@ from rig.imaging.raw import tiff_bytes
 from rig.model.pose import Pose
 from rig.model.room import MIRROR_X
 from rig.vision.locator import LocateResult, Locator
-from rig.vision.uncertainty import normalised_errors
 from rig.vision.pnp import collinear
+from rig.vision.uncertainty import normalised_errors
 
 @dataclass
 class FrameRecord:
@@ -189,7 +189,7 @@ def run_folder(folder: str | Path, progress=None, make_locator=None) -> list[Fra
     return records
 
 
-def summarize(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = ()) -> dict:
+def scenario_summary(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = ()) -> dict:
     """The numbers the bench prints for one scenario: rig.evaluation's summary of every frame,
     its fix rate also over the frames that show >= 3 luminaires and over those not all on one line."""
     eligible = [r for r in records if r.shown >= 3]
