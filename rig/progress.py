@@ -69,6 +69,12 @@ class Progress:
             text += f", about {duration(elapsed / self.done * (self.total - self.done))} left"
         return text
 
+    def retitle(self, what: str) -> None:
+        """Name the work anew (the scenario now running), for the bar and the next plain line."""
+        self.what = what
+        if self._bar is not None:
+            self._bar.set_description(what)
+
     def write(self, text: str, file: TextIO | None = None) -> None:
         """A line of its own (on `file`, default the progress stream), above the bar on a terminal
         (the bar is not torn)."""

@@ -125,3 +125,12 @@ def test_the_shipped_detector_locates_the_thesis_frame_through_the_outlines_in_i
     thesis, _ = _locate(capsys, "--room", "builtin:thesis-from-below", "--yolo", "builtin:led_detector",
                         "--yolo-centres", "box")
     assert not thesis["ok"]
+
+
+@pytest.mark.slow
+def test_bench_real_runs_only_the_real_frames(capsys):
+    assert main(["bench", "--real", str(FRAME.parents[1])]) == 0
+    out, err = capsys.readouterr()
+    assert out.startswith("== real frames: ") and "thesis/VLP_11_8.tiff: PASS" in out
+    assert out.count("== ") == 1 and "track" not in out     # no simulated scenario, no stream bench
+    assert "bench finished in" in err

@@ -54,6 +54,22 @@ def test_locate_human_output_and_missing_room_file(sim_folder, capsys):
 
 
 @pytest.mark.slow
+def test_bench_compare_prints_the_readmes_table_and_its_progress(capsys):
+    assert main(["bench", "--compare", "--quick", "--scenario", "thesis-grid", "--tiff-frames", "0"]) == 0
+    out, err = capsys.readouterr()
+    lines = out.splitlines()
+    assert lines[0] == "thesis-grid: 3 frames, the same for every path"
+    assert lines[2] == "| path | IDs right | fixes | 2D error mean / median / p95 | gross | CPU ms |"
+    rows = [line.split(" | ") for line in lines[4:9]]
+    assert [r[0] for r in rows] == ["| ROI + frequency decoder (default)", "| ROI + decoder + CNN vote",
+                                    "| ROI + CNN replacing the decoder",
+                                    "| detector + box centres to PnP: the thesis's way",
+                                    "| detector + the outlines inside its boxes"]
+    assert rows[0][1:3] == ["100.0 %", "100.0 %"] and rows[0][4] == "0"
+    assert err.startswith("bench --compare: 1/3 frames, ") and "bench --compare: 3/3 frames, " in err
+
+
+@pytest.mark.slow
 def test_bench_quick_smoke(capsys):
     assert main(["bench", "--quick", "--scenario", "thesis-grid", "--tiff-frames", "1"]) == 0
     out, _ = capsys.readouterr()

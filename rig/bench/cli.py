@@ -9,9 +9,8 @@ import json
 import sys
 import time
 
-from tqdm import tqdm
-
 from rig.errors import ConfigError
+from rig.progress import Progress
 
 
 def register(sub) -> None:
@@ -29,8 +28,9 @@ def register(sub) -> None:
     b.add_argument("--threads", type=int, default=1, help="OpenCV threads (default 1: one core)")
     b.add_argument("--json", action="store_true", help="print each scenario's summary as a JSON line")
     b.add_argument("--real", nargs="?", const="", metavar="DIR",
-                   help="also locate every real frame the project knows, found under DIR "
-                        "(default: shared/real beside the source checkout), against what is known about it")
+                   help="locate every real frame the project knows, found under DIR (default: shared/real "
+                        "beside the source checkout), against what is known about it; only those, unless "
+                        "--scenario, --quick, --full or --points choose simulated ones too")
     learned = b.add_mutually_exclusive_group()
     learned.add_argument("--model", metavar="M.onnx", help="LED-ID classifier ONNX or builtin:NAME, as for locate")
     learned.add_argument("--yolo", metavar="Y.onnx", help="YOLO detector ONNX or builtin:NAME: the detector path (its boxes name the LEDs)")
@@ -54,7 +54,7 @@ def run_bench(args) -> int:
     started = time.perf_counter()
     if args.data:
         _print_folder(args)
-    else:
+    elif args.real is None or _simulated_chosen(args):
         _print_scenarios(args)
     if args.real is not None:
         _print_real(args)
@@ -62,6 +62,11 @@ def run_bench(args) -> int:
           f"(cv2 threads {cv2.getNumThreads()}, wall-clock latency; cpu = this thread's CPU time)",
           file=sys.stderr)
     return 0
+
+
+def _simulated_chosen(args) -> bool:
+    """With --real, whether simulated scenarios were asked for as well."""
+    return bool(args.scenario or args.quick or args.full or args.points)
 
 
 def _points(args) -> list[str] | None:
@@ -87,21 +92,18 @@ def _print_scenarios(args) -> None:
     make_locator = _maker(args)
     names = suite.scenario_names(args.scenario, args.quick)
     built = suite.build_scenarios(names, quick=args.quick, full=args.full, seed=args.seed, points=_points(args))
-    bar = _bar(sum(len(s.shots) for s in built), None)
+    bar = Progress(sum(len(s.shots) for s in built), "bench")
     summaries = []
     for summary in suite.run_scenarios(built, make_locator, tiff_frames=args.tiff_frames,
-                                       progress=lambda: bar.update(), on_scenario=bar.set_description):
+                                       progress=bar.update, on_scenario=lambda name: bar.retitle(f"bench: {name}")):
         summaries.append(summary)
         if not args.json:
             bar.write(locate.format_summary(summary), file=sys.stdout)
             sys.stdout.flush()
     bar.close()
     if suite.TRACK in names:
-        bar = _bar(suite.track_frames(args.quick), "track (rendering)")
-        try:
-            summaries.append(suite.run_track(quick=args.quick, seed=args.seed, progress=lambda: bar.update()))
-        finally:
-            bar.close()
+        with Progress(suite.track_frames(args.quick), "bench: track (rendering)") as bar:
+            summaries.append(suite.run_track(quick=args.quick, seed=args.seed, progress=bar.update))
     if args.json:
         for s in summaries:
             print(locate.to_json_line(s))
@@ -115,10 +117,22 @@ def _print_compare(args) -> int:
     if args.data:
         raise ConfigError("--compare renders scenarios; it does not take --data")
     started = time.perf_counter()
-    for summary in suite.run_compare(args.scenario, model=args.model, yolo=args.yolo, quick=args.quick,
-                                     full=args.full, seed=args.seed, points=_points(args),
-                                     tiff_frames=args.tiff_frames):
-        print(locate.to_json_line(summary) if args.json else locate.format_summary(summary), flush=True)
+    bars: list[Progress] = []
+
+    def count_frames(built) -> None:
+        bars.append(Progress(sum(len(s.shots) for s in built), "bench --compare"))
+
+    for summaries in suite.run_compare(args.scenario, model=args.model, yolo=args.yolo, quick=args.quick,
+                                       full=args.full, seed=args.seed, points=_points(args),
+                                       tiff_frames=args.tiff_frames, progress=lambda: bars[0].update(),
+                                       on_scenarios=count_frames):
+        if args.json:
+            for summary in summaries:
+                print(locate.to_json_line(summary), flush=True)
+        else:
+            bars[0].write(locate.compare_table(summaries) + "\n", file=sys.stdout)
+    for bar in bars:
+        bar.close()
     print(f"bench --compare finished in {time.perf_counter() - started:.0f} s", file=sys.stderr)
     return 0
 
@@ -133,6 +147,3 @@ def _print_real(args) -> None:
     else:
         print(real.format_real(results))
 
-
-def _bar(total: int, description: str | None):
-    return tqdm(total=total, unit="frame", desc=description, file=sys.stderr, disable=not sys.stderr.isatty())

@@ -256,9 +256,39 @@ def _failure_reasons(records) -> dict:
     reasons: dict[str, int] = {}
     for r in records:
         if not r.ok:
-            key = r.reason.split(":")[0][:60]
+            key = _shortened(r.reason.split(":")[0])
             reasons[key] = reasons.get(key, 0) + 1
     return reasons
+
+
+def _shortened(reason: str, limit: int = 60) -> str:
+    """A reason cut to about `limit` characters at a word, the cut marked (never "cannot check consi")."""
+    if len(reason) <= limit:
+        return reason
+    return reason[:limit].rsplit(" ", 1)[0] + " …"
+
+
+# The compared paths as the README's table names them (rig.bench.suite.run_compare's keys).
+PATH_LABELS = {"roi+decoder": "ROI + frequency decoder (default)",
+               "roi+decoder+cnn-vote": "ROI + decoder + CNN vote",
+               "roi+cnn (replaces decoder)": "ROI + CNN replacing the decoder",
+               "detector+pnp": "detector + box centres to PnP: the thesis's way",
+               "detector+outlines": "detector + the outlines inside its boxes"}
+
+
+def compare_table(summaries: list[dict]) -> str:
+    """One scenario's paths head to head, the README's table: IDs right, fix rate, 2D error
+    mean / median / p95, gross errors, CPU ms per frame (median)."""
+    first = summaries[0]
+    lines = [f"{first['scenario'].split(' [')[0]}: {first['frames']} frames, the same for every path", "",
+             "| path | IDs right | fixes | 2D error mean / median / p95 | gross | CPU ms |",
+             "|---|---|---|---|---|---|"]
+    for s in summaries:
+        e = s.get("error_2d_m")
+        errors = f"{100 * e['mean']:.2f} / {100 * e['median']:.2f} / {100 * e['p95']:.2f} cm" if e else "–"
+        lines.append(f"| {PATH_LABELS.get(s.get('path'), s.get('path', s['scenario']))} | {_pct(s['id_accuracy'])} "
+                     f"| {_pct(s['fix_rate'])} | {errors} | {s['gross_errors']} | {s['cpu_ms']['median']:.0f} |")
+    return "\n".join(lines)
 
 
 def format_summary(s: dict) -> str:

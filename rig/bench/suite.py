@@ -85,10 +85,12 @@ def track_frames(quick: bool) -> int:
 
 def run_compare(names: list[str], *, model: str | None = None, yolo: str | None = None, quick: bool = False,
                 full: bool = False, seed: int = 0, points: list[str] | None = None,
-                tiff_frames: int = 2) -> Iterator[dict]:
+                tiff_frames: int = 2, progress: Callable[[], None] | None = None,
+                on_scenarios: Callable[[list], None] | None = None) -> Iterator[list[dict]]:
     """`bench --compare`: each path of the thesis comparison on the same rendered frames (the
-    detector twice: box centres, the thesis's way, and the outlines measured in its boxes), one
-    summary per scenario and path, its "path" named."""
+    detector twice: box centres, the thesis's way, and the outlines measured in its boxes): per
+    scenario, one summary per path, its "path" named. `on_scenarios` hears of the scenarios
+    built (their frames to count), `progress` of each frame done."""
     from rig.model.room import Room
     from rig.sim import scenarios as sc
     from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
@@ -102,12 +104,18 @@ def run_compare(names: list[str], *, model: str | None = None, yolo: str | None 
               "roi+cnn (replaces decoder)": lambda r, c: make_locator(r, c, model=model_path, id_mode="replace"),
               "detector+pnp": lambda r, c: make_locator(r, c, yolo=yolo_path, yolo_centres="box"),
               "detector+outlines": lambda r, c: make_locator(r, c, yolo=yolo_path)}
-    for name in names or list(sc.QUICK_NAMES if quick else sc.NAMES):
-        scenario = sc.build(name, quick=quick, full=full, seed=seed, points=points)
-        for path, (records, tiffs) in locate.run_paths(scenario, makers, tiff_frames=tiff_frames).items():
-            summary = locate.scenario_summary(f"{name} [{path}]", records, tiffs)
+    built = build_scenarios(names or list(sc.QUICK_NAMES if quick else sc.NAMES), quick=quick, full=full,
+                            seed=seed, points=points)
+    if on_scenarios is not None:
+        on_scenarios(built)
+    for scenario in built:
+        summaries = []
+        paths = locate.run_paths(scenario, makers, tiff_frames=tiff_frames, progress=progress)
+        for path, (records, tiffs) in paths.items():
+            summary = locate.scenario_summary(f"{scenario.name} [{path}]", records, tiffs)
             summary["path"] = path
-            yield summary
+            summaries.append(summary)
+        yield summaries
 
 
 def run_real(folder: str | Path | None = None) -> list:
