@@ -653,3 +653,96 @@ def test_socket_subscribers_get_each_located_image_of_a_session(tmp_path):
         r.stop()
     assert [(p["source"], p["image"]) for p in received] == [("session", f"VLP_6_{i}.tiff") for i in (1, 2, 3)]
     assert all(p["ok"] and len(p["position_m"]) == 3 for p in received)
+
+
+# --- a new user's first minutes: the rig opening, a Start meanwhile, poses that will not come -----
+
+def _held_devices():
+    """A device opener held until released: the rig stays "opening the devices" until then."""
+    release = threading.Event()
+
+    def devices(cfg):
+        release.wait(60)
+        return open_rig_devices(cfg)
+    return devices, release
+
+
+def test_the_screen_says_opening_devices_and_a_start_pressed_meanwhile_begins_when_ready(tmp_path):
+    devices, release = _held_devices()
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    try:
+        rig.wait_screen("main.t_status", "opening devices...")
+        rig.type_and_start(6, 160)
+        rig.wait_screen("main.t_msg", "opening devices...: point 6 starts when the rig is ready")
+        assert rig.status()["state"] == "standby" and not list((tmp_path / "data").glob("point_*"))
+        release.set()
+        status = rig.wait_for(lambda s: s["state"] == "done", what="the waiting Start's session done")
+        assert (status["point"], status["total"]) == ("6", 3)
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_a_start_waiting_for_devices_that_fail_says_why_it_did_not_begin(tmp_path):
+    release = threading.Event()
+
+    def devices(cfg):
+        release.wait(60)
+        raise DeviceError("servo: cannot open /dev/ttyACM0: No such file or directory")
+
+    rig = Rig(rig_config(tmp_path, daemon={"device_retry_s": 30}), open_devices=devices, ready=False)
+    try:
+        rig.wait_screen("main.t_status", "opening devices...")
+        rig.type_and_start(6, 40)
+        rig.wait_for(lambda s: s["message"].startswith("opening devices...: point 6"), what="the Start kept")
+        release.set()
+        status = rig.wait_for(lambda s: s["message"].startswith("point 6 not started: "), what="why not")
+        assert status["message"] == "point 6 not started: servo: cannot open /dev/ttyACM0: No such file or directory"
+        assert status["state"] == "error" and not list((tmp_path / "data").glob("point_*"))
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_ctl_start_waits_while_the_rig_opens_its_devices(tmp_path, capsys):
+    devices, release = _held_devices()
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    codes = []
+    try:
+        client = threading.Thread(target=lambda: codes.append(cli_main(
+            ["ctl", "--socket", rig.socket, "start", "--point", "6", "--step", "160"])))
+        client.start()
+        rig.wait_for(lambda s: s["message"] == "the rig is not ready: opening the devices", what="a refused start")
+        release.set()
+        client.join(60)
+        assert codes == [0]
+        captured = capsys.readouterr()
+        assert "vlp-rig ctl start: the rig is opening its devices; waiting up to 30 s (--wait)" in captured.err
+        assert "state: running (point 6, step 160 deg)" in captured.out
+        rig.wait_for(lambda s: s["state"] == "done", what="session done")
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_ctl_start_gives_up_after_its_wait_naming_why(tmp_path, capsys):
+    devices, release = _held_devices()
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    try:
+        started = time.monotonic()
+        code = cli_main(["ctl", "--socket", rig.socket, "start", "--point", "6", "--step", "160", "--wait", "0.5"])
+        assert code == 1 and 0.5 <= time.monotonic() - started < 10
+        assert capsys.readouterr().err.splitlines()[-1] == (
+            "vlp-rig ctl start: refused: the rig is not ready: opening the devices")
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_ctl_subscribe_to_a_daemon_that_does_not_locate_says_so_at_once(rig, capsys):
+    started = time.monotonic()
+    assert cli_main(["ctl", "--socket", rig.socket, "subscribe"]) == 1
+    assert time.monotonic() - started < 10
+    assert capsys.readouterr().err.strip() == (
+        "vlp-rig ctl subscribe: no pose will come: positioning off ([positioning] enabled = false): frames are "
+        "saved, not located; set enabled = true to see poses, and restart the daemon")

@@ -1,6 +1,10 @@
 """`vlp-rig ctl`: the control socket's command line (the client is `rig.service.client`).
 
-    vlp-rig ctl status | start --point P --step S | stop | subscribe [--count N]
+    vlp-rig ctl status | start --point P --step S [--wait S] | stop | subscribe [--count N]
+
+`start` waits (at most `--wait` seconds) while the rig is still opening its devices, then asks
+again; `subscribe` to a daemon that does not locate its frames says so at once, and how to turn
+positioning on, instead of waiting for poses that will never come.
 """
 
 from __future__ import annotations
@@ -8,9 +12,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from rig.service.client import request
 from rig.service.poses import subscribe
+
+
+START_WAIT_S = 30.0
+POLL_S = 0.2             # how often a waiting `start` asks again
+OPENING = "opening the devices"     # the daemon's reason while it does
 
 
 def describe(status: dict) -> str:
@@ -45,6 +55,8 @@ def register(sub) -> None:
     start = actions.add_parser("start", help="start a session (or resume the unfinished one with the same point and step)")
     start.add_argument("--point", required=True, help="floor point number")
     start.add_argument("--step", required=True, help="degrees between images (0 < step <= 320)")
+    start.add_argument("--wait", type=float, default=START_WAIT_S, metavar="S",
+                       help=f"while the rig opens its devices, wait up to S seconds for it (default {START_WAIT_S:g})")
     stop = actions.add_parser("stop", help="stop after the image in progress (or stop `vlp-rig track`)")
     for action in (status, start, stop):           # `ctl status --json` as well as `ctl --json status`
         action.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
@@ -63,7 +75,9 @@ def run_ctl(args) -> int:
     message = {"cmd": args.action}
     if args.action == "start":
         message.update(point=args.point, step=args.step)
-    answer = request(path, message)
+        answer = _start(path, message, args.wait)
+    else:
+        answer = request(path, message)
     if args.json:
         print(json.dumps(answer))
     elif "status" in answer:
@@ -74,7 +88,33 @@ def run_ctl(args) -> int:
     return 0
 
 
+def _start(path, message: dict, wait_s: float) -> dict:
+    """Ask to start; while the answer is that the devices are still opening, ask again until
+    `wait_s` has passed (said once, so a script's log shows why it waited)."""
+    deadline = time.monotonic() + max(0.0, wait_s)
+    answer = request(path, message)
+    said = False
+    while _opening(answer) and time.monotonic() < deadline:
+        if not said:
+            print(f"vlp-rig ctl start: the rig is opening its devices; waiting up to {wait_s:g} s (--wait)",
+                  file=sys.stderr, flush=True)
+            said = True
+        time.sleep(POLL_S)
+        answer = request(path, message)
+    return answer
+
+
+def _opening(answer: dict) -> bool:
+    status = answer.get("status") or {}
+    return not answer.get("ok") and status.get("state") == "standby" and status.get("reason") == OPENING
+
+
 def _print_poses(path, count: int | None) -> int:
+    status = request(path, {"cmd": "status"}).get("status") or {}
+    if status.get("positioning") is False:      # `vlp-rig track` and older daemons do not say: they may
+        line = status.get("positioning_line") or "positioning off ([positioning] enabled = false)"
+        print(f"vlp-rig ctl subscribe: no pose will come: {line}, and restart the daemon", file=sys.stderr)
+        return 1
     for n, pose in enumerate(subscribe(path), start=1):
         try:
             print(json.dumps(pose), flush=True)

@@ -38,7 +38,7 @@ from typing import Callable, NamedTuple
 
 from rig import __version__
 from rig.capture.layout import FolderLock
-from rig.config import Config, load
+from rig.config import Config, load, positioning_summary
 from rig.daemon.notify import Notifier
 from rig.devices.display import Display, DisplayCommand, ScreenView
 from rig.errors import RigError
@@ -52,6 +52,7 @@ log = logging.getLogger("rig.daemon")
 
 RESUME_MARKER = ".vlp-rig-resume.json"   # names the session a stop signal interrupted
 TICK_S = 0.5
+OPENING_ON_SCREEN = "opening devices..."   # the screen's status while the devices open (its fonts are ASCII)
 # Seconds a worker may take over one piece of work before the watchdog calls it stuck.
 DEADLINES = {"devices": 120.0, "capture": 60.0, "save": 180.0, "control socket": 15.0}
 
@@ -102,6 +103,7 @@ class Daemon:
         self.message = ""                       # the answer to the last request, on the screen
         self.update = None                      # the last SessionUpdate
         self.step_deg: float | None = None
+        self.waiting_start: tuple[str, str] | None = None   # a Start pressed while the devices open
         self.stopping = False
         self.ctl: CtlServer | None = None
         self.poses = PoseHub()                  # each located image goes to the socket's subscribers
@@ -226,7 +228,8 @@ class Daemon:
 
     def _on_display(self, command: DisplayCommand) -> None:
         if command.command == "start":
-            ok, self.message = self._start(command.values.get("n_point"), command.values.get("n_step"))
+            ok, self.message = self._start(command.values.get("n_point"), command.values.get("n_step"),
+                                           wait_for_devices=True)
         elif command.command == "stop":
             self.message = self._stop()
         elif command.command == "ack":
@@ -246,8 +249,10 @@ class Daemon:
             self._refresh()
         return {"ok": True, "status": self.status()}
 
-    def _start(self, point_text, step_text) -> tuple[bool, str]:
-        """Validate like the touchscreen does; on a bad entry nothing changes but the message."""
+    def _start(self, point_text, step_text, wait_for_devices: bool = False) -> tuple[bool, str]:
+        """Validate like the touchscreen does; on a bad entry nothing changes but the message.
+        With `wait_for_devices` (the screen's Start), a Start while the devices open is kept and
+        begins as soon as they are open (`_on_devices`), or is answered with why not."""
         from rig.capture.request import validate_request
         from rig.capture.session import SessionError, SessionState
 
@@ -257,6 +262,9 @@ class Daemon:
             return False, str(exc)
         if self.stopping:
             return False, "the rig is shutting down"
+        if self.runner is None and wait_for_devices and Trouble.DEVICES not in self.troubles:
+            self.waiting_start = (point, f"{step:g}")
+            return True, f"opening devices...: point {point} starts when the rig is ready"
         if self.runner is None:
             return False, f"the rig is not ready: {self.troubles.get(Trouble.DEVICES) or 'opening the devices'}"
         if self.runner.state == SessionState.RUNNING:
@@ -352,6 +360,7 @@ class Daemon:
                 self.fault = error
             self.troubles[Trouble.DEVICES] = error
             self._retry_at = time.monotonic() + self.cfg.daemon.device_retry_s
+            self._start_waiting(error)
             return
         opened = RigDevices(*opened)            # a test's opener may hand a plain tuple
         if self.stopping:
@@ -370,6 +379,17 @@ class Daemon:
         if self._first_open:
             self._first_open = False
             self._resume_interrupted()
+        self._start_waiting()
+
+    def _start_waiting(self, error: str = "") -> None:
+        """The Start pressed while the devices opened: begun now, or why not said on the screen."""
+        if self.waiting_start is None:
+            return
+        (point, step), self.waiting_start = self.waiting_start, None
+        if error:
+            self.message = f"point {point} not started: {error}"
+        else:
+            self.message = self._start(point, step)[1]
 
     def _resume_interrupted(self) -> None:
         """After a crash, a power cut or a stop signal, carry on with the session it cut short."""
@@ -421,10 +441,13 @@ class Daemon:
             "folder": u.folder if u else "", "pose": _pose_text(u.pose if u else None),
             "pending": pending, "fault": self._shown_fault(), "data_dir": str(self.data_dir),
             "display": self.display.status(), "version": __version__,
+            "positioning": self.cfg.positioning.enabled, "positioning_line": positioning_summary(self.cfg),
         }
 
     def view(self) -> ScreenView:
         state, reason = self.state()
+        if state == DaemonState.STANDBY and self.runner is None:
+            state, reason = OPENING_ON_SCREEN, ""       # not "standby": a Start now waits for the devices
         u = self.update
         entries = (u.point, f"{self.step_deg:g}") if u and self.step_deg else None
         return ScreenView(state=str(state), detail=reason, done=u.done if u else 0, total=u.total if u else 0,
@@ -535,8 +558,6 @@ def run_daemon(args) -> int:
     if not args.verbose:
         logging.getLogger("rig").setLevel(logging.INFO)   # journald keeps what the daemon says
     from rig.config import check_host
-
-    from rig.config import positioning_summary
 
     cfg = config_for_run(args.config, args.sim, args.data, args.socket, args.binning, args.no_dng)
     check_host(cfg)
