@@ -67,7 +67,7 @@ def test_locate_in_a_pipe_prints_no_bar_and_with_json_says_how_far_it_has_got(tm
     capsys.readouterr()
     assert main(["locate", str(tmp_path / "s")]) == 0
     captured = capsys.readouterr()
-    images = [line.split(":")[0] for line in captured.out.splitlines() if not line.startswith("  note")]
+    images = [line.split(":")[0] for line in captured.out.splitlines() if not line.startswith("  ")]
     assert images == ["VLP_6_1.tiff", "VLP_6_2.tiff", "VLP_6_3.tiff"]
     assert captured.err == "3 of 3 images located\n"          # the lines are its progress; no bar's debris
     assert main(["locate", "--json", str(tmp_path / "s")]) == 0

@@ -134,3 +134,17 @@ def test_bench_real_runs_only_the_real_frames(capsys):
     assert out.startswith("== real frames: ") and "thesis/VLP_11_8.tiff: PASS" in out
     assert out.count("== ") == 1 and "track" not in out     # no simulated scenario, no stream bench
     assert "bench finished in" in err
+
+
+def test_plain_locate_says_what_the_frame_showed_and_the_error_against_the_known_point(capsys):
+    assert main(["locate", "--room", "builtin:thesis-from-below", str(FRAME)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("VLP_11_8.tiff: x 1.6") and "4 LEDs" in lines[0]
+    assert lines[1].startswith("  rows 18.9") and lines[1].endswith(" µs, as the stripes show them")
+    assert lines[2].startswith("  border: 3264x2464 image used as the calibrated frame") and "8 px left and right" in lines[2]
+    assert lines[3] == ("  room builtin:thesis-from-below: surveyed from below (surveyed_from_below = true): "
+                        "x mirrored, the pose in the file's own coordinates")
+    known = lines[4]
+    assert known.startswith("  known point (thesis/VLP_11_8.tiff in rig/data/real_frames.toml): "
+                            "(1.623, 1.260, 0.256) m, ") and known.endswith(" cm from this pose (target 7 cm)")
+    assert float(known.split("m, ")[1].split(" cm")[0]) < 7

@@ -71,6 +71,7 @@ def _room_and_camera(args, images: list[Path], cfg):
 
 
 def run_locate(args) -> int:
+    from rig.bench.real import known_frames
     from rig.vision.frames import IMAGE_SUFFIXES, list_images
     from rig.vision.models import choice_for_config, make_locator
 
@@ -98,6 +99,7 @@ def run_locate(args) -> int:
     locator = make_locator(room, camera, **choice, kalman=args.kalman)   # a bad model fails before any image
     results = _located(args, images, locator, room, camera, choice)
     bar = Progress(len(images), "locate", "image", plain=args.json)    # text mode: a line per image anyway
+    known = [] if args.json else known_frames()
     fixes, reasons = 0, set()
     for path, result in zip(images, results):
         fixes += result.ok
@@ -110,7 +112,7 @@ def run_locate(args) -> int:
             if args.json:
                 print(json.dumps(doc), flush=True)
             else:
-                bar.write(_human_line(doc), file=sys.stdout)
+                bar.write(_human_line(doc, room, _known_frame(path, known)), file=sys.stdout)
         except BrokenPipeError:                # e.g. `vlp-rig locate --json DIR | head`
             sys.stdout = open(os.devnull, "w")
             return 0
@@ -153,10 +155,31 @@ def _without_name(reason: str, path: Path) -> str:
     return reason.replace(str(path), "").replace(path.name, "")
 
 
-def _human_line(doc: dict) -> str:
-    # the border is said once on stderr already; a row time off the camera file's, per frame
-    notes = "".join(f"\n  note: {n}" for n in doc.get("notes", ()) if "border" not in n)
-    return _pose_line(doc) + notes
+def _human_line(doc: dict, room, known) -> str:
+    """The pose line, then what the frame showed beside it: the row time its stripes give, a
+    centred border, the room's handedness where the file declares it, the error against the
+    known point of a real frame (`known`: its entry in rig/data/real_frames.toml, or None) and
+    any other note."""
+    lines = [_pose_line(doc)]
+    if doc.get("row_time_us"):
+        lines.append(f"  rows {doc['row_time_us']:.2f} µs, as the stripes show them")
+    lines += [f"  border: {n}" for n in doc.get("notes", ()) if "border" in n]
+    if room.surveyed_from_below:
+        lines.append(f"  room {room.source}: surveyed from below (surveyed_from_below = true): x mirrored, "
+                     "the pose in the file's own coordinates")
+    if known is not None and doc["ok"]:
+        error = sum((a - b) ** 2 for a, b in zip(doc["position_m"], known.position_m)) ** 0.5
+        where = ", ".join(f"{v:.3f}" for v in known.position_m)
+        lines.append(f"  known point ({known.image} in rig/data/real_frames.toml): ({where}) m, "
+                     f"{100 * error:.1f} cm from this pose (target {100 * known.tolerance_m:g} cm)")
+    lines += [f"  note: {n}" for n in doc.get("notes", ()) if "border" not in n]
+    return "\n".join(lines)
+
+
+def _known_frame(path: Path, frames):
+    """The real_frames.toml entry of the photograph at `path` (its path ends in the entry's), or None."""
+    where = path.resolve().as_posix()
+    return next((f for f in frames if where.endswith("/" + f.image)), None)
 
 
 def _pose_line(doc: dict) -> str:
