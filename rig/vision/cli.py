@@ -22,8 +22,6 @@ import os
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 from rig import config as rigconfig
 from rig.errors import ConfigError
 from rig.progress import Progress
