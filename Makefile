@@ -12,10 +12,12 @@ STAMP  := $(VENV)/.installed
 
 setup: $(STAMP)
 
+# pip names each package as it goes (no --quiet): minutes of silence look like a hang.
 $(STAMP): pyproject.toml
+	@echo "setting up $(VENV): the project and its dependencies, a few minutes and about 0.8 GB the first time"
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --progress-bar off -e '.[dev]'
 	touch $(STAMP)
 
 demo: setup
