@@ -11,8 +11,12 @@ from pathlib import Path
 from rig import config as rigconfig
 from rig.errors import ConfigError
 from rig.learn import crop_dataset
+from rig.progress import Progress, progress
 
 log = logging.getLogger("rig.learn")
+
+TEST_PER_CLASS = 400            # simulated test crops per LED after training
+EVALUATE_TEST_PER_CLASS = 50    # ... when only judging a model: its figures in under a minute
 
 
 def register(sub) -> None:
@@ -74,7 +78,9 @@ def _register_train(sub) -> None:
     p.add_argument("--epochs", type=int, default=25)
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--out", help="ONNX file to write")
-    p.add_argument("--test-per-class", type=int, default=400, help="simulated test crops per LED")
+    p.add_argument("--test-per-class", type=int,
+                   help=f"simulated test crops per LED (default {TEST_PER_CLASS}; with --evaluate "
+                        f"{EVALUATE_TEST_PER_CLASS}, under a minute)")
     p.add_argument("--report", help="folder for report.txt, report.json and confusion_matrix.png")
     p.add_argument("--no-decoder", action="store_true", help="do not compare with the frequency decoder")
     p.add_argument("--seed", type=int, default=0)
@@ -134,14 +140,10 @@ def _room_camera(args, folder: Path | None):
 # --- crops -------------------------------------------------------------------------------------
 
 def run_crops(args) -> int:
-    from tqdm import tqdm
-
-    def progress(images, name):
-        return tqdm(images, unit="image", desc=name, file=sys.stderr, disable=len(images) < 3 or not sys.stderr.isatty())
-
     dataset = crop_dataset.build([Path(c) for c in args.captures], Path(args.out),
                                  lambda folder: _room_camera(args, folder), recipe=args.recipe, led=args.led,
-                                 test_fraction=args.test_fraction, seed=args.seed, progress=progress)
+                                 test_fraction=args.test_fraction, seed=args.seed,
+                                 progress=lambda images, name: progress(images, f"crops: {name}", "image"))
     if dataset.refused:
         print(f"refused {len(dataset.refused)} luminaire(s) whose stripes are not the named LED's: "
               + crop_dataset.refusal_summary(dataset.refused), file=sys.stderr)
@@ -232,12 +234,10 @@ def run_train(args) -> int:
     if args.data:
         train_set, test_set = benchmark.load_crops_folder(Path(args.data))
     else:
-        from tqdm import tqdm
-
-        total = (args.simulate + args.test_per_class) * len(room.leds)
-        with tqdm(total=total, unit="crop", desc="simulating crops", file=sys.stderr,
-                  disable=not sys.stderr.isatty()) as bar:
-            train_set, test_set = benchmark.simulated_sets(room, camera, args.simulate, args.test_per_class,
+        test_per_class = args.test_per_class or (EVALUATE_TEST_PER_CLASS if args.evaluate else TEST_PER_CLASS)
+        total = (args.simulate + test_per_class) * len(room.leds)
+        with Progress(total, "train: simulating crops", "crop") as bar:
+            train_set, test_set = benchmark.simulated_sets(room, camera, args.simulate, test_per_class,
                                                            args.seed, decoder=not args.no_decoder, progress=bar.update)
     if not args.evaluate and not args.verbose:
         logging.getLogger("rig.learn").setLevel(logging.INFO)     # one line per epoch
@@ -292,14 +292,18 @@ def run_train_detector(args) -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     detector.export(net, args.out, data.names, imgsz, extra)
     print(f"trained on {n_train} frames in {seconds:.0f} s -> {args.out} ({Path(args.out).stat().st_size} bytes)")
+    checked = detector_train.validate(Path(args.out), data)
+    print(checked.line())
+    if checked.finds_nothing:
+        print(f"vlp-rig train-detector: warning: the model boxes no luminaire in the {checked.frames} validation "
+              f"frames, so `locate --yolo` would find none with it; train longer (--epochs, default 45) or on "
+              "more frames", file=sys.stderr)
     return 0
 
 
 # --- eval --------------------------------------------------------------------------------------
 
 def run_eval(args) -> int:
-    from tqdm import tqdm
-
     from rig.learn import eval_run
     from rig.learn.eval_inputs import TruthSource
     from rig.model.points import load_points
@@ -307,14 +311,12 @@ def run_eval(args) -> int:
     if not args.height >= 0:
         raise ConfigError(f"--height {args.height:g}: expected metres above the floor, 0 or more")
 
-    def progress(images, name):
-        return tqdm(images, unit="frame", desc=name, file=sys.stderr, disable=len(images) < 3 or not sys.stderr.isatty())
-
     inputs = list(map(Path, args.inputs))
     eval_run.check_inputs(inputs)
     truth = TruthSource(Path(args.truth) if args.truth else None, load_points(args.points), args.height)
     evaluation = eval_run.evaluate(inputs, truth, lambda folder: _eval_locator(args, folder),
-                                   relocate=args.relocate, force=args.force, progress=progress)
+                                   relocate=args.relocate, force=args.force,
+                                   progress=lambda images, name: progress(images, f"eval: {name}"))
     print(evaluation.text)
     written = eval_run.write_report(Path(args.out), evaluation, plots=not args.no_plots)
     print(f"wrote {', '.join(written)} -> {Path(args.out)}", file=sys.stderr)

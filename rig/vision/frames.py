@@ -71,6 +71,8 @@ def list_images(paths, prefer_raw: bool = False) -> list[Path]:
             choices = sorted(by_stem[stem], key=lambda p: (p.suffix.lower() == ".dng") != prefer_raw)
             out.append(choices[0])
     return out
+
+
 def _not_a_file(path: Path) -> str:
     """What keeps `path` from being read as an image file ("" for a regular file, or a link to one)."""
     try:
