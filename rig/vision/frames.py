@@ -87,6 +87,7 @@ class FrameView:
         self.pattern = pattern
         self.black_level = float(black_level)
         self.height, self.width = data.shape[:2]
+        self.exif_orientation: int | None = None     # the file's EXIF orientation tag, where it has one
         self.full_scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(data.dtype, 1.0)
 
     @property
@@ -188,7 +189,9 @@ def load_file(path: str | Path) -> FrameView:
         _check_declared_size(path, path.name)
         image = _read_tiff_path(path)
         if image is not None:
-            return _view_named(image, path.name, mapped=isinstance(image, np.memmap))
+            view = _view_named(image, path.name, mapped=isinstance(image, np.memmap))
+            view.exif_orientation = _tiff_orientation(path)
+            return view
     if info.st_size > MAX_DECODED_BYTES:
         raise ImageError(f"{path.name}: {info.st_size / 2**20:.0f} MiB, more than the "
                          f"{MAX_DECODED_BYTES >> 20} MiB an image may have; not read")
@@ -245,7 +248,52 @@ def decode_bytes(data: bytes, name: str = "<image>") -> FrameView:
     # OpenCV gives BGR: left as it is, since the pipeline uses the channel mean and green only.
     if image is None or image.size == 0:
         raise ImageError(f"{name}: not a readable DNG, TIFF, PNG or JPEG image")
-    return _view_named(image, name)
+    view = _view_named(image, name)
+    view.exif_orientation = exif_orientation(data)
+    return view
+
+
+def exif_orientation(data: bytes) -> int | None:
+    """The EXIF orientation tag (274) of a JPEG, PNG (eXIf chunk) or TIFF held in `data`; None
+    where it has none. Read from the header only; a damaged tag is no tag."""
+    if data[:4] in (b"II*\x00", b"MM\x00*"):
+        return _tiff_orientation(io.BytesIO(data))
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        at = data.find(b"eXIf")
+        if at < 4:
+            return None
+        length = struct.unpack(">I", data[at - 4:at])[0]
+        return _tiff_orientation(io.BytesIO(data[at + 4:at + 4 + length]))
+    if data[:2] != b"\xff\xd8":
+        return None
+    at = 2
+    while at + 4 <= len(data) and data[at] == 0xFF:
+        marker, length = data[at + 1], struct.unpack(">H", data[at + 2:at + 4])[0]
+        if marker == 0xE1 and data[at + 4:at + 10] == b"Exif\x00\x00":
+            return _tiff_orientation(io.BytesIO(data[at + 10:at + 2 + length]))
+        if marker == 0xDA:                     # the image data starts: no EXIF before it
+            return None
+        at += 2 + length
+    return None
+
+
+def _tiff_orientation(source) -> int | None:
+    """Tag 274 of a TIFF structure's first IFD (a TIFF file, or the TIFF inside an EXIF block)."""
+    import logging
+
+    import tifffile
+    tiff_log = logging.getLogger("tifffile")
+    level = tiff_log.level
+    tiff_log.setLevel(logging.CRITICAL)        # an EXIF block has no image data, which it reports
+    try:
+        with tifffile.TiffFile(source) as tif:
+            tag = tif.pages[0].tags.get(274)
+            value = int(tag.value) if tag is not None else None
+    except Exception:                          # a damaged block: no tag
+        return None
+    finally:
+        tiff_log.setLevel(level)
+    return value if value in range(1, 9) else None
 
 
 def _check_declared_size(source: Path | bytes, name: str) -> None:
