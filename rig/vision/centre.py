@@ -32,6 +32,8 @@ from rig.vision.frames import FrameView
 EDGE_FRACTION = 0.5     # an edge is where a row crosses this fraction of its level just inside
 EDGE_BAND = 0.06        # "just inside": this fraction of the diameter from the support's edge
 EDGE_BAND_CUT = 0.1     # the same for a disc cut by the image border
+GLOW_PLATEAU = 0.2      # a disc with fewer of its lit pixels at half its peak has no plateau
+GLOW_ROUGHNESS = 0.04   # ... and a glow's row edges are farther than this share of its radius off a circle
 _UNDISTORT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-9)
 
 
@@ -50,10 +52,47 @@ class RegionMeasurement:
     first_row: int = 0                 # the support's rows in the crop: first_row + i, i < len(chord_left)
     chord_left: np.ndarray | None = None    # per support row, its first and last support column
     chord_right: np.ndarray | None = None
+    background: float = 0.0            # the frame's dark level, removed from the crop
 
     def to_full(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         s = self.scale
         return np.stack([self.origin[0] + (xs + 0.5) * s - 0.5, self.origin[1] + (ys + 0.5) * s - 0.5], 1)
+
+
+def is_glow(m: RegionMeasurement, circle_rms_px: float, radius_px: float) -> bool:
+    """Whether a luminaire is a glow rather than a disc: no plateau (under GLOW_PLATEAU of its lit
+    pixels reach half its peak) and row edges that are no circle (the first circle fit's rms over
+    GLOW_ROUGHNESS of its radius). A phone's bare LED is one: a clipped core 30 px across whose
+    light falls off over its whole 100 px, so each row's edge is where that row's stripe level
+    crosses, not where a rim is (the outline is 4-13 % of its radius off a circle). Downlights
+    with a rim, real (the thesis frame: 2 %) or rendered (at most 3.5 %), are discs."""
+    lit = m.crop[m.support]
+    if lit.size == 0 or radius_px <= 0:
+        return False
+    peak = float(lit.max())
+    return float(np.mean(lit >= 0.5 * peak)) < GLOW_PLATEAU and circle_rms_px > GLOW_ROUGHNESS * radius_px
+
+
+def centre_of_light(m: RegionMeasurement, view: FrameView) -> np.ndarray:
+    """The brightness-weighted centroid (full-resolution pixels) of a luminaire's light, over a
+    window twice its region centred on it (twice: the first window's centroid re-centres the
+    second). Stripes scale whole rows and average out over a glow several stripes tall; pixels
+    under half the support's threshold (the background's noise) do not count."""
+    x0, y0, x1, y1 = m.region.bbox
+    half = max(x1 - x0, y1 - y0)
+    centre = np.array([0.5 * (x0 + x1 - 1), 0.5 * (y0 + y1 - 1)])
+    floor = 0.5 * m.lit_threshold
+    for _ in range(2):
+        left, top = max(int(centre[0]) - half, 0), max(int(centre[1]) - half, 0)
+        right, bottom = min(int(centre[0]) + half, view.width), min(int(centre[1]) + half, view.height)
+        crop = view.crop(left, top, right, bottom, 1) - np.float32(m.background)
+        weights = np.maximum(crop - np.float32(floor), 0).astype(np.float64)
+        total = weights.sum()
+        if total <= 0:
+            break
+        centre = np.array([left + weights.sum(axis=0) @ np.arange(crop.shape[1]) / total,
+                           top + weights.sum(axis=1) @ np.arange(crop.shape[0]) / total])
+    return centre
 
 
 def fine_scale(settings: DetectorSettings, view: FrameView) -> int:
@@ -106,7 +145,8 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
             return None
     area = float(areas[biggest]) * scale * scale
     return RegionMeasurement(region, (x0, y0), scale, crop, support, profile, support_area_px=area,
-                             lit_threshold=threshold, first_row=int(rows[0]), chord_left=first, chord_right=last)
+                             lit_threshold=threshold, first_row=int(rows[0]), chord_left=first, chord_right=last,
+                             background=float(background))
 
 
 def support_threshold(crop: np.ndarray, peak: float) -> float:

@@ -13,12 +13,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.model.camera import CameraModel
+from rig.model.camera import CameraModel, visible_part
 from rig.model.room import Led, Room
 from rig.vision import centre as ctr
 from rig.vision.frames import FrameView
 from rig.vision.results import IdentifiedRegion, LedFix
 from rig.vision.uncertainty import centre_sigma_px
+
+
+# A disc is cut when its circle reaches out of the frame this far (share of its area inside). Not
+# when its lit support fills less of the circle: dark stripes that stay open and a blooming disc's
+# dim rim (a real phone's bare LEDs show 74-90 %) are no cut, and a whole disc's radius is free.
+IN_FRAME_WHOLE = 0.98
+_CIRCLE = np.exp(2j * np.pi * np.arange(48) / 48)
 
 
 @dataclass
@@ -37,6 +44,7 @@ class OutlinedLed:
     cut: bool                  # part of the disc is outside the frame
     sigma_px: float = float("inf")   # standard deviation of each centre coordinate (ideal pixels)
     bbox: tuple = ()           # the box the result reports (the region's, or the detector's)
+    glow: bool = False         # no rim to fit (centre.is_glow): the centre is its centre of light
 
     def to_led_fix(self, centre_px) -> LedFix:
         """The LedFix of this luminaire, its centre already in image pixels (see led_fixes)."""
@@ -66,11 +74,24 @@ def outline_leds(view: FrameView, identified: list[IdentifiedRegion], camera: Ca
         if fraction < min_visible_fraction:
             rejected.append(f"{led.id}: only {fraction:.0%} of the luminaire in the frame")
             continue
-        cut = m.region.touches_border or fraction < 0.9
+        cut = m.region.touches_border or _share_in_frame(fit, camera) < IN_FRAME_WHOLE
         sigma = centre_sigma_px(rms, len(ideal), fraction, cut)
+        centre = np.array([cx, cy])
+        glow = not cut and ctr.is_glow(m, rms, r)
+        if glow:                               # its row edges follow the stripes, its light does not
+            centre = ctr.undistort_px(ctr.centre_of_light(m, view)[None], camera.matrix, camera.distortion)[0]
         outlined.append(OutlinedLed(led, named.index, named.score, named.frequency_hz, m, ideal,
-                                    np.array([cx, cy]), r, fraction, cut, sigma, named.bbox or m.region.bbox))
+                                    centre, r, fraction, cut, sigma, named.bbox or m.region.bbox, glow))
     return outlined
+
+
+def _share_in_frame(fit, camera: CameraModel) -> float:
+    """The share of a fitted circle (ideal pixels) inside the frame, in image pixels."""
+    cx, cy, r, _ = fit
+    ring = complex(cx, cy) + r * _CIRCLE
+    ideal = np.column_stack([ring.real, ring.imag])
+    _, share = visible_part(ctr.distort_px(ideal, camera.matrix, camera.distortion), camera.width, camera.height)
+    return share
 
 
 def led_fixes(outlined: list[OutlinedLed], camera: CameraModel) -> list[LedFix]:

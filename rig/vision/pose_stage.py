@@ -35,6 +35,12 @@ from rig.vision.uncertainty import centre_sigma_px, outline_residual_parts, pose
 # in the median, 0.007-0.067 at the 5th percentile, 0.18 and more on the real frame. They overlap
 # only in the wrong poses' low tail, which the 3x ratio between candidates (pnp) handles.
 MAX_OUTLINE_COST = 0.05
+# Glows (a phone's bare LEDs, centre.is_glow) carry little shape: their row edges follow the
+# stripes and JPEG noise. The right (only) poses of the two real phone frames show 0.04-0.11 and
+# 0.12-0.25 per glow, 0.10 and 0.23 in the mean; wrong poses of rim discs start at 0.18 on the
+# real thesis frame, but a glow's cost there is not known to rise: the limit stays above every
+# right pose seen, and the outlines still choose between candidates by the 3x ratio.
+GLOW_OUTLINE_LIMIT = 0.35
 RESOLVE_JUMP_M = 0.02         # a re-solve moving the pose farther than this has jumped
 OUTLINE_MAX_SIGMA_M = 0.05     # an outline pose (two luminaires, a line) less certain than this is no pose
 MIN_RESIDUAL_LIMIT_PX = 1.5    # the consistency limit's floor, for short focal lengths
@@ -56,8 +62,22 @@ def radius_spread(ratios) -> float:
 def outline_cost(errors, ratios) -> float:
     """The outline check's cost: the mean relative circle-fit error of the back-projected
     outlines plus the spread of their relative radii (one common scale of the room's diameters
-    is allowed: a lit face smaller than its housing); infinite with no outline to judge."""
+    is allowed: a lit face smaller than its housing); infinite with no outline to judge. Pass
+    no ratios where the sizes are no constraint (`sizes_count`)."""
     return (float(np.mean(errors)) if errors else float("inf")) + radius_spread(ratios)
+
+
+def sizes_count(outlined: list[OutlinedLed]) -> bool:
+    """Whether the outlines' sizes may judge a pose: not when a luminaire is a glow, whose
+    apparent size follows its brightness (a real phone's five bare LEDs of one make read 61-85 %
+    of their diameter), not the LED's."""
+    return not any(f.glow for f in outlined)
+
+
+def outline_limit(outlined: list[OutlinedLed], limit: float) -> float:
+    """The outline check's limit for these luminaires: `limit`, or GLOW_OUTLINE_LIMIT where one
+    is a glow."""
+    return max(limit, GLOW_OUTLINE_LIMIT) if any(f.glow for f in outlined) else limit
 
 
 def pose_outline_cost(outlined: list[OutlinedLed], pose: Pose, camera: CameraModel) -> float:
@@ -68,11 +88,16 @@ def pose_outline_cost(outlined: list[OutlinedLed], pose: Pose, camera: CameraMod
         if fit is None:
             return float("inf")
         _, radius, rms = fit
-        nominal = 0.5 * f.led.diameter_m
-        errors.append(rms / nominal)
+        errors.append(rms / _judged_radius(f, radius))
         if not f.cut:
-            ratios.append(radius / nominal)
-    return outline_cost(errors, ratios)
+            ratios.append(radius / (0.5 * f.led.diameter_m))
+    return outline_cost(errors, ratios if sizes_count(outlined) else [])
+
+
+def _judged_radius(f: OutlinedLed, fitted_m: float) -> float:
+    """The radius an outline's error is relative to: the room's, or a glow's own (its size is
+    not the LED's)."""
+    return fitted_m if f.glow and fitted_m > 0 else 0.5 * f.led.diameter_m
 
 
 def back_projected(outlined: list[OutlinedLed], matrix: np.ndarray, pose: Pose) -> list[np.ndarray]:
@@ -151,7 +176,8 @@ class PoseStage:
         img = np.array([f.centre for f in outlined])
         return solve_pose(obj, img, camera.matrix, max_residual_px=self.residual_limits(outlined, camera, loose),
                           max_tilt_deg=self.max_tilt_deg,
-                          verify=lambda pose: pose_outline_cost(outlined, pose, camera), max_cost=self.max_outline_cost)
+                          verify=lambda pose: pose_outline_cost(outlined, pose, camera),
+                          max_cost=outline_limit(outlined, self.max_outline_cost))
 
     # --- a stream's fast path ----------------------------------------------------------------
 
@@ -175,7 +201,7 @@ class PoseStage:
                           max_tilt_deg=self.max_tilt_deg)
         if sol is None:
             return "a luminaire is off the pose predicted"
-        if cost > self.max_outline_cost:
+        if cost > outline_limit(outlined, self.max_outline_cost):
             return f"outline check failed ({detail})"
         if np.linalg.norm(sol.pose.position - predicted.position) > max_jump_m:
             return "the pose is far from the prediction"
@@ -206,9 +232,10 @@ class PoseStage:
                                      for p in sol.candidates)
                 reason = f"{reason}; candidates {where}"
             return LocateResult(False, reason, leds=leds_out)
-        if cost > self.max_outline_cost:
+        limit = outline_limit([f for f, ok in zip(outlined, sol.inliers) if ok], self.max_outline_cost)
+        if cost > limit:
             return LocateResult(False, f"the luminaires' outlines do not fit the pose (cost {cost:.3f} > "
-                                       f"{self.max_outline_cost:g}): {detail}", leds=leds_out)
+                                       f"{limit:g}): {detail}", leds=leds_out)
         return self.pose_result(outlined, sol, camera, leds_out)
 
     def pose_result(self, outlined: list[OutlinedLed], sol: PoseSolution, camera: CameraModel,
@@ -257,14 +284,17 @@ class PoseStage:
             to_px = f.radius_px / max(radius_m, 1e-9)
             f.sigma_px = centre_sigma_px(noise_m * to_px, len(f.ideal), f.fraction, f.cut, shape_px=shape_m * to_px)
             if sol.inliers[i]:
-                errors.append(rms / (0.5 * f.led.diameter_m))
+                errors.append(rms / _judged_radius(f, radius_m))
                 named.append(f"{f.led.id}'s outline is {100 * errors[-1]:.0f} % of its radius from a circle "
                              f"on its plane")
             moved.append((f, (x, y, f.led.position_m[2])))
+        moved = [(f, where) for f, where in moved if not f.glow]   # a glow keeps its centre of light
         if moved:                              # the centres found on the planes, back in the image
             centres = reprojection(sol.pose, np.array([where for _, where in moved]), camera.matrix)
             for (f, _), centre in zip(moved, centres):
                 f.centre = centre
+        if not sizes_count(outlined):
+            ratios = []
         spread = radius_spread(ratios)
         cost = outline_cost(errors, ratios)
         detail = named[int(np.argmax(errors))] if errors else "no outline to check"
