@@ -10,7 +10,9 @@
 
 Image lists (`list_images`: folders in natural order, one file per frame). File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
 (memory-mapped when uncompressed: the coarse image then reads two rows in every block and the
-crops only their own pixels), everything else through OpenCV.
+crops only their own pixels), everything else through OpenCV. The file's EXIF orientation tag
+(JPEG, PNG, TIFF), read from its header, rides on the view (`exif_orientation`) for
+rig.vision.orientation; the pixels stay as stored.
 
 No file is trusted to be small: only regular files are read (a FIFO or a device would block or
 never end), and the size a TIFF, DNG, PNG or JPEG declares is checked against MAX_DECODED_BYTES

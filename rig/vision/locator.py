@@ -38,6 +38,7 @@ from rig.vision.decode import FrequencyDecoder, IdClassifier, vote
 from rig.vision.detect import DetectorSettings, Region, detect_regions
 from rig.vision.frames import FrameView, image_to_view, load_file
 from rig.vision.kalman import ConstantVelocityFilter, apply_filter
+from rig.vision.orientation import TurnCandidates, candidate_turns, result_to_stored, sensor_view, stripe_axis
 from rig.vision.pose_stage import MAX_OUTLINE_COST, PoseStage
 from rig.vision.results import (IdentifiedRegion, LedFix, LocateResult, StageLaps, describe_border, describe_frame,
                                 failed)
@@ -45,6 +46,42 @@ from rig.vision.results import (IdentifiedRegion, LedFix, LocateResult, StageLap
 __all__ = ["IdentifiedRegion", "LedFix", "LocateResult", "Locator", "MAX_OUTLINE_COST", "apply_filter"]
 
 log = logging.getLogger("rig.vision")
+
+
+TURN_AGREE_M = 0.02      # two turns of a frame whose fixes are this close give one position
+TURN_PREFERRED = 1.5     # a turn whose centres reproject this many times better is the frame's
+
+
+def choose_turn(results: list[LocateResult], turns: TurnCandidates) -> LocateResult:
+    """One frame's result among those of its candidate turns (the likeliest first). A half turn
+    moves only the principal point and the lens's distortion, so the pose that fits better wins;
+    where both fit alike at one position, that position is the fix and the note says the heading
+    may be turned by 180°; at two positions, the answer is "ambiguous" with both."""
+    if len(results) == 1:
+        return results[0]
+    ok = [r for r in results if r.ok]
+    if not ok:
+        first = results[0]
+        first.reason = (f"turned {first.turned_deg}° ({turns.why}): {first.reason}; turned "
+                        f"{results[1].turned_deg}°: {results[1].reason}")
+        return first
+    if len(ok) == 1:
+        return ok[0]
+    best, other = sorted(ok[:2], key=lambda r: r.reprojection_rms_px)
+    if best.reprojection_rms_px * TURN_PREFERRED <= other.reprojection_rms_px:
+        return best
+    apart = float(np.linalg.norm(np.subtract(best.position_m, other.position_m)))
+    if apart <= TURN_AGREE_M:
+        first = ok[0]
+        first.notes.append(f"the frame fits turned {ok[0].turned_deg}° and {ok[1].turned_deg}° alike "
+                           f"(reprojection {ok[0].reprojection_rms_px:.2f} and {ok[1].reprojection_rms_px:.2f} px, "
+                           f"fixes {100 * apart:.1f} cm apart): the heading may be off by 180°")
+        return first
+    where = " and ".join(f"turned {r.turned_deg}°: (" + ", ".join(f"{v:.3f}" for v in r.position_m) + ") m"
+                         for r in ok[:2])
+    return LocateResult(False, f"ambiguous: the frame ({turns.why}) fits two turns alike, {where}",
+                        leds=ok[0].leds, rejected=ok[0].rejected, turned_deg=ok[0].turned_deg,
+                        exif_orientation=ok[0].exif_orientation)
 
 
 class Locator:
@@ -199,7 +236,50 @@ class Locator:
 
     # --- wiring ------------------------------------------------------------------------------
 
+    def turns(self, view: FrameView) -> TurnCandidates:
+        """How the stored frame may be turned against the camera file's grid (rig.vision.orientation):
+        from its size, the direction of its stripes where the size leaves it open, and its EXIF
+        tag. A raw mosaic is the sensor's own grid."""
+        if view.is_mosaic:
+            return TurnCandidates((0,), "a raw mosaic")
+
+        def fits(width, height):
+            try:
+                self.camera.scaled_to(width, height)
+            except RigError:
+                return False
+            return True
+
+        def stripes():
+            factor = self.for_size(view.height, view.width)[1].coarse_factor if fits(view.height, view.width) \
+                else self.for_size(view.width, view.height)[1].coarse_factor
+            return stripe_axis(view, factor)
+
+        return candidate_turns(view.width, view.height, fits, stripes, exif_orientation=view.exif_orientation)
+
     def _locate(self, view: FrameView, started: float, timestamp_s: float | None) -> LocateResult:
+        turns = self.turns(view)
+        if not turns.turns:
+            try:
+                self.for_size(view.width, view.height)      # the camera file's own reason, where it has one
+            except RigError as exc:
+                return failed(f"{exc}; turned a quarter either way it does not fit either", started)
+            return failed(f"the frame cannot be the calibrated sensor's: {turns.why}", started)
+        results = []
+        for k in turns.turns:
+            sensor = sensor_view(view, k)
+            result = self._locate_grid(sensor, started)
+            result_to_stored(result, k, (sensor.width, sensor.height))
+            result.exif_orientation = view.exif_orientation
+            results.append(result)
+        result = choose_turn(results, turns)
+        if self.filter is not None:
+            apply_filter(self.filter, result, timestamp_s)
+        result.elapsed_ms = (time.perf_counter() - started) * 1e3
+        return result
+
+    def _locate_grid(self, view: FrameView, started: float) -> LocateResult:
+        """The pipeline on a frame in the camera file's grid."""
         lap = StageLaps()
 
         try:
@@ -216,9 +296,6 @@ class Locator:
         result.timings = lap.timings
         result.background_level = background
         describe_frame(result, camera, scale)
-        if self.filter is not None:
-            apply_filter(self.filter, result, timestamp_s)
-        result.elapsed_ms = (time.perf_counter() - started) * 1e3
         return result
 
     def _centres_and_pose(self, view, identified, camera, rejected, lap) -> LocateResult:

@@ -97,6 +97,31 @@ def stored_box(box, quarter_turns: int, sensor_size: tuple[int, int]) -> tuple[i
     return int(lo[0]), int(lo[1]), int(hi[0]) + 1, int(hi[1]) + 1
 
 
+def sensor_view(view, quarter_turns: int):
+    """The sensor grid of a stored FrameView turned by `quarter_turns` (the view itself for 0)."""
+    from rig.vision.frames import FrameView
+
+    if quarter_turns % 4 == 0:
+        return view
+    turned = FrameView(to_sensor(view.data, quarter_turns), black_level=view.black_level)
+    turned.exif_orientation = view.exif_orientation
+    return turned
+
+
+def result_to_stored(result, quarter_turns: int, sensor_size: tuple[int, int]) -> None:
+    """A LocateResult found on the sensor grid, its luminaires' centres and boxes moved onto the
+    stored grid (in place), and the turn recorded (`turned_deg`, counter-clockwise)."""
+    result.turned_deg = 90 * (quarter_turns % 4)
+    if quarter_turns % 4 == 0:
+        return
+    fixes = {id(f): f for f in list(result.leds) + list(result.dropped)}     # each once
+    for fix in fixes.values():
+        x, y = sensor_to_stored(np.array([fix.center_px]), quarter_turns, sensor_size)[0]
+        fix.center_px = (float(x), float(y))
+        if fix.bbox:
+            fix.bbox = stored_box(fix.bbox, quarter_turns, sensor_size)
+
+
 def stripe_axis(view, factor: int) -> str | None:
     """Where the stripes of the brightest luminaires run on a stored frame (a FrameView):
     "rows", "columns" or None (no stripes seen). factor: the coarse image's reduction, as the
@@ -134,16 +159,18 @@ def stripe_axis(view, factor: int) -> str | None:
 
 
 def _gradient_ratio(crop: np.ndarray) -> float | None:
-    """Mean |d/dy| over mean |d/dx| inside the lit part of a crop; None when nothing is lit."""
+    """Mean |d/dy| over mean |d/dx| inside the lit part of a crop (lit after an even blur, so
+    that the dark stripes between lit ones count); None when nothing is lit."""
     crop = np.asarray(crop, np.float32)
     if crop.ndim != 2 or min(crop.shape) < 8:
         return None
-    level = float(np.median(crop))
-    lit = crop > level + 0.2 * (float(crop.max()) - level)
+    smooth = cv2.GaussianBlur(crop, (0, 0), 4.0)
+    level = float(np.median(smooth))
+    lit = smooth > level + 0.2 * (float(smooth.max()) - level)
     if lit.sum() < 32:
         return None
-    dy = np.abs(np.diff(crop, axis=0))[(lit[1:] & lit[:-1])]
-    dx = np.abs(np.diff(crop, axis=1))[(lit[:, 1:] & lit[:, :-1])]
+    dy = np.abs(np.diff(crop, axis=0))[lit[1:] & lit[:-1]]
+    dx = np.abs(np.diff(crop, axis=1))[lit[:, 1:] & lit[:, :-1]]
     if dx.size == 0 or dy.size == 0 or dx.mean() <= 0:
-        return None
+        return None if dy.size == 0 or dy.mean() <= 0 else float("inf")
     return float(dy.mean() / dx.mean())

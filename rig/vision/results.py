@@ -84,6 +84,8 @@ class LocateResult:
     covariance: np.ndarray | None = None    # 6x6: position (room m), rotation about room axes (rad)
     background_level: float | None = None   # the frame's background (black removed), where detected
     tracked: bool = False                   # located by the tracking fast path (rig.vision.tracking)
+    turned_deg: int = 0                     # the stored frame is the sensor's grid turned this far (rig.vision.orientation)
+    exif_orientation: int | None = None     # the file's EXIF orientation tag, where it has one
 
     @property
     def pose(self) -> Pose | None:
@@ -107,6 +109,10 @@ class LocateResult:
             doc["row_time_us"] = round(self.row_time_us, 4)
         if self.border_px is not None:
             doc["border_px"] = [round(v, 3) for v in self.border_px]
+        if self.turned_deg:
+            doc["turned_deg"] = self.turned_deg
+        if self.exif_orientation is not None:
+            doc["exif_orientation"] = self.exif_orientation
         if self.notes:
             doc["notes"] = list(self.notes)
         if self.ok and self.covariance is not None:
