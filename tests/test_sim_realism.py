@@ -15,10 +15,11 @@ from rig.sim import SceneOptions, Simulator
 from rig.sim import scenarios as sc
 from rig.sim.appearance import BareLed, IdealDiffuser, RingLuminaire
 from rig.sim.isp import IspModel, centred_crop, develop, tone_curve
-from rig.sim.measure import disc_stats
+from rig.sim.measure import disc_stats, glow_stats
 from rig.sim.ook import OokModel, trapezoid_on_time_until
 from rig.sim.render import camera_window
 from rig.sim.sensor import on_fraction
+from rig.vision.locator import Locator
 
 REAL_FRAME = Path(__file__).resolve().parents[1] / ".." / "shared" / "real" / "thesis" / "VLP_11_8.tiff"
 H = 2.71 - 0.256
@@ -344,3 +345,49 @@ def test_bloom_moves_light_without_adding_any(half_camera):
         assert window.max() < 1023 - 64                                   # nothing clipped
         totals.append(window.sum())
     assert totals[1] == pytest.approx(totals[0], rel=0.01)
+
+
+# measure.glow_stats on the real Lumia frame x_0_y_1.27.jpg's five bare LEDs (green, 8-bit), the
+# ranges a rendered bare LED must fall in (widths in px at 250, 128, 32 and 8 of 255; the share
+# of its lit pixels at half its peak). One LED's core barely clips (3 px at 250): not a bound.
+REAL_GLOW = {"width_250_px": (20, 36), "width_128_px": (37, 49), "width_32_px": (70, 92),
+             "width_8_px": (100, 132), "half_peak_share": (0.10, 0.18)}
+
+
+@pytest.fixture(scope="module")
+def phone_portrait_frame():
+    scenario = sc.build("phone-portrait", quick=True)
+    frame = scenario.render(0)
+    return scenario, frame
+
+
+@pytest.mark.slow
+def test_the_rendered_bare_leds_look_like_the_real_phone_frames(phone_portrait_frame):
+    scenario, frame = phone_portrait_frame
+    turned = scenario.deliver(frame)
+    image = np.rot90(turned, -scenario.stored_turn(frame))            # back to the sensor's grid
+    measured = 0
+    for led in frame.leds:
+        x, y = led.center_px
+        if not (150 < x < image.shape[1] - 150 and 150 < y < image.shape[0] - 150):
+            continue
+        stats = glow_stats(image[:, :, 1], (x, y))
+        for key, (low, high) in REAL_GLOW.items():
+            assert low <= stats[key] <= high, (led.id, key, stats[key])
+        measured += 1
+    assert measured >= 3
+
+
+@pytest.mark.slow
+def test_a_portrait_phone_frame_locates_with_its_centres_on_the_stored_grid(phone_portrait_frame):
+    scenario, frame = phone_portrait_frame
+    image = scenario.deliver(frame)
+    assert image.shape[:2] == (7712, 4352)                               # stored portrait
+    truth = scenario.truth_json(frame, "x.jpg")
+    res = Locator(scenario.locator_room, scenario.locator_camera).locate_image(image)
+    assert res.ok, res.reason
+    assert res.turned_deg in (90, 270)
+    assert np.linalg.norm(np.subtract(res.position_m, truth["position_m"])) < 0.02
+    where = {led["id"]: led["center_px"] for led in truth["leds"]}
+    for fix in res.leds:
+        assert np.hypot(*np.subtract(fix.center_px, where[fix.id])) < 3.0

@@ -134,6 +134,13 @@ class BareLed:
     also carries the stripes; with 2 % at 6 px a 5 cm LED 2.46 m up that is 110 px across in
     geometry reads 115-120 px wide at half level, the ~115 px the issue measured on the phone's
     frames.
+
+    With `core_scale_m` the face is no dome but peaked, as the real Lumia frames show their bare
+    LEDs (measure.glow_stats, green, 8-bit): a clipped core 23-34 px across, 39-47 px at half
+    level, 72-90 px at 32 and 119-130 px at 8 of 255 (2.46 m up, 5620 px focal length: the light
+    falls off over the whole 5 cm). Through a gamma-2.2 tone curve that is core_gain
+    exp(-rho / core_scale_m) + tail_gain exp(-rho / tail_scale_m): a steep core (2.5 mm) clipping
+    to ~5.5 mm, and a faint tail (7 mm) out to the LED's rim.
     """
     core_gain: float = 40.0
     dome_falloff: float = 0.4
@@ -141,8 +148,15 @@ class BareLed:
     rim_softness: float = 0.05
     bloom_fraction: float = 0.02
     bloom_sigma_px: float = 6.0
+    core_scale_m: float | None = None   # a peaked face: the core's exponential scale (None: a dome)
+    tail_gain: float = 0.0
+    tail_scale_m: float = 0.007
 
     def radiance(self, view: DiscView, radius_m: float, led_id: str) -> np.ndarray:
+        if self.core_scale_m is not None:
+            rho = view.rho(0.0)
+            return (self.core_gain * np.exp(-rho / self.core_scale_m)
+                    + self.tail_gain * np.exp(-rho / self.tail_scale_m))
         rho = np.minimum(view.rho(0.0) / radius_m, 1.0)
         return self.core_gain * (1.0 - self.dome_falloff * rho ** 2)
 

@@ -5,6 +5,10 @@ share of its clipped plateau, the face's level against the plateau, how bright t
 (the ring) gets, stripe contrast, how soft the rim is and the face's pixel noise. The appearance
 models' parameters were set from these numbers on the real thesis frame, and the appearance
 test holds renders to them.
+
+`glow_stats(grey, centre)` does the same for a bare LED that is a glow (a clipped core in light
+that falls off over the whole LED, as a phone's frames show them): its width at four levels; the
+phone scenarios' BareLed was set from it on the real Lumia frames.
 """
 
 from __future__ import annotations
@@ -66,3 +70,30 @@ def _rim_width(c, core, cx, cy, radius) -> float:
         above50 = np.nonzero(prof[:last10] > 0.5 * level)[0]
         widths.append(float(last10 - above50.max()) if above50.size else np.nan)
     return float(np.mean(widths))
+
+
+GLOW_LEVELS = (250, 128, 32, 8)      # of 255: clipped, half, an eighth, a thirty-second
+
+
+def glow_stats(grey: np.ndarray, centre_guess: tuple[float, float], half: int = 150) -> dict:
+    """What makes a bare LED look real, in an 8-bit channel: how wide its light is at each of
+    GLOW_LEVELS (px, along the envelope of its bright stripes: the brightest value of each column
+    near it, the run of columns at that level through its brightest one), the share of its lit
+    pixels (above 8) that reach half its peak (a plateau: most of them; a glow: few), and the
+    background's noise (JPEG ringing and sensor noise, robust sigma)."""
+    g = np.asarray(grey, dtype=np.float64)
+    gx, gy = int(centre_guess[0]), int(centre_guess[1])
+    c = g[max(gy - half, 0):gy + half, max(gx - half, 0):gx + half]
+    envelope = c.max(axis=0)
+    widths = {}
+    top = int(np.argmax(envelope))
+    for level in GLOW_LEVELS:
+        below = np.flatnonzero(envelope < level)
+        left, right = below[below < top], below[below > top]
+        reach = (right[0] if right.size else envelope.size) - (left[-1] + 1 if left.size else 0)
+        widths[f"width_{level}_px"] = float(reach) if envelope[top] >= level else 0.0
+    lit = c[c > 8]
+    edge = np.concatenate([c[:10].ravel(), c[-10:].ravel()])
+    noise = 1.4826 * float(np.median(np.abs(edge - np.median(edge))))
+    return {**widths, "half_peak_share": float(np.mean(lit >= 0.5 * lit.max())) if lit.size else 0.0,
+            "peak": float(c.max()), "background_noise": noise}

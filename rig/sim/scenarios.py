@@ -30,6 +30,10 @@ Realistic scenarios (appearance and keying measured on the real thesis frame, se
                     4:2:0 chroma) of five bare 5 cm LEDs 2.46 m up, 2.0-4.0 kHz, blooming
     mirrored-survey the thesis room as it really is, located with its survey seen from below
                     (the room file's x is the mirror, x -> -x, of the real one)
+    phone-portrait  phone-bare-leds stored portrait (4352x7712), turned 270° and 90° in turn
+    phone-distractors phone-bare-leds with a lit window, a bare fitting, a lamp and two glints,
+                    all unmodulated
+    three-leds      the thesis grid with three luminaires lit (P3P's candidates, a level mount)
 
 `build(name, quick=..., full=...)` returns a Scenario; `frames()` renders its frames lazily.
 """
@@ -55,7 +59,8 @@ from rig.sim.shots import ShotSpec, grid_shots
 
 NAMES = ("thesis-grid", "tilted", "distractors", "border", "ids32", "thesis-timing",
          "phone40mp", "small-leds", "jpeg", "long-exposure", "survey-error",
-         "thesis-ring", "centred-crop", "phone-bare-leds", "mirrored-survey", "two-leds")
+         "thesis-ring", "centred-crop", "phone-bare-leds", "mirrored-survey", "two-leds",
+         "phone-portrait", "phone-distractors", "three-leds")
 QUICK_NAMES = ("thesis-grid", "ids32", "jpeg")
 
 
@@ -78,6 +83,7 @@ class Scenario:
     told_camera: CameraModel | None = None
     mount_tilt_deg: float = 60.0        # the mounting declared to the locator (its max_tilt_deg)
     told_uncertainty: dict = field(default_factory=dict)   # how well the told files are known (Locator keys)
+    stored_turns: tuple[int, ...] = ()  # delivered frames stored turned (np.rot90 k), one per shot in turn
 
     @property
     def locator_room(self) -> Room:
@@ -117,6 +123,18 @@ class Scenario:
         (BGR for the plain "jpeg" delivery, as the bench has always handed it over)."""
         if self.delivery == "raw":
             return None
+        image = self._delivered(frame)
+        k = self.stored_turn(frame)
+        return image if k == 0 else np.ascontiguousarray(np.rot90(image, k))
+
+    def stored_turn(self, frame: SimFrame) -> int:
+        """How the delivered image of `frame` is stored turned (np.rot90's k; 0: as rendered)."""
+        if not self.stored_turns:
+            return 0
+        index = next((i for i, shot in enumerate(self.shots) if shot.pose is frame.pose), 0)
+        return self.stored_turns[index % len(self.stored_turns)]
+
+    def _delivered(self, frame: SimFrame) -> np.ndarray:
         if self.delivery == "jpeg":
             ok, buf = cv2.imencode(".jpg", (frame.demosaic() >> 8).astype(np.uint8)[:, :, ::-1],
                                    [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
@@ -141,7 +159,19 @@ class Scenario:
         return image, (encode_jpeg(image, isp) if isp.jpeg_quality else None)
 
     def truth_json(self, frame: SimFrame, image: str) -> dict:
-        """The frame's truth in the coordinates of the delivered image (a crop shifts them)."""
+        """The frame's truth in the coordinates of the delivered image (a crop shifts them, a
+        turn turns them)."""
+        truth = self._truth_json(frame, image)
+        k = self.stored_turn(frame)
+        if k:
+            from rig.vision.orientation import sensor_to_stored, stored_box
+            size = (self.camera.width, self.camera.height)
+            for led in truth["leds"]:
+                led["center_px"] = [float(v) for v in sensor_to_stored(np.array([led["center_px"]]), k, size)[0]]
+                led["bbox"] = list(stored_box(led["bbox"], k, size))
+        return truth
+
+    def _truth_json(self, frame: SimFrame, image: str) -> dict:
         truth = frame.truth_json(image)
         if self.delivery == "isp" and self.crop:
             cut = cropped_camera(self.camera, *self.crop)
@@ -166,7 +196,8 @@ def build(name: str, *, quick: bool = False, full: bool = False, seed: int = 0,
               "long-exposure": _long_exposure, "survey-error": _survey_error,
               "thesis-ring": _thesis_ring, "centred-crop": _centred_crop,
               "phone-bare-leds": _phone_bare_leds, "mirrored-survey": _mirrored_survey,
-              "two-leds": _two_leds}
+              "two-leds": _two_leds, "phone-portrait": _phone_portrait,
+              "phone-distractors": _phone_distractors, "three-leds": _three_leds}
     if name not in makers:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(NAMES)}")
     scenario = makers[name](quick, full, np.random.default_rng(seed + NAMES.index(name)))
@@ -375,6 +406,8 @@ THESIS_ISP = IspModel(gamma=2.2, white_out=0.72, black_crush=0.004, sharpen_amou
 THESIS_HIGH_GAIN = SensorModel(conversion_gain_dn_per_e=2.0)
 
 # A phone's pipeline: denoise, gamma, strong sharpening, JPEG with 4:2:0 chroma.
+PHONE_BARE_LED = BareLed(core_gain=18.0, core_scale_m=0.0025, tail_gain=0.26, tail_scale_m=0.008,
+                         bloom_fraction=0.0)
 PHONE_ISP = IspModel(gamma=2.2, white_out=1.0, black_crush=0.002, denoise_sigma_px=0.8,
                      sharpen_amount=0.8, sharpen_sigma_px=1.5, jpeg_quality=90, chroma_420=True)
 
@@ -439,12 +472,43 @@ def _phone_bare_leds(quick, full, rng) -> Scenario:
         pos = [1.0 + rng.uniform(-0.25, 0.25), 1.0 + rng.uniform(-0.25, 0.25), rng.uniform(-0.03, 0.03)]
         tilt = rng.uniform(-4, 4, 2)
         shots.append(ShotSpec("L", i + 1, Pose.upward(pos, float(rng.uniform(0, 360)), *map(float, tilt))))
-    # the core clips 20x over (see BareLed): the stripes survive as thin dark lines and in the halo
-    scene = SceneOptions(peak_level=0.5, ambient_level=0.002, blur_sigma_px=1.2, appearance=BareLed(),
+    # peaked as the real Lumia frames show them (see BareLed): a clipped core ~25 px across in
+    # light that falls off over the whole 5 cm
+    scene = SceneOptions(peak_level=0.5, ambient_level=0.002, blur_sigma_px=1.2, appearance=PHONE_BARE_LED,
                          ook=OokModel(rise_us=10.0, fall_us=10.0, duty_range=(0.30, 0.70),
                                       frequency_error=0.003, seed=3))
     return Scenario("phone-bare-leds", "Lumia 1020 JPEG, five bare 5 cm LEDs blooming, 2.0-4.0 kHz",
                     lumia_room(), lumia_camera(), shots, scene, delivery="isp", isp=PHONE_ISP)
+
+
+def _phone_portrait(quick, full, rng) -> Scenario:
+    """phone-bare-leds stored portrait: turned a quarter clockwise and counter-clockwise in turn
+    (a tool that turns a phone's frames upright, or a camera mounted sideways)."""
+    scenario = _phone_bare_leds(quick, full, rng)
+    return replace(scenario, name="phone-portrait", stored_turns=(3, 1),
+                   description=f"{scenario.description}, stored portrait (4352x7712), turned 270° and 90° in turn")
+
+
+def _phone_distractors(quick, full, rng) -> Scenario:
+    """phone-bare-leds with unmodulated lights around the rig: a lit window far off, fittings,
+    a lamp, and glints (glare) in the frame."""
+    scenario = _phone_bare_leds(quick, full, rng)
+    extras = (Distractor("lamp", 0.35, position_m=(1.0 + 0.9, 1.0 + 0.2, 2.46), diameter_m=0.30),  # a window's pane
+              Distractor("lamp", 2.0, position_m=(1.0 - 0.75, 1.0 - 0.1, 2.46), diameter_m=0.04),  # a bare fitting
+              Distractor("lamp", 0.8, position_m=(1.0 + 0.1, 1.0 - 0.8, 2.46), diameter_m=0.12))   # a lamp
+    scene = replace(scenario.scene, distractors=extras)
+    return replace(scenario, name="phone-distractors", scene=scene, glare_per_frame=2,
+                   description=f"{scenario.description}, a window, a fitting, a lamp and 2 glints unmodulated")
+
+
+def _three_leds(quick, full, rng) -> Scenario:
+    """The thesis grid with only three luminaires lit (LED7, LED8, LED14): P3P's solutions, told
+    apart by the outlines and the level mount."""
+    scenario = _thesis_grid(quick, full, rng)
+    room = thesis_room()
+    three = room.with_leds([room.by_id("LED7"), room.by_id("LED8"), room.by_id("LED14")])
+    return replace(scenario, name="three-leds", description=f"{scenario.description}, 3 luminaires lit",
+                   room=three, told_room=room, mount_tilt_deg=10.0)
 
 
 def _mirrored_survey(quick, full, rng) -> Scenario:
