@@ -66,11 +66,10 @@ def is_glow(m: RegionMeasurement, circle_rms_px: float, radius_px: float) -> boo
     light falls off over its whole 100 px, so each row's edge is where that row's stripe level
     crosses, not where a rim is (the outline is 4-13 % of its radius off a circle). Downlights
     with a rim, real (the thesis frame: 2 %) or rendered (at most 3.5 %), are discs."""
+    if radius_px <= 0 or circle_rms_px <= GLOW_ROUGHNESS * radius_px:
+        return False                           # a circle: a disc, whatever its face
     lit = m.crop[m.support]
-    if lit.size == 0 or radius_px <= 0:
-        return False
-    peak = float(lit.max())
-    return float(np.mean(lit >= 0.5 * peak)) < GLOW_PLATEAU and circle_rms_px > GLOW_ROUGHNESS * radius_px
+    return lit.size > 0 and float(np.mean(lit >= 0.5 * float(lit.max()))) < GLOW_PLATEAU
 
 
 def centre_of_light(m: RegionMeasurement, view: FrameView) -> np.ndarray:
