@@ -38,8 +38,8 @@ def backend(fake_picamera2):
 
 
 def test_importing_rig_and_the_sim_camera_never_imports_picamera2():
-    code = ("import sys, rig, rig.cli, rig.devices.camera as c, rig.config as k; rig.cli.build_parser(); "
-            "cam = c.open_camera(k.defaults().with_overrides({'sim': {'binning': 8}})); cam.capture(); "
+    code = ("import sys, rig, rig.cli, rig.wiring as w, rig.config as k; rig.cli.build_parser(); "
+            "cam = w.open_camera(k.defaults().with_overrides({'sim': {'binning': 8}})); cam.capture(); "
             "print('picamera2' in sys.modules, 'libcamera' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
@@ -75,10 +75,9 @@ def test_frames_show_the_scene_the_fake_camera_looks_at(backend, fake_picamera2,
     with backend(0) as cam:
         frame = cam.capture()
     truth = Simulator(room, camera.with_timing(exposure_us=75.0)).render(pose).leds
-    assert len(truth) >= 3
-    for led in truth:
-        if led.visible_fraction < 1:
-            continue
+    whole = [led for led in truth if led.visible_fraction == 1]
+    assert len(whole) >= 3
+    for led in whole:
         x, y = (int(round(v)) for v in led.center_px)
         patch = frame.bayer[y - 20:y + 20, x - 20:x + 20].astype(float)
         assert patch.mean() > 64 + 40, f"{led.id} is not lit at its projected centre"
@@ -136,7 +135,7 @@ def test_a_camera_that_stops_delivering_frames(backend, fake_picamera2):
 
 
 def test_open_camera_picks_the_backend_from_the_config(fake_picamera2):
-    from rig.devices.camera import open_camera
+    from rig.wiring import open_camera
 
     cfg = defaults().with_overrides({"camera": {"backend": "picamera2"}})
     cam = open_camera(cfg, picamera2_module=fake_picamera2)

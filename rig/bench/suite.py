@@ -22,7 +22,7 @@ def locator_maker(model: str | None = None, id_mode: str = "vote", yolo: str | N
     """(room, camera) -> the locator the bench runs, chosen as `locate` chooses it; a model file
     is checked once, before any frame is rendered."""
     from rig.model.room import Room
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
+    from rig.vision.locator_choice import load_classifier, load_yolo, make_locator, resolve_model
 
     model_path = resolve_model(model) if model else None
     yolo_path = resolve_model(yolo) if yolo else None
@@ -66,12 +66,12 @@ def run_scenarios(built: list, make_locator: Callable, *, tiff_frames: int = 2,
             on_scenario(scenario.name)
         records, tiffs = locate.run_scenario(scenario, tiff_frames=tiff_frames, progress=progress,
                                              make_locator=make_locator)
-        yield locate.summarize(scenario.name, records, tiffs)
+        yield locate.scenario_summary(scenario.name, records, tiffs)
 
 
 def run_folder(folder: str | Path, make_locator: Callable) -> dict:
     """The summary of a simulated folder (room.toml, camera.yaml, truth.jsonl, images)."""
-    return locate.summarize(Path(folder).name, locate.run_folder(folder, make_locator=make_locator))
+    return locate.scenario_summary(Path(folder).name, locate.run_folder(folder, make_locator=make_locator))
 
 
 def run_track(*, quick: bool = False, seed: int = 0, progress: Callable[[], None] | None = None) -> dict:
@@ -91,7 +91,7 @@ def run_compare(names: list[str], *, model: str | None = None, yolo: str | None 
     summary per scenario and path, its "path" named."""
     from rig.model.room import Room
     from rig.sim import scenarios as sc
-    from rig.vision.models import load_classifier, load_yolo, make_locator, resolve_model
+    from rig.vision.locator_choice import load_classifier, load_yolo, make_locator, resolve_model
 
     model_path = resolve_model(model or COMPARE_MODELS["model"])
     yolo_path = resolve_model(yolo or COMPARE_MODELS["yolo"])
@@ -105,7 +105,7 @@ def run_compare(names: list[str], *, model: str | None = None, yolo: str | None 
     for name in names or list(sc.QUICK_NAMES if quick else sc.NAMES):
         scenario = sc.build(name, quick=quick, full=full, seed=seed, points=points)
         for path, (records, tiffs) in locate.run_paths(scenario, makers, tiff_frames=tiff_frames).items():
-            summary = locate.summarize(f"{name} [{path}]", records, tiffs)
+            summary = locate.scenario_summary(f"{name} [{path}]", records, tiffs)
             summary["path"] = path
             yield summary
 
