@@ -125,7 +125,7 @@ class Scenario:
             return None
         image = self._delivered(frame)
         k = self.stored_turn(frame)
-        return image if k == 0 else np.ascontiguousarray(np.rot90(image, k))
+        return image if image is None or k == 0 else np.ascontiguousarray(np.rot90(image, k))
 
     def stored_turn(self, frame: SimFrame) -> int:
         """How the delivered image of `frame` is stored turned (np.rot90's k; 0: as rendered)."""
@@ -134,7 +134,7 @@ class Scenario:
         index = next((i for i, shot in enumerate(self.shots) if shot.pose is frame.pose), 0)
         return self.stored_turns[index % len(self.stored_turns)]
 
-    def _delivered(self, frame: SimFrame) -> np.ndarray:
+    def _delivered(self, frame: SimFrame) -> np.ndarray | None:
         if self.delivery == "jpeg":
             ok, buf = cv2.imencode(".jpg", (frame.demosaic() >> 8).astype(np.uint8)[:, :, ::-1],
                                    [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])

@@ -289,7 +289,7 @@ def _tiff_orientation(source) -> int | None:
     tiff_log.setLevel(logging.CRITICAL)        # an EXIF block has no image data, which it reports
     try:
         with tifffile.TiffFile(source) as tif:
-            tag = tif.pages[0].tags.get(274)
+            tag = tif.pages.first.tags.get(274)
             value = int(tag.value) if tag is not None else None
     except Exception:                          # a damaged block: no tag
         return None

@@ -67,21 +67,29 @@ def choose_turn(results: list[LocateResult], turns: TurnCandidates) -> LocateRes
         return first
     if len(ok) == 1:
         return ok[0]
-    best, other = sorted(ok[:2], key=lambda r: r.reprojection_rms_px)
-    if best.reprojection_rms_px * TURN_PREFERRED <= other.reprojection_rms_px:
+    best, other = sorted(ok[:2], key=_rms)
+    if _rms(best) * TURN_PREFERRED <= _rms(other):
         return best
-    apart = float(np.linalg.norm(np.subtract(best.position_m, other.position_m)))
+    apart = float(np.linalg.norm(_position(best) - _position(other)))
     if apart <= TURN_AGREE_M:
         first = ok[0]
         first.notes.append(f"the frame fits turned {ok[0].turned_deg}° and {ok[1].turned_deg}° alike "
-                           f"(reprojection {ok[0].reprojection_rms_px:.2f} and {ok[1].reprojection_rms_px:.2f} px, "
+                           f"(reprojection {_rms(ok[0]):.2f} and {_rms(ok[1]):.2f} px, "
                            f"fixes {100 * apart:.1f} cm apart): the heading may be off by 180°")
         return first
-    where = " and ".join(f"turned {r.turned_deg}°: (" + ", ".join(f"{v:.3f}" for v in r.position_m) + ") m"
+    where = " and ".join(f"turned {r.turned_deg}°: (" + ", ".join(f"{v:.3f}" for v in _position(r)) + ") m"
                          for r in ok[:2])
     return LocateResult(False, f"ambiguous: the frame ({turns.why}) fits two turns alike, {where}",
                         leds=ok[0].leds, rejected=ok[0].rejected, turned_deg=ok[0].turned_deg,
                         exif_orientation=ok[0].exif_orientation)
+
+
+def _rms(result: LocateResult) -> float:
+    return float("inf") if result.reprojection_rms_px is None else result.reprojection_rms_px
+
+
+def _position(result: LocateResult) -> np.ndarray:
+    return np.asarray(result.position_m if result.position_m is not None else (np.nan,) * 3, np.float64)
 
 
 class Locator:
