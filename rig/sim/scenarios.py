@@ -502,13 +502,21 @@ def _phone_distractors(quick, full, rng) -> Scenario:
 
 
 def _three_leds(quick, full, rng) -> Scenario:
-    """The thesis grid with only three luminaires lit (LED7, LED8, LED14): P3P's solutions, told
-    apart by the outlines and the level mount."""
-    scenario = _thesis_grid(quick, full, rng)
+    """Three luminaires lit (LED7, LED8, LED14), the camera level (within 2°) where all three are
+    in view: P3P's solutions, told apart by the outlines and the level mount. The locator is
+    given the whole room."""
     room = thesis_room()
     three = room.with_leds([room.by_id("LED7"), room.by_id("LED8"), room.by_id("LED14")])
-    return replace(scenario, name="three-leds", description=f"{scenario.description}, 3 luminaires lit",
-                   room=three, told_room=room, mount_tilt_deg=10.0)
+    camera = thesis_camera()
+    sim = Simulator(three, camera)
+    shots = []
+    while len(shots) < _count(quick, 16):
+        (shot,) = random_shots(rng, 1, (0.8, 1.3), (1.1, 1.6), tilt_deg=2.0)
+        truths = [sim._led_truth(led, shot.pose, 0.0) for led in three.leds]
+        if all(t is not None and t.visible_fraction == 1.0 for t in truths):
+            shots.append(replace(shot, iteration=len(shots) + 1))
+    return Scenario("three-leds", "3 luminaires lit, all in view, level within 2°", three, camera, shots,
+                    told_room=room, mount_tilt_deg=10.0)
 
 
 def _mirrored_survey(quick, full, rng) -> Scenario:

@@ -8,10 +8,11 @@ reflection): no subset holds an LED twice. With exactly 3 LEDs P3P has up to fou
 physically plausible ones (LEDs in front, camera below them, camera axis within `max_tilt_deg`
 of straight up) are ranked by `verify(pose) -> cost` when given (the Locator checks that each
 luminaire's outline, back-projected onto its plane, is a circle of the room's size), and one is
-taken only when it alone passes. Coplanar LEDs (a ceiling) seen in a narrow view have two
+taken only when it alone passes and beats the others threefold, or beats them by half again and
+looks nearer straight up than each by 5° (the mount's prior). Coplanar LEDs (a ceiling) seen in a narrow view have two
 poses that both fit within the centres' noise (IPPE's two solutions, tilted either way of the
 line of sight): both are kept, refined and checked, and the outlines (and the tilt the rig
-allows) choose; when they cannot, the answer is "ambiguous" with both candidates
+allows, and the same prior: the nearer-level one where the outlines lean its way) choose; when they cannot, the answer is "ambiguous" with both candidates
 (`PoseSolution.candidates`). Whenever the result is not unique or not consistent, the answer is
 a reason, never a pose.
 """
@@ -27,6 +28,13 @@ import numpy as np
 from rig.model.pose import Pose
 
 NEARLY_PLANAR = 0.02     # height spread / extent below which LEDs count as one ceiling plane
+# Between two poses that fit the centres alike, outlines that favour one this many times decide
+# alone; PRIOR_RATIO of it decides where the mount agrees: the favoured pose looks at least
+# TILT_MARGIN_DEG nearer straight up (a rig's camera looks up, a phone lies on the floor or is
+# held up; a real frame's glows carry little shape, so their outlines rarely reach 3x).
+OUTLINE_RATIO = 3.0
+PRIOR_RATIO = 1.5
+TILT_MARGIN_DEG = 5.0
 _LM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-8)   # ~1 µm: far below any survey
 
 
@@ -142,10 +150,23 @@ def _choose_by_outlines(pose: Pose, twin: Pose, verify, max_cost: float):
         return None, "two poses fit the coplanar LEDs alike and no outlines were given to choose"
     costs = (verify(pose), verify(twin))
     best = int(np.argmin(costs))
-    if costs[best] <= max_cost and costs[1 - best] >= 3 * max(costs[best], 1e-9):
+    if costs[best] <= max_cost and _decisive(costs[best], costs[1 - best], (pose, twin)[best], (pose, twin)[1 - best]):
         return (pose, twin)[best], ""
-    return None, (f"two poses fit the coplanar LEDs alike (outline costs {costs[0]:.3f} and {costs[1]:.3f}); "
-                  "a tighter [positioning] max_tilt_deg or more LEDs in view would decide")
+    return None, (f"two poses fit the coplanar LEDs alike (outline costs {costs[0]:.3f} and {costs[1]:.3f}, "
+                  f"tilts {tilt_deg(pose):.0f}° and {tilt_deg(twin):.0f}°); a tighter [positioning] max_tilt_deg "
+                  "or more LEDs in view would decide")
+
+
+def tilt_deg(pose: Pose) -> float:
+    """How far the camera's optical axis is from straight up."""
+    return float(np.degrees(np.arccos(np.clip(pose.rotation[2][2], -1.0, 1.0))))
+
+
+def _decisive(best_cost: float, other_cost: float, best: Pose, other: Pose) -> bool:
+    """Whether outlines costing `best_cost` against `other_cost` choose `best`: by OUTLINE_RATIO
+    alone, or by PRIOR_RATIO where `best` also looks nearer straight up (the mount's prior)."""
+    ratio = other_cost / max(best_cost, 1e-9)
+    return ratio >= OUTLINE_RATIO or (ratio >= PRIOR_RATIO and tilt_deg(best) + TILT_MARGIN_DEG <= tilt_deg(other))
 
 
 def refine_from(start: Pose, object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, *,
@@ -266,8 +287,12 @@ def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost) -> PoseSolut
     if len(poses) > 1 and verify is not None:
         ranked = sorted((verify(p), k) for k, p in enumerate(poses))
         passing = [k for cost, k in ranked if cost <= max_cost]
-        if len(passing) == 1 and ranked[1][0] >= 3 * ranked[0][0]:
-            poses = [poses[passing[0]]]
+        (cost, first), (second_cost, _) = ranked[0], ranked[1]
+        alone = len(passing) == 1 and second_cost >= OUTLINE_RATIO * cost
+        with_prior = (cost <= max_cost and second_cost >= PRIOR_RATIO * cost
+                      and all(tilt_deg(poses[first]) + TILT_MARGIN_DEG <= tilt_deg(poses[k]) for _, k in ranked[1:]))
+        if alone or with_prior:
+            poses = [poses[first]]
     if len(poses) != 1:
         why = "no plausible pose" if not poses else f"{len(poses)} plausible poses"
         return PoseSolution(None, np.zeros(n, bool), np.full(n, np.nan), float("nan"),
