@@ -286,7 +286,9 @@ def test_two_regions_with_one_id_the_consistent_one_is_kept(room, camera, full_f
     assert res.ok, res.reason
     used = {led.id: led for led in res.leds}
     assert np.hypot(*(np.array(used["LED8"].center_px) - truth["LED8"].center_px)) < 0.5
-    assert [led.id for led in res.dropped] == ["LED8"]
+    # one disc per ID: the other is no LED of the room, reported as what it looks like
+    assert "LED8" not in [led.id for led in res.dropped]
+    assert any("a second disc at LED8's frequency" in why and "unassigned" in why for why in res.rejected)
     assert np.linalg.norm(np.array(res.position_m) - EASY_POSE.position) < 0.01
 
 

@@ -217,13 +217,27 @@ class PoseStage:
         the pose (`cost` against max_outline_cost, `detail` saying what is farthest off), or of
         a pose too uncertain (`pose_result`)."""
         leds_out = []
+        used_ids = {f.led.id for f, ok in zip(outlined, sol.inliers) if ok} if sol.ok else set()
+        best = {}                              # without a pose: the likeliest disc of each ID
+        for f in sorted(outlined, key=lambda f: -f.score):
+            best.setdefault(f.led.id, f)
         for i, (f, fix) in enumerate(zip(outlined, led_fixes(outlined, camera))):
+            where = f"({fix.center_px[0]:.0f}, {fix.center_px[1]:.0f})"
             if sol.ok:
                 fix.residual_px = float(sol.residuals_px[i])
                 fix.used = bool(sol.inliers[i])
+                if not fix.used and f.led.id in used_ids:
+                    # one disc per ID: the one the pose rests on; the other is no LED of the room
+                    rejected.append(f"a second disc at {f.led.id}'s frequency at {where}, "
+                                    f"{fix.residual_px:.1f} px off the pose: a reflection or a glint, unassigned")
+                    continue
                 if not fix.used:
                     rejected.append(f"{f.led.id}: inconsistent with the others "
                                     f"({fix.residual_px:.1f} px off), dropped")
+            elif best[f.led.id] is not f:
+                rejected.append(f"a second disc at {f.led.id}'s frequency at {where} (score {f.score:.2f} against "
+                                f"{best[f.led.id].score:.2f}): a reflection or a glint, unassigned")
+                continue
             leds_out.append(fix)
         if not sol.ok:
             reason = self.mirror_hint(outlined, camera) or sol.reason
