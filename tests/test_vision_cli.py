@@ -37,8 +37,9 @@ def test_locate_json_lines_for_a_folder(sim_folder, capsys):
     truth = {json.loads(line)["image"]: json.loads(line) for line in (sim_folder / "truth.jsonl").read_text().splitlines()}
     for doc in (docs[0], docs[3]):
         assert doc["ok"] is True
-        assert set(doc) == {"image", "path", "ok", "position_m", "rpy_deg", "leds", "reprojection_rms_px",
-                            "elapsed_ms", "row_time_us", "covariance", "position_sigma_m"}
+        assert set(doc) - {"rejected"} == {"image", "path", "ok", "position_m", "rpy_deg", "leds",
+                                           "reprojection_rms_px", "elapsed_ms", "row_time_us", "covariance",
+                                           "position_sigma_m"}
         assert doc["path"] == str(sim_folder / doc["image"])
         assert np.linalg.norm(np.subtract(doc["position_m"], truth[doc["image"]]["position_m"])) < 0.01
         assert {led["id"] for led in doc["leds"]} <= {led["id"] for led in truth[doc["image"]]["leds"]}

@@ -119,6 +119,8 @@ class LocateResult:
             doc["row_time_us"] = round(self.row_time_us, 4)
         if self.border_px is not None:
             doc["border_px"] = [round(v, 3) for v in self.border_px]
+        if self.rejected:
+            doc["rejected"] = list(self.rejected)
         if self.turned_deg:
             doc["turned_deg"] = self.turned_deg
         if self.exif_orientation is not None:
