@@ -37,9 +37,9 @@ from rig.vision.uncertainty import centre_sigma_px, outline_residual_parts, pose
 MAX_OUTLINE_COST = 0.05
 # Glows (a phone's bare LEDs, centre.is_glow) carry little shape: their row edges follow the
 # stripes and JPEG noise. The right (only) poses of the two real phone frames show 0.04-0.11 and
-# 0.12-0.25 per glow, 0.10 and 0.23 in the mean; wrong poses of rim discs start at 0.18 on the
-# real thesis frame, but a glow's cost there is not known to rise: the limit stays above every
-# right pose seen, and the outlines still choose between candidates by the 3x ratio.
+# 0.12-0.25 per glow (relative to its own radius), 0.068 and 0.215 in the mean; no wrong pose of
+# a glow has been measured, so the limit stays above every right pose seen, and the outlines
+# still choose between candidates (pnp: 3x, or 1.5x with the mount's prior).
 GLOW_OUTLINE_LIMIT = 0.35
 RESOLVE_JUMP_M = 0.02         # a re-solve moving the pose farther than this has jumped
 OUTLINE_MAX_SIGMA_M = 0.05     # an outline pose (two luminaires, a line) less certain than this is no pose
