@@ -166,11 +166,12 @@ def _human_line(doc: dict, room, known) -> str:
     if room.surveyed_from_below:
         lines.append(f"  room {room.source}: surveyed from below (surveyed_from_below = true): x mirrored, "
                      "the pose in the file's own coordinates")
-    if known is not None and doc["ok"]:
+    if known is not None and doc["ok"] and known.position_m is not None:
         error = sum((a - b) ** 2 for a, b in zip(doc["position_m"], known.position_m)) ** 0.5
         where = ", ".join(f"{v:.3f}" for v in known.position_m)
         lines.append(f"  known point ({known.image} in rig/data/real_frames.toml): ({where}) m, "
-                     f"{100 * error:.1f} cm from this pose (target {100 * known.tolerance_m:g} cm)")
+                     f"{100 * error:.1f} cm from this pose" +
+                     (f" (target {100 * known.tolerance_m:g} cm)" if known.tolerance_m else ""))
     lines += [f"  note: {n}" for n in doc.get("notes", ()) if "border" not in n]
     return "\n".join(lines)
 
