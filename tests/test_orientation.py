@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rig.model.grid_turns import sensor_to_stored, stored_box, to_sensor
 from rig.vision.frames import decode_bytes, image_to_view
-from rig.vision.orientation import (candidate_turns, sensor_to_stored, sensor_view, stored_box, stripe_axis,
-                                    to_sensor)
+from rig.vision.orientation import candidate_turns, sensor_view, stripe_axis
 
 CALIBRATED = (64, 48)
 

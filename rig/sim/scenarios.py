@@ -47,6 +47,7 @@ import numpy as np
 
 from rig.imaging.raw import tiff_bytes
 from rig.model.camera import CameraModel
+from rig.model.grid_turns import sensor_to_stored, stored_box
 from rig.model.points import CAMERA_HEIGHT_M, THESIS_POINTS
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
@@ -164,7 +165,6 @@ class Scenario:
         truth = self._truth_json(frame, image)
         k = self.stored_turn(frame)
         if k:
-            from rig.vision.orientation import sensor_to_stored, stored_box
             size = (self.camera.width, self.camera.height)
             for led in truth["leds"]:
                 led["center_px"] = [float(v) for v in sensor_to_stored(np.array([led["center_px"]]), k, size)[0]]
