@@ -76,8 +76,10 @@ def is_glow(m: RegionMeasurement, circle_rms_px: float, radius_px: float) -> boo
 def centre_of_light(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     """The brightness-weighted centroid (full-resolution pixels) of a luminaire's light, over a
     window twice its region centred on it (twice: the first window's centroid re-centres the
-    second). Stripes scale whole rows and average out over a glow several stripes tall; pixels
-    under half the support's threshold (the background's noise) do not count."""
+    second). Stripes scale whole rows and average out over a glow several stripes tall. The
+    window's own background is a plane fitted to its border (a glint or a window's glare under
+    the LED is a slope that would pull the centroid); pixels under half the support's threshold
+    above it (the background's noise) do not count."""
     x0, y0, x1, y1 = m.region.bbox
     half = max(x1 - x0, y1 - y0)
     centre = np.array([0.5 * (x0 + x1 - 1), 0.5 * (y0 + y1 - 1)])
@@ -85,14 +87,25 @@ def centre_of_light(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     for _ in range(2):
         left, top = max(int(centre[0]) - half, 0), max(int(centre[1]) - half, 0)
         right, bottom = min(int(centre[0]) + half, view.width), min(int(centre[1]) + half, view.height)
-        crop = view.crop(left, top, right, bottom, 1) - np.float32(m.background)
-        weights = np.maximum(crop - np.float32(floor), 0).astype(np.float64)
+        crop = view.crop(left, top, right, bottom, 1).astype(np.float64)
+        weights = np.maximum(crop - _border_plane(crop) - floor, 0)
         total = weights.sum()
         if total <= 0:
             break
         centre = np.array([left + weights.sum(axis=0) @ np.arange(crop.shape[1]) / total,
                            top + weights.sum(axis=1) @ np.arange(crop.shape[0]) / total])
     return centre
+
+
+def _border_plane(crop: np.ndarray, width: int = 4) -> np.ndarray:
+    """The plane a + b x + c y fitted (least squares) to a crop's outer `width` pixels, over it."""
+    h, w = crop.shape
+    yy, xx = np.mgrid[:h, :w]
+    edge = np.zeros((h, w), bool)
+    edge[:width], edge[-width:], edge[:, :width], edge[:, -width:] = True, True, True, True
+    basis = np.column_stack([np.ones(int(edge.sum())), xx[edge], yy[edge]])
+    coeffs, *_ = np.linalg.lstsq(basis, crop[edge], rcond=None)
+    return coeffs[0] + coeffs[1] * xx + coeffs[2] * yy
 
 
 def fine_scale(settings: DetectorSettings, view: FrameView) -> int:
