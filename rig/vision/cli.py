@@ -156,20 +156,24 @@ def _without_name(reason: str, path: Path) -> str:
 
 def _human_line(doc: dict, room, known) -> str:
     """The pose line, then what the frame showed beside it: the row time its stripes give, a
-    centred border, the room's handedness where the file declares it, the error against the
+    centred border, how it is stored turned, the room's handedness where the file declares it, the error against the
     known point of a real frame (`known`: its entry in rig/data/real_frames.toml, or None) and
     any other note."""
     lines = [_pose_line(doc)]
     if doc.get("row_time_us"):
         lines.append(f"  rows {doc['row_time_us']:.2f} µs, as the stripes show them")
     lines += [f"  border: {n}" for n in doc.get("notes", ()) if "border" in n]
+    if doc.get("turned_deg"):
+        lines.append(f"  stored turned {doc['turned_deg']}° from the camera file's grid: read along the sensor's "
+                     "rows, centres given on the stored grid")
     if room.surveyed_from_below:
         lines.append(f"  room {room.source}: surveyed from below (surveyed_from_below = true): x mirrored, "
                      "the pose in the file's own coordinates")
     if known is not None and doc["ok"] and known.position_m is not None:
-        error = sum((a - b) ** 2 for a, b in zip(doc["position_m"], known.position_m)) ** 0.5
+        error = known.error_m(doc["position_m"])       # horizontal where only the floor spot is known
         where = ", ".join(f"{v:.3f}" for v in known.position_m)
-        lines.append(f"  known point ({known.image} in rig/data/real_frames.toml): ({where}) m, "
+        what = "spot on the floor" if len(known.position_m) == 2 else "point"
+        lines.append(f"  known {what} ({known.image} in rig/data/real_frames.toml): ({where}) m, "
                      f"{100 * error:.1f} cm from this pose" +
                      (f" (target {100 * known.tolerance_m:g} cm)" if known.tolerance_m else ""))
     lines += [f"  note: {n}" for n in doc.get("notes", ()) if "border" not in n]
