@@ -26,6 +26,7 @@ from rig.vision.uncertainty import centre_sigma_px
 # when its lit support fills less of the circle: dark stripes that stay open and a blooming disc's
 # dim rim (a real phone's bare LEDs show 74-90 %) are no cut, and a whole disc's radius is free.
 IN_FRAME_WHOLE = 0.98
+IN_FRAME_MARGIN = 0.05     # a circle this share of the frame inside its edges is whole, distorted or not
 _CIRCLE = np.exp(2j * np.pi * np.arange(48) / 48)
 
 
@@ -95,6 +96,9 @@ def outline_circle(view: FrameView, m: ctr.RegionMeasurement, camera: CameraMode
 def _share_in_frame(fit, camera: CameraModel) -> float:
     """The share of a fitted circle (ideal pixels) inside the frame, in image pixels."""
     cx, cy, r, _ = fit
+    margin = r + IN_FRAME_MARGIN * max(camera.width, camera.height)      # the lens moves it less
+    if margin <= cx <= camera.width - margin and margin <= cy <= camera.height - margin:
+        return 1.0                             # far inside: no need to trace it (most discs)
     ring = complex(cx, cy) + r * _CIRCLE
     ideal = np.column_stack([ring.real, ring.imag])
     _, share = visible_part(ctr.distort_px(ideal, camera.matrix, camera.distortion), camera.width, camera.height)
