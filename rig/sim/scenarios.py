@@ -509,7 +509,7 @@ def _three_leds(quick, full, rng) -> Scenario:
     three = room.with_leds([room.by_id("LED7"), room.by_id("LED8"), room.by_id("LED14")])
     camera = thesis_camera()
     sim = Simulator(three, camera)
-    shots = []
+    shots: list[ShotSpec] = []
     while len(shots) < _count(quick, 16):
         (shot,) = random_shots(rng, 1, (0.8, 1.3), (1.1, 1.6), tilt_deg=2.0)
         truths = [sim._led_truth(led, shot.pose, 0.0) for led in three.leds]
