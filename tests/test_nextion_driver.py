@@ -75,7 +75,9 @@ def test_view_reaches_the_screen(screen):
 
 def test_only_what_changed_is_written_again(screen):
     screen.show(ScreenView(state="running", done=1, total=9))
-    assert wait_until(lambda: screen.shows("main.n_image", "val") == 1)
+    first = {("main.t_status", "txt"): "running", ("main.j_progress", "val"): 11,
+             ("main.n_image", "val"): 1, ("main.n_total", "val"): 9}
+    assert wait_until(lambda: all(screen.shows(*key) == value for key, value in first.items()))   # the whole view
     mark = len(sent(screen.emulator))
     screen.show(ScreenView(state="running", done=2, total=9))
     assert wait_until(lambda: screen.shows("main.n_image", "val") == 2)
