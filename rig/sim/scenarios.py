@@ -164,7 +164,7 @@ class Scenario:
         truth = self._truth_json(frame, image)
         k = self.stored_turn(frame)
         if k:
-            from rig.vision.orientation import sensor_to_stored, stored_box
+            from rig.model.turns import sensor_to_stored, stored_box
             size = (self.camera.width, self.camera.height)
             for led in truth["leds"]:
                 led["center_px"] = [float(v) for v in sensor_to_stored(np.array([led["center_px"]]), k, size)[0]]
