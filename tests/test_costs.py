@@ -60,3 +60,12 @@ def test_track_sim_says_the_memory_its_renders_hold_and_refuses_more_than_there_
     assert capsys.readouterr().err.strip() == (
         "vlp-rig track: error: --duration and --fps: 1800 frames of 1640x1232 need 7.3 GB of memory, "
         "100.0 MB available; a shorter --duration, a lower --fps or --binning 4")
+
+
+def test_track_sim_says_its_memory_first_and_how_far_its_renders_have_got(capsys):
+    assert main(["track", "--sim", "--duration", "0.4", "--fps", "5"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("track: rendering 2 simulated frames (1640x1232) first, then streaming them at 5 fps: "
+                             "8.1 MB of memory (")
+    assert err[1].startswith("track: rendering: 1/2 frames, ") and err[1].endswith(" left")
+    assert err[2].startswith("track: rendering: 2/2 frames, ")
