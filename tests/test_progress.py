@@ -73,3 +73,15 @@ def test_locate_in_a_pipe_prints_no_bar_and_with_json_says_how_far_it_has_got(tm
     assert main(["locate", "--json", str(tmp_path / "s")]) == 0
     err = capsys.readouterr().err.splitlines()
     assert err[0].startswith("locate: 1/3 images, ") and err[-1].startswith("locate: 3/3 images, ")
+
+
+def test_label_says_how_far_it_has_got(tmp_path, capsys):
+    from rig.cli import main
+
+    assert main(["simulate", "--out", str(tmp_path / "s"), "--points", "6", "--step", "160", "--binning", "4",
+                 "--no-dng"]) == 0
+    capsys.readouterr()
+    assert main(["label", str(tmp_path / "s"), "--out", str(tmp_path / "ds"), "--no-flips"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("label: 1/3 images, ") and err[0].endswith(" left")
+    assert err[-1].startswith("label: 3/3 images, ")
