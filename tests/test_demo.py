@@ -44,3 +44,13 @@ def test_demo_at_another_point_renders_there_and_replaces_its_previous_output(tm
     x, y, z = THESIS_POINTS["13"]
     truth = json.loads((folder / "VLP_13_1.json").read_text())["sim_truth"]["pose"]["position_m"]
     assert truth[:2] == [x, y]
+
+
+@pytest.mark.slow
+def test_the_demo_says_its_disk_first_and_never_waits_in_silence_for_an_image(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("rig.daemon.demo.PLAIN_EVERY_S", 0.2)      # a binned frame is quicker than 5 s
+    out = tmp_path / "demo-out"
+    assert cli_main(["demo", "--out", str(out), "--step", "160", "--binning", "8", "--no-dng"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[0].startswith(f"demo: 3 images of 410x308 at point 6: up to 2.3 MB in {out} (")
+    assert any(line.endswith("image 1/3 under way (turn, capture, save, locate)") for line in printed)
