@@ -154,10 +154,9 @@ def _views_from_rig(args, board):
     """Views taken with the rig's camera, each saved and reported as it comes: until N show the
     board, 3N tries, or the end of input (Ctrl-D at the prompt). A board never found at the size
     given but found at one less each way (squares counted instead of inner corners) stops it early."""
-    from tqdm import tqdm
-
     from rig.calib.images import grey_from_raw
     from rig.calib.intrinsics import View, detect_corners
+    from rig.progress import Progress
     from rig.wiring import open_camera
 
     cfg = rigconfig.load(args.config)
@@ -165,8 +164,9 @@ def _views_from_rig(args, board):
         cfg = cfg.with_overrides({"camera": {"backend": "sim"}, "sim": {"scene": "checkerboard"}})
     save_to = _views_folder(args)
     views, tries, limit = [], 0, 3 * args.from_rig
-    with open_camera(cfg) as camera, tqdm(total=args.from_rig, unit="view", file=sys.stderr,
-                                          disable=not args.no_prompt or not sys.stderr.isatty()) as bar:
+    # a line per view says how far it has got; a bar only where nobody is prompted to press Enter
+    with open_camera(cfg) as camera, Progress(args.from_rig, "calibrate: views", "view", plain=False,
+                                              tty=None if args.no_prompt else False) as bar:
         while len(views) < args.from_rig and tries < limit:
             if not args.no_prompt:
                 print(f"view {len(views) + 1}/{args.from_rig}: place the board, then press Enter "
@@ -181,7 +181,7 @@ def _views_from_rig(args, board):
             corners = detect_corners(grey, board)
             if corners is not None:
                 views.append(View(name, corners, (grey.shape[1], grey.shape[0])))
-                bar.update(1)
+                bar.update()
             size = f"{board.cols}x{board.rows}"
             bar.write(f"{name}: {'board found' if corners is not None else f'no board of {size} inner corners found'} "
                       f"({len(views)} of {args.from_rig} views)", file=sys.stderr)
