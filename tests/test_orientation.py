@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rig.model.grid_turns import sensor_to_stored, stored_box, to_sensor
+from rig.model.turns import sensor_to_stored, stored_box, to_sensor
 from rig.vision.frames import decode_bytes, image_to_view
 from rig.vision.orientation import candidate_turns, sensor_view, stripe_axis
 

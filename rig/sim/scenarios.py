@@ -47,7 +47,7 @@ import numpy as np
 
 from rig.imaging.raw import tiff_bytes
 from rig.model.camera import CameraModel
-from rig.model.grid_turns import sensor_to_stored, stored_box
+from rig.model.turns import sensor_to_stored, stored_box
 from rig.model.points import CAMERA_HEIGHT_M, THESIS_POINTS
 from rig.model.pose import Pose
 from rig.model.room import Led, Room

@@ -20,7 +20,7 @@ are candidates and the pose decides (the principal point and the lens's distorti
 symmetric), or the result says it could not.
 
 Pure functions of arrays: no file or camera I/O. The coordinate arithmetic of the turns is
-rig.model.grid_turns (the simulator's turned frames use it too).
+rig.model.turns (the simulator's turned frames use it too).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from rig.model.grid_turns import sensor_to_stored, stored_box, to_sensor
+from rig.model.turns import sensor_to_stored, stored_box, to_sensor  # noqa: F401 (the pipeline's names)
 
 # EXIF orientation tag (274) -> quarter turns counter-clockwise that bring the stored grid upright
 # for display; the mirrored tags (2, 4, 5, 7) are no camera's and are not turns.

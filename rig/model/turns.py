@@ -1,8 +1,9 @@
-"""Quarter turns of a pixel grid: where a pixel of the sensor's grid lands on a frame stored
-turned by k quarter turns counter-clockwise (stored = np.rot90(sensor, k)), and the way back.
+"""A frame stored turned by quarter turns against the sensor's own grid: points, boxes and pixels
+from one grid to the other.
 
-Pure arithmetic on coordinates, shared by the pipeline (rig.vision.orientation, which decides
-how a stored frame is turned) and the simulator (frames it delivers turned, with their truth).
+`quarter_turns` k means stored = np.rot90(sensor, k): k quarter turns counter-clockwise. Pure
+geometry, shared by the pipeline (which reads a turned frame on its sensor grid and reports on the
+stored one) and the simulator (whose truth is given on the grid it delivers).
 """
 
 from __future__ import annotations
