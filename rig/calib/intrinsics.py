@@ -12,15 +12,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Sequence
 
 import cv2
 import numpy as np
 
 from rig.model.board import Checkerboard
-from rig.calib.images import grey_from_raw
 from rig.imaging.grey import stretch_to_uint8, to_grey
-from rig.devices.base import RawFrame
 from rig.errors import ImageError, RigError
 from rig.model.camera import CameraModel
 

@@ -14,8 +14,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rig.imaging.grey import to_grey
-
 CROP_SIZE = 150
 MIN_VISIBLE = 1.0 / 3.0
 

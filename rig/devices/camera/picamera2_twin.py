@@ -51,6 +51,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -101,6 +102,10 @@ _RAW_FORMAT = re.compile(r"^(S(RGGB|GRBG|GBRG|BGGR)(8|10|12|16)(_CSI2P)?|(RGGB|G
 _PIXEL_FORMATS = {"BGR888": 3, "RGB888": 3, "XBGR8888": 4, "XRGB8888": 4, "YUV420": 1.5}
 _STREAM_KEYS = ("format", "size", "stride", "preserve_ar")
 _IGNORED_RAW_KEYS = ("bit_depth", "crop_limits", "exposure_limits", "fps", "unpacked")
+# picamera2's signatures default main/raw/controls/sensor to {} ("the defaults"), and None means
+# "no such stream", so None cannot stand in for the default: a read-only empty mapping keeps
+# picamera2's meaning without one dict shared by every call.
+_DEFAULTS = MappingProxyType({})
 _MAX_EXPOSURE_US = 11_766_829
 _MAX_GAIN = 10.666666984558105
 
@@ -256,30 +261,31 @@ class Picamera2:
         raw = self._stream({"format": self.sensor_format, "size": main["size"]}, raw, _IGNORED_RAW_KEYS)
         config = {"use_case": use_case, "transform": transform or {"hflip": 0, "vflip": 0},
                   "colour_space": colour_space or "Sycc", "buffer_count": buffer_count, "queue": queue,
-                  "main": main, "lores": lores, "raw": raw, "controls": dict(controls), "sensor": sensor}
+                  "main": main, "lores": lores, "raw": raw, "controls": dict(controls),
+                  "sensor": dict(sensor)}
         for name in (display, encode):
             if name is not None and config.get(name) is None:
                 raise RuntimeError(f"Display stream {name} was not defined")
         config["display"], config["encode"] = display, encode
         return config
 
-    def create_still_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
-                                   buffer_count=1, controls={}, display=None, encode=None, queue=True,
-                                   sensor={}, use_case="still") -> dict:
+    def create_still_configuration(self, main=_DEFAULTS, lores=None, raw=_DEFAULTS, transform=None,
+                                   colour_space=None, buffer_count=1, controls=_DEFAULTS, display=None,
+                                   encode=None, queue=True, sensor=_DEFAULTS, use_case="still") -> dict:
         return self._create(use_case, {"format": "BGR888", "size": self.sensor_resolution, "preserve_ar": True},
                             main, lores, raw, buffer_count, controls, display, encode, queue, sensor,
                             transform, colour_space)
 
-    def create_preview_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
-                                     buffer_count=4, controls={}, display="main", encode="main", queue=True,
-                                     sensor={}, use_case="preview") -> dict:
+    def create_preview_configuration(self, main=_DEFAULTS, lores=None, raw=_DEFAULTS, transform=None,
+                                     colour_space=None, buffer_count=4, controls=_DEFAULTS, display="main",
+                                     encode="main", queue=True, sensor=_DEFAULTS, use_case="preview") -> dict:
         return self._create(use_case, {"format": "XBGR8888", "size": (640, 480), "preserve_ar": True},
                             main, lores, raw, buffer_count, controls, display, encode, queue, sensor,
                             transform, colour_space)
 
-    def create_video_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
-                                   buffer_count=6, controls={}, display="main", encode="main", queue=True,
-                                   sensor={}, use_case="video") -> dict:
+    def create_video_configuration(self, main=_DEFAULTS, lores=None, raw=_DEFAULTS, transform=None,
+                                   colour_space=None, buffer_count=6, controls=_DEFAULTS, display="main",
+                                   encode="main", queue=True, sensor=_DEFAULTS, use_case="video") -> dict:
         """picamera2.py: a 1280x720 XBGR8888 main stream, six buffers, and the controls
         NoiseReductionMode Fast and FrameDurationLimits (33333, 33333) (30 fps) unless given."""
         controls = {"NoiseReductionMode": 1, "FrameDurationLimits": (33333, 33333), **controls}
