@@ -35,7 +35,7 @@ class Resynchroniser:
     def feed(self, data: bytes) -> list:
         """The messages completed by `data`, in order; the bytes of an incomplete one are kept."""
         self.buffer.extend(data)
-        items = []
+        items: list = []
         length_at = len(self.sync)
         while True:
             start = self.buffer.find(self.sync)
