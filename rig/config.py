@@ -122,6 +122,17 @@ SCHEMA: dict[str, dict[str, Key]] = {
 class Config:
     """Validated configuration: `cfg.section.key`, plus `path_of` for path keys."""
 
+    # the sections of SCHEMA, set in __init__ (declared for the type checker; a test holds them equal)
+    room: _Section
+    camera: _Section
+    sensor: _Section
+    servo: _Section
+    display: _Section
+    capture: _Section
+    positioning: _Section
+    sim: _Section
+    daemon: _Section
+
     def __init__(self, values: dict[str, dict[str, Any]], source: str, base_dir: Path):
         self._values = values
         self.source = source
@@ -157,6 +168,11 @@ class _Section:
     def __init__(self, name: str, values: dict[str, Any]):
         self.__dict__.update(values)
         self._name = name
+
+    def __getattr__(self, key: str) -> Any:
+        # only reached for a key the section lacks (the keys are set in __init__): the type
+        # checker learns that a key's value is Any; self is not read (unpickling calls this early)
+        raise AttributeError(key)
 
     def __repr__(self) -> str:
         return f"<[{self._name}] {dict((k, v) for k, v in self.__dict__.items() if k != '_name')}>"

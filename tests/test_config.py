@@ -24,6 +24,15 @@ def test_no_config_gives_the_simulated_thesis_rig():
     assert (camera.width, camera.height) == (3280, 2464)
 
 
+def test_every_section_is_declared_and_a_missing_key_is_an_attribute_error():
+    cfg = config.load(None)
+    assert set(config.SCHEMA) and set(config.Config.__annotations__) == set(config.SCHEMA)
+    assert all(getattr(cfg, name).__dict__ for name in config.SCHEMA)
+    with pytest.raises(AttributeError, match="no_such_key"):
+        _ = cfg.camera.no_such_key
+    assert getattr(cfg.camera, "no_such_key", "absent") == "absent"
+
+
 def test_values_are_read_and_ints_become_floats(tmp_path):
     cfg = config.load(write(tmp_path, "[capture]\nstep_deg = 4\n[servo]\nbackend = 'herkulex-bridge'\n"))
     assert cfg.capture.step_deg == 4.0 and isinstance(cfg.capture.step_deg, float)
