@@ -80,6 +80,13 @@ class CameraModel:
     def size(self) -> tuple[int, int]:
         return (self.width, self.height)
 
+    def decoding_row_time_us(self) -> float:
+        """The row time, without which LED IDs cannot be decoded: a ConfigError naming the file
+        where it has none."""
+        if not self.row_time_us:
+            raise ConfigError(f"camera file {self.source} has no row_time_us; LED IDs cannot be decoded")
+        return self.row_time_us
+
     def with_timing(self, row_time_us: float | None = None, exposure_us: float | None = None) -> "CameraModel":
         """A copy whose timing is overridden where a value is given."""
         return replace(self,
