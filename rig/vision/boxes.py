@@ -41,8 +41,8 @@ def measure_box(view: FrameView, bbox, settings: DetectorSettings, background: f
     margin = BOX_MARGIN * max(x1 - x0, y1 - y0, 1.0) + 2 * settings.coarse_factor
     for _ in range(MAX_WIDENINGS + 1):
         region = _region(view, (x0 - margin, y0 - margin, x1 + margin, y1 + margin))
-        m = measure_region(view, region, settings, background, row_time_s) if region else None
-        if m is None:
+        m = measure_region(view, region, settings, background, row_time_s) if region is not None else None
+        if region is None or m is None:
             return None
         inner_sides, frame_sides = _sides_reached(m, view)
         m.region = replace(region, touches_border=frame_sides)

@@ -79,7 +79,7 @@ def measure_region(view: FrameView, region: Region, settings: DetectorSettings, 
     if peak <= 0:
         return None
     threshold = support_threshold(crop, peak)
-    lit = (crop > threshold).astype(np.uint8)
+    lit: np.ndarray = (crop > threshold).astype(np.uint8)
     close_rows = max(3, int(math.ceil(settings.gap_rows / scale)) | 1)
     lit = cv2.morphologyEx(lit, cv2.MORPH_CLOSE, np.ones((close_rows, 1), np.uint8))
     # The labels alone, areas counted here: OpenCV's statistics cost several times the labelling.
@@ -160,7 +160,7 @@ def find_outline(m: RegionMeasurement, view: FrameView) -> np.ndarray:
     smooth = cv2.blur(m.crop, (3, 1))          # along rows only
     empty = np.empty((0, 2))
     w = near.shape[1]
-    if m.chord_left is not None:               # the support's rows and chords, measured already
+    if m.chord_left is not None and m.chord_right is not None:   # the support's chords, measured already
         rows = m.first_row + np.arange(len(m.chord_left))
         # the dilation by 2 columns moves each chord's ends 2 out, within the crop
         left_edge, right_edge = np.maximum(m.chord_left - 2, 0), np.minimum(m.chord_right + 2, w - 1)

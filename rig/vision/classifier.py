@@ -91,6 +91,7 @@ class LedClassifier:
         if self.recipe != ROWS_RECIPE:
             return self.make_crop(gray, box, self.input_size)
         row_time = row_time_us or self.row_time_for(gray.shape[0])
+        assert self.span_us is not None     # __init__ refuses a rows model without a positive span
         return self.make_crop(gray, box, self.input_size, rows=self.span_us / row_time)
 
     def predict(self, crops: np.ndarray) -> np.ndarray:

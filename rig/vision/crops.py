@@ -11,6 +11,8 @@ crops `vlp-rig crops` writes for training (rig.learn).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
@@ -148,5 +150,5 @@ def rows_crop(gray: np.ndarray, bbox, size: int = CROP_SIZE, rows: float = ROWS_
 LETTERBOX_RECIPE = "gray-letterbox-minmax-v1"
 DISC_RECIPE = "gray-disc-minmax-v1"
 ROWS_RECIPE = "gray-rows-minmax-v1"     # rows_crop; a model made with it states `crop_span_us`
-RECIPES = {LETTERBOX_RECIPE: letterbox_crop, DISC_RECIPE: disc_crop, ROWS_RECIPE: rows_crop}
+RECIPES: dict[str, Callable[..., np.ndarray]] = {LETTERBOX_RECIPE: letterbox_crop, DISC_RECIPE: disc_crop, ROWS_RECIPE: rows_crop}
 

@@ -86,7 +86,7 @@ def detect_regions(view: FrameView, settings: DetectorSettings) -> tuple[list[Re
     if peak < 20 * noise:
         return [], background
     threshold = background + max(8 * noise, 0.05 * peak)
-    mask = (smooth > threshold).astype(np.uint8)
+    mask: np.ndarray = (smooth > threshold).astype(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
     # BBDT labels and measures exactly as the default (Spaghetti) does, at a third of its cost
     # with statistics on this OpenCV

@@ -113,7 +113,7 @@ class FrameView:
         part = self.data[y0:y1, x0:x1]
         h, w = (part.shape[0] // scale) * scale, (part.shape[1] // scale) * scale
         part = part[:h, :w]
-        if scale == 1 and self.is_mosaic:
+        if scale == 1 and self.pattern is not None:
             grey = cv2.cvtColor(np.ascontiguousarray(part), _BAYER_TO_GREY[crop_pattern(self.pattern, x0, y0)])
             grey = grey.astype(np.float32)
         elif scale > 1:                            # block means; whole Bayer cells for even scales
@@ -139,7 +139,7 @@ class FrameView:
         if part.ndim == 3:
             part = part[:, :, 1]            # green: the channel with the most signal
         offset = np.zeros(n, np.int64)      # per row: first used column of the block, from x0
-        if self.is_mosaic:
+        if self.pattern is not None:
             # the green pixels only: in each row every other column, starting at its parity
             even, odd = _GREEN_COLUMN[self.pattern]
             first = y0 % 2                 # the index of the block's first even sensor row
@@ -210,6 +210,7 @@ def _read_tiff_path(path: Path) -> np.ndarray | None:
     tiff_log = logging.getLogger("tifffile")
     level = tiff_log.level
     tiff_log.setLevel(logging.ERROR)           # a damaged file is reported by us, once
+    image: np.ndarray
     try:
         try:
             image = tifffile.memmap(path, mode="r")

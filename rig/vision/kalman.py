@@ -41,29 +41,37 @@ class ConstantVelocityFilter:
             self.time_s = time_s
             return z.copy(), True
         self.predict(time_s)
+        state, cov, _ = self._track()
         h = np.hstack([np.eye(3), np.zeros((3, 3))])
-        innovation = z - h @ self.state
-        s = h @ self.cov @ h.T + r
+        innovation = z - h @ state
+        s = h @ cov @ h.T + r
         if float(innovation @ np.linalg.solve(s, innovation)) > self.gate_sigmas ** 2:
             self.rejected_in_a_row += 1
             if self.rejected_in_a_row >= self.restart_after:
                 self.reset()
                 return self.update(z, time_s, measurement_cov)
-            return self.state[:3].copy(), False
+            return state[:3].copy(), False
         self.rejected_in_a_row = 0
-        gain = self.cov @ h.T @ np.linalg.inv(s)
-        self.state = self.state + gain @ innovation
-        self.cov = (np.eye(6) - gain @ h) @ self.cov
+        gain = cov @ h.T @ np.linalg.inv(s)
+        self.state = state + gain @ innovation
+        self.cov = (np.eye(6) - gain @ h) @ cov
         return self.state[:3].copy(), True
 
+    def _track(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The state, its covariance and its time; a clear error before the first fix."""
+        if self.state is None or self.cov is None or self.time_s is None:
+            raise RuntimeError("the filter has no track yet: update() with a first fix before predict()")
+        return self.state, self.cov, self.time_s
+
     def predict(self, time_s: float) -> np.ndarray:
-        dt = max(time_s - self.time_s, 0.0)
+        state, cov, last_s = self._track()
+        dt = max(time_s - last_s, 0.0)
         f = np.eye(6)
         f[:3, 3:] = np.eye(3) * dt
         q = self.accel_sigma ** 2 * np.block([[np.eye(3) * dt ** 4 / 4, np.eye(3) * dt ** 3 / 2],
                                               [np.eye(3) * dt ** 3 / 2, np.eye(3) * dt ** 2]])
-        self.state = f @ self.state
-        self.cov = f @ self.cov @ f.T + q
+        self.state = f @ state
+        self.cov = f @ cov @ f.T + q
         self.time_s = time_s
         return self.state[:3].copy()
 

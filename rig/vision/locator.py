@@ -172,7 +172,7 @@ class Locator:
             if self.classifier is not None:
                 # the crop is at 1/m.scale of the sensor's rows: its rows take m.scale row times
                 learned = np.asarray(self.classifier.scores(
-                    m.crop, m.profile, crop_row_time_s=m.profile.row_time_s * m.scale), np.float64)
+                    m.crop, region.profile, crop_row_time_s=region.profile.row_time_s * m.scale), np.float64)
                 scores = learned if getattr(self.classifier, "replaces_physics", False) else vote(decoded, learned)
                 best = int(np.argmax(scores))
                 ok = scores[best] >= self.decoder.min_score
@@ -189,12 +189,12 @@ class Locator:
                 camera: CameraModel) -> tuple[list[MeasuredRegion], list[str]]:
         """Each region's support and row profile (centre.measure_region) and its blink frequency
         read; the regions with no disc inside are rejected with a reason."""
-        row_time_s = camera.row_time_us * 1e-6
+        row_time_s = camera.decoding_row_time_us() * 1e-6
         measured, rejected = [], []
         for region in regions:
             where = f"region at {region.center_px[0]:.0f},{region.center_px[1]:.0f}"
             m = ctr.measure_region(view, region, settings, background, row_time_s)
-            if m is None:
+            if m is None or m.profile is None:
                 rejected.append(f"{where}: no disc inside")
                 continue
             measured.append(MeasuredRegion(where, m, self.decoder.estimate(m.profile)))
@@ -205,7 +205,7 @@ class Locator:
         whole frame, fitted with the IDs over all its luminaires; and that row time over the
         camera file's."""
         scale = self.decoder.common_scale([region.estimate for region in measured])
-        return [self.decoder.decode(region.measurement.profile, scale, region.estimate) for region in measured], scale
+        return [self.decoder.decode(region.profile, scale, region.estimate) for region in measured], scale
 
     def outline(self, view: FrameView, identified: list[IdentifiedRegion], camera: CameraModel,
                 rejected: list[str]) -> list[OutlinedLed]:

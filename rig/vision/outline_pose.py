@@ -175,7 +175,7 @@ def _in_front(pose: Pose, centres) -> bool:
 
 
 def _distinct(a: Pose, b: Pose) -> bool:
-    return (np.linalg.norm(a.position - b.position) > DISTINCT_M) or a.angle_to(b) > DISTINCT_DEG
+    return bool(np.linalg.norm(a.position - b.position) > DISTINCT_M) or a.angle_to(b) > DISTINCT_DEG
 
 
 def _describe(pose: Pose) -> str:

@@ -19,6 +19,7 @@ a reason, never a pose.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -43,6 +44,12 @@ class PoseSolution:
     def ok(self) -> bool:
         return self.pose is not None
 
+    def found_pose(self) -> Pose:
+        """The pose of a solution that found one; a clear error for one that did not."""
+        if self.pose is None:
+            raise ValueError(f"the solve found no pose: {self.reason}")
+        return self.pose
+
 
 def reprojection(pose: Pose, object_points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     cam = pose.to_camera(object_points)
@@ -51,7 +58,7 @@ def reprojection(pose: Pose, object_points: np.ndarray, matrix: np.ndarray) -> n
 
 
 def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, *,
-               max_residual_px: float, max_tilt_deg: float = 60.0, agree_m: float = 0.02,
+               max_residual_px: float | Sequence[float], max_tilt_deg: float = 60.0, agree_m: float = 0.02,
                verify=None, max_cost: float = 0.05) -> PoseSolution:
     """Camera pose from 2-D/3-D correspondences (ideal pixels), robust to one bad LED in five.
 
@@ -260,7 +267,7 @@ def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost) -> PoseSolut
         count, rvecs, tvecs = cv2.solveP3P(obj, img, matrix, None, flags=cv2.SOLVEPNP_P3P)
     except cv2.error:
         count, rvecs, tvecs = 0, [], []
-    poses = []
+    poses: list[Pose] = []
     for rvec, tvec in zip(rvecs[:count], tvecs[:count]):
         pose = Pose.from_opencv(rvec, tvec)
         if _plausible(pose, obj, max_tilt_deg):

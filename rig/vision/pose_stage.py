@@ -25,7 +25,7 @@ from rig.vision import centre as ctr
 from rig.vision.centre_stage import OutlinedLed, led_fixes
 from rig.vision.outline_pose import solve_from_outlines
 from rig.vision.pnp import PoseSolution, collinear, refine_from, reprojection, solve_pose
-from rig.vision.results import LedFix, LocateResult
+from rig.vision.results import LedFix, LocateResult, xyz
 from rig.vision.uncertainty import centre_sigma_px, outline_residual_parts, pose_covariance, position_sigma_m
 
 # The outline check's limit, from its cost on right and wrong poses. Right poses: at most 0.019 on
@@ -133,11 +133,11 @@ class PoseStage:
         sol = self.search(outlined, camera, loose=True)
         cost, detail = float("inf"), ""
         for _ in range(2 if any(f.cut for f in outlined) else 1):
-            if not sol.ok:
+            if sol.pose is None:
                 break
             cost, detail = self.refine_centres(outlined, sol, camera)
             checked, sol = sol.pose, self.search(outlined, camera)
-            if sol.ok and np.linalg.norm(sol.pose.position - checked.position) > RESOLVE_JUMP_M:
+            if sol.pose is not None and np.linalg.norm(sol.pose.position - checked.position) > RESOLVE_JUMP_M:
                 # refined centres move a pose by millimetres: a jump is another minimum of the
                 # solve, which the outlines have not judged yet
                 cost = pose_outline_cost([f for f, ok in zip(outlined, sol.inliers) if ok], sol.pose, camera)
@@ -177,7 +177,7 @@ class PoseStage:
             return "a luminaire is off the pose predicted"
         if cost > self.max_outline_cost:
             return f"outline check failed ({detail})"
-        if np.linalg.norm(sol.pose.position - predicted.position) > max_jump_m:
+        if np.linalg.norm(sol.found_pose().position - predicted.position) > max_jump_m:
             return "the pose is far from the prediction"
         result = self.finish(outlined, sol, camera, cost, detail, [])
         return result if result.ok else result.reason
@@ -217,15 +217,15 @@ class PoseStage:
         the refusal of a pose too uncertain."""
         used = [f for f, ok in zip(outlined, sol.inliers) if ok]
         scale = camera.width / self.reference_width
-        cov = pose_covariance([f.led.position for f in used], sol.pose, camera.matrix, [f.sigma_px for f in used],
+        cov = pose_covariance([f.led.position for f in used], sol.found_pose(), camera.matrix, [f.sigma_px for f in used],
                               survey_sigma_m=self.survey_sigma_m,
                               intrinsics_sigma_px=[scale * v for v in self.intrinsics_sigma_px],
                               residuals_px=sol.residuals_px[sol.inliers], shared_errors=True)
         refusal = self.uncertainty_refusal(cov)
         if refusal:
             return LocateResult(False, refusal, leds=leds_out)
-        pose = in_file_frame(sol.pose, self.room)
-        return LocateResult(True, "", tuple(float(v) for v in pose.position), pose.rpy_deg,
+        pose = in_file_frame(sol.found_pose(), self.room)
+        return LocateResult(True, "", xyz(pose.position), pose.rpy_deg,
                             pose.rotation.copy(), [x for x in leds_out if x.used], sol.rms_px,
                             dropped=[x for x in leds_out if not x.used],
                             covariance=covariance_in_file_frame(cov, self.room))
@@ -235,7 +235,7 @@ class PoseStage:
         with the radius the whole ones show), moving each centre and its sigma there; returns
         how far the inliers' outlines are from circles of the room's diameters (outline_cost),
         and in words what is farthest off."""
-        planes = back_projected(outlined, camera.matrix, sol.pose)
+        planes = back_projected(outlined, camera.matrix, sol.found_pose())
         free = {i: ctr.circle_on_plane(planes[i]) for i, f in enumerate(outlined) if not f.cut}
         ratios = [free[i][1] / (0.5 * outlined[i].led.diameter_m) for i in free
                   if free[i] is not None and sol.inliers[i]]
@@ -262,7 +262,7 @@ class PoseStage:
                              f"on its plane")
             moved.append((f, (x, y, f.led.position_m[2])))
         if moved:                              # the centres found on the planes, back in the image
-            centres = reprojection(sol.pose, np.array([where for _, where in moved]), camera.matrix)
+            centres = reprojection(sol.found_pose(), np.array([where for _, where in moved]), camera.matrix)
             for (f, _), centre in zip(moved, centres):
                 f.centre = centre
         spread = radius_spread(ratios)
@@ -293,7 +293,7 @@ class PoseStage:
         sol = solve_from_outlines([f.led.position for f in used], [0.5 * f.led.diameter_m for f in used],
                                   [f.ideal for f in used], camera.matrix, max_tilt_deg=self.max_tilt_deg,
                                   max_rms_rel=self.max_outline_cost)
-        if not sol.ok:
+        if sol.pose is None or sol.residuals_px is None:
             return LocateResult(False, f"{what}, the pose rests on their outlines: {sol.reason}", leds=leds_out)
         refusal = self.uncertainty_refusal(sol.covariance, OUTLINE_MAX_SIGMA_M)
         if refusal:
@@ -303,7 +303,7 @@ class PoseStage:
             c = ctr.distort_px(f.centre[None], camera.matrix, camera.distortion)[0]
             fix.center_px, fix.residual_px, fix.used = (float(c[0]), float(c[1])), float(residual), True
         pose = in_file_frame(sol.pose, self.room)
-        return LocateResult(True, "", tuple(float(v) for v in pose.position), pose.rpy_deg, pose.rotation.copy(),
+        return LocateResult(True, "", xyz(pose.position), pose.rpy_deg, pose.rotation.copy(),
                             leds_out, sol.rms_px, covariance=covariance_in_file_frame(sol.covariance, self.room))
 
     # --- refusals ----------------------------------------------------------------------------

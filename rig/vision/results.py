@@ -17,9 +17,16 @@ import numpy as np
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
 from rig.vision import centre as ctr
+from rig.vision.decode import FrequencyEstimate, RowProfile
 from rig.vision.uncertainty import position_sigma_m
 
 ROW_TIME_WARN = 0.01        # a frame's row time this far from the camera file's is worth a note
+
+
+def xyz(values) -> tuple[float, float, float]:
+    """Three coordinates as plain floats (a result's position_m, from a numpy vector)."""
+    x, y, z = (float(v) for v in values)
+    return x, y, z
 
 
 class StageLaps:
@@ -72,7 +79,14 @@ class MeasuredRegion:
     the frame's common row time names it (`Locator.measure`)."""
     where: str                              # "region at x,y", for the reasons a region is rejected
     measurement: ctr.RegionMeasurement
-    estimate: object                        # rig.vision.decode's FrequencyEstimate, None without stripes
+    estimate: FrequencyEstimate | None      # None without stripes
+
+    @property
+    def profile(self) -> RowProfile:
+        """The row profile the frequency was read from (`Locator.measure` measures with one)."""
+        if self.measurement.profile is None:
+            raise ValueError(f"{self.where}: measured without its row profile")
+        return self.measurement.profile
 
 
 @dataclass
@@ -97,21 +111,29 @@ class LocateResult:
 
     @property
     def pose(self) -> Pose | None:
-        if not self.ok:
+        if not self.ok or self.rotation is None or self.position_m is None:
             return None
         return Pose(self.rotation, np.asarray(self.position_m))
+
+    def _fix(self) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+        """Position, angles and reprojection rms of a located frame; an error for one marked ok
+        without them."""
+        if self.position_m is None or self.rpy_deg is None or self.reprojection_rms_px is None:
+            raise ValueError("a result marked ok lacks its position, angles or reprojection rms")
+        return self.position_m, self.rpy_deg, self.reprojection_rms_px
 
     def to_json(self, image_name: str) -> dict:
         """The `vlp-rig locate --json` line (docs/formats.md)."""
         doc = {"image": image_name, "ok": self.ok}
         if self.ok:
-            doc["position_m"] = [round(v, 4) for v in self.position_m]
-            doc["rpy_deg"] = [round(v, 3) for v in self.rpy_deg]
+            position, rpy, rms = self._fix()
+            doc["position_m"] = [round(v, 4) for v in position]
+            doc["rpy_deg"] = [round(v, 3) for v in rpy]
         else:
             doc["reason"] = self.reason
         doc["leds"] = [led.to_json() for led in self.leds]
         if self.ok:
-            doc["reprojection_rms_px"] = round(self.reprojection_rms_px, 3)
+            doc["reprojection_rms_px"] = round(rms, 3)
         doc["elapsed_ms"] = round(self.elapsed_ms, 2)
         if self.row_time_us is not None:
             doc["row_time_us"] = round(self.row_time_us, 4)
@@ -133,7 +155,7 @@ def failed(reason: str, started: float) -> LocateResult:
 def describe_frame(result: LocateResult, camera: CameraModel, scale: float) -> None:
     """The frame's row time (`scale` times the camera file's), border and the notes they call
     for, on its result."""
-    result.row_time_us = camera.row_time_us * scale
+    result.row_time_us = camera.decoding_row_time_us() * scale
     if abs(scale - 1) > ROW_TIME_WARN:
         result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
                             f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")

@@ -138,7 +138,8 @@ class StreamLocator:
         self.counts["full"] += 1
         self._since_full = 0
         if result.row_time_us is not None and result.ok:
-            self._scale = result.row_time_us / self.locator.for_size(view.width, view.height)[0].row_time_us
+            camera = self.locator.for_size(view.width, view.height)[0]
+            self._scale = result.row_time_us / camera.decoding_row_time_us()
         if result.background_level is not None:
             self._background = result.background_level
         self._remember(t, result)
@@ -199,9 +200,10 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
         m = ctr.measure_region(view, p.region, settings, prior.background, row_time_s,
                                with_profile=p.index in read)
         if m is not None:
-            m.region = _with_border(p.region, m, view, settings.coarse_factor)
-            if m.region is None:
+            bordered = _with_border(p.region, m, view, settings.coarse_factor)
+            if bordered is None:
                 return f"{led.id} reaches the edge of its predicted region"
+            m.region = bordered
         if m is None:
             if p.inside >= MUST_FIND:
                 return f"{led.id} predicted in the frame, not found there"

@@ -50,6 +50,12 @@ class Detection:
     led_id: str
 
 
+def _corners(box) -> tuple[float, float, float, float]:
+    """A box's x0, y0, x1, y1 as plain floats."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    return x0, y0, x1, y1
+
+
 def letterbox(image: np.ndarray, size: tuple[int, int], convert=None) -> tuple[np.ndarray, Letterbox]:
     """Resize keeping the aspect ratio to fit `size` = (height, width), pad with grey 114, centred.
     `convert` (e.g. to_rgb8) is applied after the resize, before the padding: converting the
@@ -195,7 +201,7 @@ class YoloDetector:
         mapped = box.to_image(boxes[keep])
         mapped[:, [0, 2]] = mapped[:, [0, 2]].clip(0, w)
         mapped[:, [1, 3]] = mapped[:, [1, 3]].clip(0, h)
-        return [Detection(tuple(float(v) for v in b), float(scores[k]), int(classes[k]), self._name(int(classes[k])))
+        return [Detection(_corners(b), float(scores[k]), int(classes[k]), self._name(int(classes[k])))
                 for b, k in zip(mapped, keep)]
 
     def _name(self, index: int) -> str:

@@ -27,14 +27,14 @@ import time
 import cv2
 import numpy as np
 
-from rig.errors import RigError
+from rig.errors import ImageError, RigError
 from rig.vision.yolo import Detection, YoloDetector
 from rig.model.camera import CameraModel
 from rig.model.room import Room
 from rig.vision.boxes import frame_background
 from rig.vision.frames import FrameView, image_to_view, load_file
 from rig.vision.locator import Locator
-from rig.vision.results import IdentifiedRegion, LedFix, LocateResult
+from rig.vision.results import IdentifiedRegion, LedFix, LocateResult, xyz
 from rig.vision.pnp import collinear, solve_pose
 
 _BAYER_TO_RGB = {"BGGR": cv2.COLOR_BayerBGGR2RGB, "RGGB": cv2.COLOR_BayerRGGB2RGB,
@@ -146,13 +146,12 @@ class YoloLocator:
         sol = solve_pose(obj, ideal, camera.matrix, max_residual_px=max(3.0, 2e-3 * camera.fx),
                          max_tilt_deg=self.max_tilt_deg)
         timings = {"pose": (time.perf_counter() - started) * 1e3}
-        if not sol.ok:
+        if sol.pose is None:
             return LocateResult(False, sol.reason, leds=fixes, timings=timings, dropped=dropped)
         for fix, used, res in zip(fixes, sol.inliers, sol.residuals_px):
             fix.used, fix.residual_px = bool(used), float(res)
-        rpy = cv2.RQDecomp3x3(sol.pose.rotation)[0]
-        return LocateResult(True, position_m=tuple(float(v) for v in sol.pose.position),
-                            rpy_deg=tuple(float(v) for v in rpy), rotation=sol.pose.rotation, leds=fixes,
+        return LocateResult(True, position_m=xyz(sol.pose.position),
+                            rpy_deg=sol.pose.rpy_deg, rotation=sol.pose.rotation, leds=fixes,
                             reprojection_rms_px=sol.rms_px, timings=timings, dropped=dropped)
 
     def _fix(self, d: Detection) -> LedFix:
@@ -161,7 +160,8 @@ class YoloLocator:
 
 
 def _int_box(d: Detection) -> tuple[int, int, int, int]:
-    return tuple(int(round(v)) for v in d.bbox)
+    x0, y0, x1, y1 = (int(round(v)) for v in d.bbox)
+    return x0, y0, x1, y1
 
 
 def _prefer_whole(dets: list[Detection], width: int, height: int, position=None,
@@ -179,6 +179,8 @@ def mosaic_to_rgb(view: FrameView, white_level: float | None = None) -> np.ndarr
     """8-bit RGB of a Bayer mosaic, black removed; full scale is `white_level` or, unknown, the
     smallest bit depth (8..16) that holds the data's maximum. 8 bits is what the network reads
     (rig.vision.yolo.to_rgb8); OpenCV's saturating scale does it in one pass over the frame."""
+    if view.pattern is None:
+        raise ImageError("the frame is not a Bayer mosaic: nothing to demosaic")
     rgb = cv2.cvtColor(np.asarray(view.data, np.uint16), _BAYER_TO_RGB[view.pattern])
     if white_level is None:
         white_level = float(2 ** max(8, int(rgb.max()).bit_length()) - 1)
