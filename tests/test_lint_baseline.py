@@ -78,3 +78,22 @@ def test_a_clean_folder_takes_no_finding_into_the_baseline(tmp_path, monkeypatch
         'mypy rig/model/__init__.py: Incompatible return value type (got "str", expected "int")  [return-value]\n')
     assert tool.main(["check"]) == 1
     assert "1 new finding(s)" in capsys.readouterr().err
+
+
+def test_a_baseline_entry_in_a_clean_package_fails_even_with_nothing_found(tmp_path, monkeypatch, capsys):
+    tool = _tool(tmp_path, monkeypatch)
+    monkeypatch.setattr(tool, "ruff_findings", lambda: [])     # the linters find nothing: the
+    monkeypatch.setattr(tool, "mypy_findings", lambda: [])     # baseline alone decides
+    (tmp_path / "tools").mkdir()
+    baseline = tmp_path / "tools" / "lint-baseline.txt"
+    for package in ("rig/protocols", "rig/model", "rig/capture", "rig/vision"):
+        baseline.write_text(f"mypy {package}/x.py: Need type annotation for \"items\"  [var-annotated]\n")
+        assert tool.main(["check"]) == 1
+        err = capsys.readouterr().err
+        assert "may hold no finding" in err and f"mypy {package}/x.py" in err
+    baseline.write_text('mypy rig/daemon/x.py: Need type annotation for "items"  [var-annotated]\n')
+    assert tool.main(["check"]) == 0                 # elsewhere a fixed finding only asks to shrink
+    assert "1 finding(s) of the baseline are fixed" in capsys.readouterr().out
+    baseline.write_text('mypy rig/vision/x.py: Need type annotation for "items"  [var-annotated]\n')
+    assert tool.main(["update"]) == 0 and tool.main(["check"]) == 0    # update drops it
+    assert "rig/vision" not in baseline.read_text()

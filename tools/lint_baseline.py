@@ -10,7 +10,9 @@
 A finding is "TOOL PATH: message" without its line and column, so an edit that only moves code
 keeps it matched; the baseline (tools/lint-baseline.txt) holds one line per finding. Both tools
 read their settings from pyproject.toml ([tool.ruff], [tool.mypy]). The folders in CLEAN have no
-findings and the baseline cannot take any there: add a folder once it is clean.
+findings and the baseline cannot take any there: `update` refuses to write one, and `check` fails
+on a baseline that holds one (written by hand) as on the finding itself. Add a folder once it is
+clean.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BASELINE = ROOT / "tools" / "lint-baseline.txt"
 HEADER = ("# Findings of ruff and mypy not fixed yet (tools/lint_baseline.py): `make lint` fails on any\n"
           "# other. Fix one, then `make lint-baseline` to shrink this file; never add to it by hand.\n")
-CLEAN = ("rig/model/", "rig/capture/")
+CLEAN = ("rig/protocols/", "rig/model/", "rig/capture/", "rig/vision/")
 MYPY_ERROR = re.compile(r"^(?P<path>[^:\s]+):\d+(?::\d+)?: error: (?P<message>.*)$")
 
 
@@ -65,12 +67,13 @@ def _in_clean(finding: str) -> bool:
     return finding.split(" ", 1)[1].startswith(CLEAN)
 
 
-def read_baseline() -> Counter:
-    """The baselined findings, less any in a CLEAN folder (there every finding is new)."""
+def read_baseline() -> tuple[Counter, list[str]]:
+    """The baselined findings less any in a CLEAN folder (there every finding is new), and those
+    left out (the baseline may not hold them)."""
     if not BASELINE.exists():
-        return Counter()
-    lines = BASELINE.read_text(encoding="utf-8").splitlines()
-    return Counter(line for line in lines if line and not line.startswith("#") and not _in_clean(line))
+        return Counter(), []
+    lines = [line for line in BASELINE.read_text(encoding="utf-8").splitlines() if line and not line.startswith("#")]
+    return Counter(line for line in lines if not _in_clean(line)), [line for line in lines if _in_clean(line)]
 
 
 def write_baseline(findings: Counter) -> None:
@@ -135,9 +138,12 @@ def main(argv: list[str] | None = None) -> int:
     except LintFailure as exc:
         print(f"lint: {exc}", file=sys.stderr)
         return 2
-    baseline = read_baseline()
+    baseline, refused = read_baseline()
+    if refused:
+        print(f"lint: {BASELINE.relative_to(ROOT)} may hold no finding in {', '.join(CLEAN)}; remove:", file=sys.stderr)
+        print("\n".join(f"  {line}" for line in refused), file=sys.stderr)
     if args.command == "check":
-        return check(current, baseline)
+        return max(check(current, baseline), 1 if refused else 0)
     return update(current, baseline, args.accept_new)
 
 
