@@ -37,8 +37,9 @@ def test_locate_json_lines_for_a_folder(sim_folder, capsys):
     truth = {json.loads(line)["image"]: json.loads(line) for line in (sim_folder / "truth.jsonl").read_text().splitlines()}
     for doc in (docs[0], docs[3]):
         assert doc["ok"] is True
-        assert set(doc) == {"image", "path", "ok", "position_m", "rpy_deg", "leds", "reprojection_rms_px",
-                            "elapsed_ms", "row_time_us", "covariance", "position_sigma_m"}
+        assert set(doc) - {"rejected"} == {"image", "path", "ok", "position_m", "rpy_deg", "leds",
+                                           "reprojection_rms_px", "elapsed_ms", "row_time_us", "covariance",
+                                           "position_sigma_m"}
         assert doc["path"] == str(sim_folder / doc["image"])
         assert np.linalg.norm(np.subtract(doc["position_m"], truth[doc["image"]]["position_m"])) < 0.01
         assert {led["id"] for led in doc["leds"]} <= {led["id"] for led in truth[doc["image"]]["leds"]}
@@ -51,6 +52,22 @@ def test_locate_human_output_and_missing_room_file(sim_folder, capsys):
     out, _ = capsys.readouterr()
     assert out.startswith("VLP_6_2.tiff: x 1.62")
     assert main(["locate", "--room", str(sim_folder / "nope.toml"), str(sim_folder)]) == 2
+
+
+@pytest.mark.slow
+def test_bench_compare_prints_the_readmes_table_and_its_progress(capsys):
+    assert main(["bench", "--compare", "--quick", "--scenario", "thesis-grid", "--tiff-frames", "0"]) == 0
+    out, err = capsys.readouterr()
+    lines = out.splitlines()
+    assert lines[0] == "thesis-grid: 3 frames, the same for every path"
+    assert lines[2] == "| path | IDs right | fixes | 2D error mean / median / p95 | gross | CPU ms |"
+    rows = [line.split(" | ") for line in lines[4:9]]
+    assert [r[0] for r in rows] == ["| ROI + frequency decoder (default)", "| ROI + decoder + CNN vote",
+                                    "| ROI + CNN replacing the decoder",
+                                    "| detector + box centres to PnP: the thesis's way",
+                                    "| detector + the outlines inside its boxes"]
+    assert rows[0][1:3] == ["100.0 %", "100.0 %"] and rows[0][4] == "0"
+    assert err.startswith("bench --compare: 1/3 frames, ") and "bench --compare: 3/3 frames, " in err
 
 
 @pytest.mark.slow
@@ -86,6 +103,24 @@ def test_an_image_declaring_too_many_pixels_is_a_failed_line_and_the_batch_goes_
     assert docs[0]["ok"] is False and "declares 512 MiB of pixels" in docs[0]["reason"]
     assert docs[1]["ok"] is True
     assert docs[2]["ok"] is False and "not a regular file" in docs[2]["reason"]
+
+
+def test_a_folder_scan_names_the_fifos_and_symlink_loops_it_skips(sim_folder, tmp_path, capsys, caplog):
+    import os
+    import shutil
+    shutil.copy(sim_folder / "VLP_6_2.tiff", tmp_path / "VLP_6_2.tiff")
+    os.mkfifo(tmp_path / "VLP_6_3.tiff")
+    os.symlink("VLP_6_10.tiff", tmp_path / "VLP_6_10.tiff")     # points at itself
+    os.symlink("gone.tiff", tmp_path / "VLP_6_11.tiff")
+    (tmp_path / "VLP_6_12.png").mkdir()
+    with caplog.at_level("WARNING", logger="rig.vision"):
+        assert main(["locate", "--json", str(tmp_path)]) == 0
+    docs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [d["image"] for d in docs] == ["VLP_6_2.tiff"] and docs[0]["ok"]
+    [warning] = [m for m in caplog.messages if "skipped" in m]
+    assert warning == (f"{tmp_path}: skipped 4 entries named as images that cannot be read as files: "
+                       "VLP_6_3.tiff (a FIFO), VLP_6_10.tiff (a symlink loop), VLP_6_11.tiff (a broken symlink), "
+                       "VLP_6_12.png (a folder)")
 
 
 def test_a_device_file_is_refused_not_read(capsys):

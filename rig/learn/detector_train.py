@@ -21,6 +21,8 @@ import torch
 
 from rig.errors import ConfigError
 from rig.learn import detector as det
+from rig.learn.labels import parse_yolo_text
+from rig.progress import progress
 from rig.vision.yolo import letterbox
 
 log = logging.getLogger("rig.learn.detector")
@@ -35,10 +37,11 @@ class DetectionSet:
     names: list[str]
 
 
-def read_yolo_labels(path: Path, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    rows = [line.split() for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-    cls = np.array([int(r[0]) for r in rows], int)
-    v = np.array([[float(x) for x in r[1:5]] for r in rows], float).reshape(-1, 4)
+def read_yolo_labels(path: Path, width: int, height: int, classes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The boxes (x0 y0 x1 y1 pixels) and classes of a YOLO label file (none where there is no
+    file); ConfigError naming the file and line of a line that is not a box (labels.parse_yolo_text)."""
+    text = path.read_text() if path.is_file() else ""
+    cls, v = parse_yolo_text(text, str(path), classes)
     cx, cy, w, h = v[:, 0] * width, v[:, 1] * height, v[:, 2] * width, v[:, 3] * height
     return np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1), cls
 
@@ -60,7 +63,7 @@ def load_datasets(folders: list[Path], imgsz: tuple[int, int]) -> DetectionSet:
                 if grey is None:
                     raise ConfigError(f"{image_path}: cannot read the image")
                 h, w = grey.shape
-                bxs, cls = read_yolo_labels(folder / "labels" / part / f"{image_path.stem}.txt", w, h)
+                bxs, cls = read_yolo_labels(folder / "labels" / part / f"{image_path.stem}.txt", w, h, len(names))
                 boxed, lb = letterbox(grey, imgsz)
                 bxs = bxs * lb.scale + np.array([lb.left, lb.top, lb.left, lb.top])
                 images.append(boxed); boxes.append(bxs.astype(np.float32)); classes.append(cls); split.append(part)
@@ -113,7 +116,7 @@ def train(data: DetectionSet, epochs: int, batch: int, seed: int, lr: float = 3e
     h, w = data.images.shape[1:]
     grid = (h // det.STRIDE, w // det.STRIDE)
     started = time.perf_counter()
-    for epoch in range(epochs):
+    for epoch in progress(range(epochs), "train-detector", "epoch"):
         net.train()
         order = rng.permutation(train_idx)
         sums = {"loss": 0.0, "obj": 0.0, "names": 0.0, "l1": 0.0, "iou": 0.0}
@@ -135,3 +138,52 @@ def train(data: DetectionSet, epochs: int, batch: int, seed: int, lr: float = 3e
             log.info("epoch %d/%d  %s  %.0f s", epoch + 1, epochs,
                      "  ".join(f"{k} {v / max(n, 1):.3f}" for k, v in sums.items()), time.perf_counter() - started)
     return net.eval(), time.perf_counter() - started
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The exported detector on the validation frames: of the labelled luminaires, how many it
+    boxes (IoU at least 0.5 with one of its boxes) and names right, and its boxes around nothing."""
+    frames: int
+    luminaires: int
+    boxed: int
+    named: int
+    extra: int
+
+    def line(self) -> str:
+        if not self.frames:
+            return "validation: no val frames in the datasets (`vlp-rig label --val-fraction`), nothing measured"
+        share = lambda n: f"{100 * n / max(self.luminaires, 1):.1f} %"      # noqa: E731
+        return (f"validation: {self.frames} frames, {self.luminaires} luminaires: {self.boxed} boxed "
+                f"({share(self.boxed)}), {self.named} named right ({share(self.named)}), "
+                f"{self.extra} boxes around nothing")
+
+    @property
+    def finds_nothing(self) -> bool:
+        return self.luminaires > 0 and self.boxed == 0
+
+
+MATCH_IOU = 0.5
+
+
+def validate(model_path: Path, data: DetectionSet) -> Validation:
+    """`model_path` run on the val split as `locate --yolo` runs it (onnxruntime, its NMS)."""
+    from rig.vision.yolo import YoloDetector, iou_one_to_many
+
+    detector = YoloDetector(model_path)
+    val = [i for i, part in enumerate(data.split) if part == "val"]
+    luminaires = boxed = named = extra = 0
+    for i in val:
+        found = detector.detect(data.images[i])
+        boxes = np.array([d.bbox for d in found], float).reshape(-1, 4)
+        free = np.ones(len(found), bool)
+        for box, cls in zip(data.boxes[i], data.classes[i]):
+            luminaires += 1
+            overlap = np.where(free, iou_one_to_many(box, boxes), 0.0) if len(found) else np.zeros(0)
+            if len(overlap) and overlap.max() >= MATCH_IOU:
+                best = int(overlap.argmax())
+                free[best] = False
+                boxed += 1
+                named += found[best].class_index == int(cls)
+        extra += int(free.sum())
+    return Validation(len(val), luminaires, boxed, named, extra)

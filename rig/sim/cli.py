@@ -15,10 +15,9 @@ import logging
 import sys
 import time
 
-from tqdm import tqdm
-
 from rig import config as rigconfig
 from rig.errors import ConfigError
+from rig.progress import Progress, progress
 from rig.text import count, size
 from rig.model.points import SERVO_SPAN_DEG, THESIS_POINTS
 
@@ -75,16 +74,13 @@ def _points(spec: str | None) -> list[str] | None:
 
 def _state_disk_use(args, camera, frames: int) -> None:
     """Say how much the frames take before rendering them; refuse when the disk cannot hold them."""
-    import shutil
-    from pathlib import Path
+    from rig import costs
 
     pixels = camera.width * camera.height
-    per_frame = {"tiff": 6 * pixels, "png": 6 * pixels, "jpg": 3 * pixels // 4}[args.format]  # png/jpg: at most
-    per_frame += 0 if args.no_dng else 2 * pixels
-    need = frames * per_frame
-    where = Path(args.out)
-    probe = next((p for p in (where, *where.parents) if p.exists()), Path("."))
-    free = shutil.disk_usage(probe).free
+    per_pixel = {"tiff": costs.TIFF_BYTES_PER_PIXEL, "png": costs.TIFF_BYTES_PER_PIXEL, "jpg": 0.75}[args.format]
+    per_pixel += 0 if args.no_dng else costs.DNG_BYTES_PER_PIXEL          # png/jpg: at most
+    need = frames * round(pixels * per_pixel)
+    free = costs.free_disk(args.out)
     print(f"rendering {count(frames, 'frame')} ({camera.width}x{camera.height}): up to {size(need)} in {args.out} "
           f"({size(free)} free)", file=sys.stderr)
     if need > free:
@@ -121,8 +117,7 @@ def run(args) -> int:
     writer = DatasetWriter(args.out, sim, write_dng=not args.no_dng, image_format=args.format)
     started = time.perf_counter()
     render_s = 0.0
-    bar = tqdm(shots, unit="frame", disable=len(shots) < 2 or not sys.stderr.isatty(), file=sys.stderr)
-    for n, shot in enumerate(bar):
+    for n, shot in enumerate(progress(shots, "simulate")):
         t = time.perf_counter()
         frame = sim.render(shot.pose, seed=args.seed * 1_000_003 + n)
         render_s += time.perf_counter() - t
@@ -144,7 +139,9 @@ def _run_scenario(args) -> int:
         print(f"vlp-rig simulate: --scenario: {exc}", file=sys.stderr)
         return 2
     started = time.perf_counter()
-    count = write_scenario(scenario, args.out, args.limit)
+    frames = min(len(scenario.shots), args.limit or len(scenario.shots))
+    with Progress(frames, f"simulate {scenario.name}") as bar:
+        count = write_scenario(scenario, args.out, args.limit, progress=bar.update)
     print(f"wrote {count} frames of scenario {scenario.name} ({scenario.description}) to {args.out} "
           f"in {time.perf_counter() - started:.1f} s")
     return 0
@@ -173,9 +170,8 @@ def _run_random_poses(args) -> int:
         scenario.shots = sc.random_shots(rng, args.count, *sc.footprint(scenario.room, args.margin),
                                          point=args.scenario, **poses)
     started = time.perf_counter()
-    bar = tqdm(total=args.count, unit="frame", disable=not sys.stderr.isatty(), file=sys.stderr)
-    out = write_delivered(scenario, args.out, args.format if args.format != "tiff" else "png",
-                          progress=lambda: bar.update())
-    bar.close()
+    with Progress(args.count, f"simulate {args.scenario}") as bar:
+        out = write_delivered(scenario, args.out, args.format if args.format != "tiff" else "png",
+                              progress=bar.update)
     print(f"wrote {args.count} {args.scenario} frames to {out} in {time.perf_counter() - started:.1f} s")
     return 0

@@ -22,10 +22,9 @@ import os
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 from rig import config as rigconfig
 from rig.errors import ConfigError
+from rig.progress import Progress
 from rig.text import number
 
 log = logging.getLogger("rig.vision")
@@ -70,15 +69,21 @@ def _room_and_camera(args, images: list[Path], cfg):
 
 
 def run_locate(args) -> int:
-    from rig.vision.frames import list_images
+    from rig.bench.real import known_frames
+    from rig.vision.frames import IMAGE_SUFFIXES, list_images
     from rig.vision.locator_choice import choice_for_config, make_locator
 
     for given in map(Path, args.images):
         if not given.exists():
             raise ConfigError(f"{given}: no such image or folder")
-        if given.is_dir() and not list_images([given]):
-            raise ConfigError(f"{given}: no images in it (DNG, TIFF, PNG, JPEG)")
+        if given.is_file() and given.suffix.lower() not in IMAGE_SUFFIXES:
+            # named by hand, so a slip (`locate rig.toml`): refused before any frame is read
+            raise ConfigError(f"{given}: not an image (DNG, TIFF, PNG or JPEG); a room or camera file goes "
+                              "with --room / --camera")
     images = list_images(args.images, args.raw)
+    for given in map(Path, args.images):
+        if given.is_dir() and not any(image.parent == given for image in images):
+            raise ConfigError(f"{given}: no images in it (DNG, TIFF, PNG, JPEG)")
     cfg = rigconfig.load(args.config)
     room, camera = _room_and_camera(args, images, cfg)
     if not camera.row_time_us and not (args.yolo or cfg.positioning.yolo):
@@ -92,10 +97,10 @@ def run_locate(args) -> int:
                                yolo_centres=args.yolo_centres)
     locator = make_locator(room, camera, **choice, kalman=args.kalman)   # a bad model fails before any image
     results = _located(args, images, locator, room, camera, choice)
-    bar = tqdm(zip(images, results), total=len(images), unit="image", file=sys.stderr,
-               disable=args.json or len(images) < 2)
+    bar = Progress(len(images), "locate", "image", plain=args.json)    # text mode: a line per image anyway
+    known = [] if args.json else known_frames()
     fixes, reasons = 0, set()
-    for path, result in bar:
+    for path, result in zip(images, results):
         fixes += result.ok
         reasons.add("" if result.ok else _without_name(result.reason, path))
         doc = result.to_json(path.name)
@@ -106,10 +111,12 @@ def run_locate(args) -> int:
             if args.json:
                 print(json.dumps(doc), flush=True)
             else:
-                bar.write(_human_line(doc), file=sys.stdout)
+                bar.write(_human_line(doc, room, _known_frame(path, known)), file=sys.stdout)
         except BrokenPipeError:                # e.g. `vlp-rig locate --json DIR | head`
             sys.stdout = open(os.devnull, "w")
             return 0
+        bar.update()
+    bar.close()
     if not args.json:
         print(f"{fixes} of {len(images)} images located", file=sys.stderr)
     (reason,) = reasons if len(reasons) == 1 else ("",)
@@ -147,10 +154,32 @@ def _without_name(reason: str, path: Path) -> str:
     return reason.replace(str(path), "").replace(path.name, "")
 
 
-def _human_line(doc: dict) -> str:
-    # the border is said once on stderr already; a row time off the camera file's, per frame
-    notes = "".join(f"\n  note: {n}" for n in doc.get("notes", ()) if "border" not in n)
-    return _pose_line(doc) + notes
+def _human_line(doc: dict, room, known) -> str:
+    """The pose line, then what the frame showed beside it: the row time its stripes give, a
+    centred border, the room's handedness where the file declares it, the error against the
+    known point of a real frame (`known`: its entry in rig/data/real_frames.toml, or None) and
+    any other note."""
+    lines = [_pose_line(doc)]
+    if doc.get("row_time_us"):
+        lines.append(f"  rows {doc['row_time_us']:.2f} µs, as the stripes show them")
+    lines += [f"  border: {n}" for n in doc.get("notes", ()) if "border" in n]
+    if room.surveyed_from_below:
+        lines.append(f"  room {room.source}: surveyed from below (surveyed_from_below = true): x mirrored, "
+                     "the pose in the file's own coordinates")
+    if known is not None and doc["ok"] and known.position_m is not None:
+        error = sum((a - b) ** 2 for a, b in zip(doc["position_m"], known.position_m)) ** 0.5
+        where = ", ".join(f"{v:.3f}" for v in known.position_m)
+        lines.append(f"  known point ({known.image} in rig/data/real_frames.toml): ({where}) m, "
+                     f"{100 * error:.1f} cm from this pose" +
+                     (f" (target {100 * known.tolerance_m:g} cm)" if known.tolerance_m else ""))
+    lines += [f"  note: {n}" for n in doc.get("notes", ()) if "border" not in n]
+    return "\n".join(lines)
+
+
+def _known_frame(path: Path, frames):
+    """The real_frames.toml entry of the photograph at `path` (its path ends in the entry's), or None."""
+    where = path.resolve().as_posix()
+    return next((f for f in frames if where.endswith("/" + f.image)), None)
 
 
 def _pose_line(doc: dict) -> str:

@@ -8,9 +8,12 @@
 - `row_means(...)`: mean of each sensor row over a span of columns at full row resolution, from
   the green pixels of a mosaic (one colour, so rows are comparable) or the grey image.
 
-Image lists (`list_images`: folders in natural order, one file per frame). File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
+Image lists (`list_images`: folders in natural order, one file per frame; an entry named as an
+image that is not a file, such as a FIFO or a symlink loop, is skipped and named in a warning). File loading (`load_file`): DNG via rawpy (kept as a mosaic, the fast path), TIFF with tifffile
 (memory-mapped when uncompressed: the coarse image then reads two rows in every block and the
-crops only their own pixels), everything else through OpenCV.
+crops only their own pixels), everything else through OpenCV. The file's EXIF orientation tag
+(JPEG, PNG, TIFF), read from its header, rides on the view (`exif_orientation`) for
+rig.vision.orientation; the pixels stay as stored.
 
 No file is trusted to be small: only regular files are read (a FIFO or a device would block or
 never end), and the size a TIFF, DNG, PNG or JPEG declares is checked against MAX_DECODED_BYTES
@@ -19,7 +22,9 @@ before anything is decoded (a 2 MB compressed TIFF can declare gigabytes).
 
 from __future__ import annotations
 
+import errno
 import io
+import logging
 import re
 import stat
 import struct
@@ -30,6 +35,8 @@ import numpy as np
 
 from rig.errors import ImageError
 from rig.imaging.raw import read_dng_bayer
+
+log = logging.getLogger("rig.vision")
 
 IMAGE_SUFFIXES = (".dng", ".tif", ".tiff", ".png", ".jpg", ".jpeg")
 MAX_DECODED_BYTES = 1 << 28      # 256 MiB decoded; a full IMX219 frame as 16-bit RGB is 48 MB
@@ -50,13 +57,41 @@ def list_images(paths, prefer_raw: bool = False) -> list[Path]:
             out.append(path)
             continue
         by_stem: dict[str, list[Path]] = {}
+        skipped = []
         for child in path.iterdir():
-            if child.is_file() and child.suffix.lower() in IMAGE_SUFFIXES:
+            if child.suffix.lower() not in IMAGE_SUFFIXES:
+                continue
+            kind = _not_a_file(child)
+            if kind:
+                skipped.append(f"{child.name} ({kind})")
+            else:
                 by_stem.setdefault(child.stem, []).append(child)
+        if skipped:
+            log.warning("%s: skipped %d entr%s named as images that cannot be read as files: %s", path,
+                        len(skipped), "y" if len(skipped) == 1 else "ies", ", ".join(sorted(skipped, key=natural_key)))
         for stem in sorted(by_stem, key=natural_key):
             choices = sorted(by_stem[stem], key=lambda p: (p.suffix.lower() == ".dng") != prefer_raw)
             out.append(choices[0])
     return out
+
+
+def _not_a_file(path: Path) -> str:
+    """What keeps `path` from being read as an image file ("" for a regular file, or a link to one)."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "a symlink loop"
+        return "a broken symlink" if path.is_symlink() else exc.strerror or str(exc)
+    if stat.S_ISREG(mode):
+        return ""
+    for test, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+                       (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device")):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
 _BAYER_TO_GREY = {"BGGR": cv2.COLOR_BayerBGGR2GRAY, "RGGB": cv2.COLOR_BayerRGGB2GRAY,
                   "GRBG": cv2.COLOR_BayerGRBG2GRAY, "GBRG": cv2.COLOR_BayerGBRG2GRAY}
 # Column parity of the green pixel in even and odd rows for each pattern.
@@ -87,6 +122,7 @@ class FrameView:
         self.pattern = pattern
         self.black_level = float(black_level)
         self.height, self.width = data.shape[:2]
+        self.exif_orientation: int | None = None     # the file's EXIF orientation tag, where it has one
         self.full_scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(data.dtype, 1.0)
 
     @property
@@ -188,7 +224,9 @@ def load_file(path: str | Path) -> FrameView:
         _check_declared_size(path, path.name)
         image = _read_tiff_path(path)
         if image is not None:
-            return _view_named(image, path.name, mapped=isinstance(image, np.memmap))
+            view = _view_named(image, path.name, mapped=isinstance(image, np.memmap))
+            view.exif_orientation = _tiff_orientation(path)
+            return view
     if info.st_size > MAX_DECODED_BYTES:
         raise ImageError(f"{path.name}: {info.st_size / 2**20:.0f} MiB, more than the "
                          f"{MAX_DECODED_BYTES >> 20} MiB an image may have; not read")
@@ -246,7 +284,52 @@ def decode_bytes(data: bytes, name: str = "<image>") -> FrameView:
     # OpenCV gives BGR: left as it is, since the pipeline uses the channel mean and green only.
     if image is None or image.size == 0:
         raise ImageError(f"{name}: not a readable DNG, TIFF, PNG or JPEG image")
-    return _view_named(image, name)
+    view = _view_named(image, name)
+    view.exif_orientation = exif_orientation(data)
+    return view
+
+
+def exif_orientation(data: bytes) -> int | None:
+    """The EXIF orientation tag (274) of a JPEG, PNG (eXIf chunk) or TIFF held in `data`; None
+    where it has none. Read from the header only; a damaged tag is no tag."""
+    if data[:4] in (b"II*\x00", b"MM\x00*"):
+        return _tiff_orientation(io.BytesIO(data))
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        at = data.find(b"eXIf")
+        if at < 4:
+            return None
+        length = struct.unpack(">I", data[at - 4:at])[0]
+        return _tiff_orientation(io.BytesIO(data[at + 4:at + 4 + length]))
+    if data[:2] != b"\xff\xd8":
+        return None
+    at = 2
+    while at + 4 <= len(data) and data[at] == 0xFF:
+        marker, length = data[at + 1], struct.unpack(">H", data[at + 2:at + 4])[0]
+        if marker == 0xE1 and data[at + 4:at + 10] == b"Exif\x00\x00":
+            return _tiff_orientation(io.BytesIO(data[at + 10:at + 2 + length]))
+        if marker == 0xDA:                     # the image data starts: no EXIF before it
+            return None
+        at += 2 + length
+    return None
+
+
+def _tiff_orientation(source) -> int | None:
+    """Tag 274 of a TIFF structure's first IFD (a TIFF file, or the TIFF inside an EXIF block)."""
+    import logging
+
+    import tifffile
+    tiff_log = logging.getLogger("tifffile")
+    level = tiff_log.level
+    tiff_log.setLevel(logging.CRITICAL)        # an EXIF block has no image data, which it reports
+    try:
+        with tifffile.TiffFile(source) as tif:
+            tag = tif.pages.first.tags.get(274)
+            value = int(tag.value) if tag is not None else None
+    except Exception:                          # a damaged block: no tag
+        return None
+    finally:
+        tiff_log.setLevel(level)
+    return value if value in range(1, 9) else None
 
 
 def _check_declared_size(source: Path | bytes, name: str) -> None:
