@@ -218,7 +218,7 @@ class PoseStage:
         a pose too uncertain (`pose_result`)."""
         leds_out = []
         used_ids = {f.led.id for f, ok in zip(outlined, sol.inliers) if ok} if sol.ok else set()
-        best = {}                              # without a pose: the likeliest disc of each ID
+        best: dict[str, OutlinedLed] = {}      # without a pose: the likeliest disc of each ID
         for f in sorted(outlined, key=lambda f: -f.score):
             best.setdefault(f.led.id, f)
         for i, (f, fix) in enumerate(zip(outlined, led_fixes(outlined, camera))):
