@@ -70,7 +70,10 @@ def camera_keywords(cfg: Config, backend: str | None = None) -> dict:
     if cfg.sim.scene == "checkerboard":
         from rig.model.board import Checkerboard
         board = Checkerboard.parse(cfg.sim.board, cfg.sim.board_square_mm)
-    points = load_points(cfg.path_of("sim", "points") if cfg.sim.points != "thesis" else "thesis")
+    points_file = cfg.path_of("sim", "points") if cfg.sim.points != "thesis" else "thesis"
+    if points_file is None:
+        raise ConfigError(f"{cfg.source}: [sim] points is empty; give thesis or a JSON file {{point: [x, y, z]}}")
+    points = load_points(points_file)
     return {**keys, "room": room, "camera": camera, "position_m": cfg.sim.position_m,
             "home_deg": cfg.servo.home_deg, "binning": cfg.sim.binning, "seed": cfg.sim.seed,
             "points": points, "height_m": cfg.sim.height_m, "board": board}

@@ -107,3 +107,11 @@ def test_binning_and_no_dng_exist_wherever_frames_are_made():
         assert args.binning == 4 and args.no_dng, argv
     cfg = config_for_run(None, sim=True, binning=4, no_dng=True)
     assert cfg.sim.binning == 4 and cfg.capture.write_dng is False
+
+
+def test_an_empty_sim_points_key_is_named_not_a_none_path(tmp_path):
+    (tmp_path / "rig.toml").write_text('[sim]\npoints = ""\n')
+    from rig.config import load
+    from rig.errors import ConfigError
+    with pytest.raises(ConfigError, match=r"rig\.toml: \[sim\] points is empty; give thesis or a JSON file"):
+        wiring.camera_keywords(load(tmp_path / "rig.toml"))
