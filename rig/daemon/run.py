@@ -34,7 +34,7 @@ import threading
 import time
 from enum import Enum
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 from rig import __version__
 from rig.capture.layout import FolderLock
@@ -47,6 +47,9 @@ from rig.service.poses import PoseHub
 from rig.service.server import CtlServer
 from rig.storage import atomic_write
 from rig.wiring import RigDevices, open_display, open_rig_devices, session_runner
+
+if TYPE_CHECKING:      # for the annotations; the code imports the session where it uses it, as wiring does
+    from rig.capture.session import SessionRunner, SessionUpdate
 
 log = logging.getLogger("rig.daemon")
 
@@ -97,11 +100,11 @@ class Daemon:
         self.watch = BusyWorkers()                 # the workers' work in progress
         self.events: queue.Queue = queue.Queue()
         self.devices: RigDevices | None = None
-        self.runner = None
+        self.runner: SessionRunner | None = None
         self.troubles: dict[Trouble, str] = {}  # what holds the error state, each with its reason
         self.fault: str | None = None           # the fault page's text, until acknowledged
         self.message = ""                       # the answer to the last request, on the screen
-        self.update = None                      # the last SessionUpdate
+        self.update: SessionUpdate | None = None   # the last SessionUpdate
         self.step_deg: float | None = None
         self.waiting_start: tuple[str, str] | None = None   # a Start pressed while the devices open
         self.stopping = False
@@ -395,15 +398,16 @@ class Daemon:
 
     def _resume_interrupted(self) -> None:
         """After a crash, a power cut or a stop signal, carry on with the session it cut short."""
-        pending = self.runner.pending()
-        if pending is None:
+        runner = self.runner
+        pending = runner.pending() if runner is not None else None
+        if runner is None or pending is None:
             return
         marked = _read_marker(self.data_dir)
         if pending.state != "running" and str(pending.folder) != marked:
             log.info("unfinished session in %s (%s); Start with point %s, step %g resumes it",
                      pending.folder, pending.state, pending.point, pending.step_deg)
             return
-        self.runner.resume(pending.folder)
+        runner.resume(pending.folder)
         self.step_deg = pending.step_deg
         _forget_marker(self.data_dir)
         self.message = f"resumed point {pending.point} at image {pending.done + 1} of {pending.total}"
@@ -448,11 +452,12 @@ class Daemon:
 
     def view(self) -> ScreenView:
         state, reason = self.state()
+        shown = str(state)
         if state == DaemonState.STANDBY and self.runner is None:
-            state, reason = OPENING_ON_SCREEN, ""       # not "standby": a Start now waits for the devices
+            shown, reason = OPENING_ON_SCREEN, ""       # not "standby": a Start now waits for the devices
         u = self.update
         entries = (u.point, f"{self.step_deg:g}") if u and self.step_deg else None
-        return ScreenView(state=str(state), detail=reason, done=u.done if u else 0, total=u.total if u else 0,
+        return ScreenView(state=shown, detail=reason, done=u.done if u else 0, total=u.total if u else 0,
                           pose=_pose_text(u.pose if u else None), message=self.message,
                           fault=self._shown_fault(), entries=entries)
 

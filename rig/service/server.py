@@ -163,9 +163,15 @@ class CtlServer:
 
     # ---- the accepting thread: every connection until its request line is in --------------------
 
+    def _listener(self) -> socket.socket:
+        """The listening socket, which start() sets before the accepting thread runs."""
+        if self._sock is None:
+            raise RuntimeError(f"{self.path}: the control socket is not listening")
+        return self._sock
+
     def _accept_loop(self) -> None:
         selector = selectors.DefaultSelector()
-        selector.register(self._sock, selectors.EVENT_READ, None)
+        selector.register(self._listener(), selectors.EVENT_READ, None)
         try:
             while not self._closed:
                 self._beat = time.monotonic()
@@ -190,7 +196,7 @@ class CtlServer:
     def _accept(self, selector) -> None:
         for _ in range(64):                     # a burst, then the readers get their turn
             try:
-                conn, _ = self._sock.accept()
+                conn, _ = self._listener().accept()
             except (BlockingIOError, InterruptedError, ConnectionAbortedError):
                 return
             except OSError as exc:
@@ -220,7 +226,7 @@ class CtlServer:
             os.close(self._reserve_fd)
             self._reserve_fd = None
             try:
-                conn, _ = self._sock.accept()
+                conn, _ = self._listener().accept()
                 self._refuse(conn, "the daemon is out of file descriptors; try again")
             except OSError:
                 pass
