@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Sized
 from typing import Callable, Iterable, Iterator, TextIO, TypeVar
 
 from rig.text import count, duration
@@ -53,9 +54,8 @@ class Progress:
             self._bar.update(n)
             return
         now = self.clock()
-        first = self._said_at is None
         last = self.total is not None and self.done >= self.total
-        if first or last or now - self._said_at >= self.every_s:
+        if self._said_at is None or last or now - self._said_at >= self.every_s:
             self._said_at = now
             print(self.line(now), file=self.stream, flush=True)
 
@@ -97,7 +97,7 @@ class Progress:
 
 def progress(items: Iterable[T], what: str, unit: str = "frame", total: int | None = None, **kwargs) -> Iterator[T]:
     """`items`, counted as they are consumed (total: len(items) where it has one)."""
-    if total is None and hasattr(items, "__len__"):
+    if total is None and isinstance(items, Sized):
         total = len(items)
     with Progress(total, what, unit, **kwargs) as bar:
         for item in items:

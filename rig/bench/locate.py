@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -73,11 +74,11 @@ def evaluate(name: str, result: LocateResult, truth: dict, cpu_ms: float = 0.0, 
         if told is not None and told.surveyed_from_below:
             position, rpy = _mirrored_truth(truth)
         rec.errors = pose_errors(result.position_m, position, result.rpy_deg, rpy)
-        if result.covariance is not None and "rotation" in truth:
+        if result.covariance is not None and (found := result.pose) is not None and "rotation" in truth:
             true_pose = Pose.from_json(truth)
             if told is not None and told.surveyed_from_below:
                 true_pose = Pose(MIRROR_X @ true_pose.rotation @ MIRROR_X, MIRROR_X @ true_pose.position)
-            rec.nees = normalised_errors(result.covariance, result.pose, true_pose)
+            rec.nees = normalised_errors(result.covariance, found, true_pose)
     fixes = list(result.leds) + list(result.dropped)
     for fix in fixes:
         rec.ids_total += 1
@@ -136,7 +137,7 @@ def run_paths(scenario, makers: dict, *, tiff_frames: int = 2, progress=None) ->
     """Every path of `makers` (name -> make_locator(room, camera)) on the same frames, each
     rendered once: name -> (records, TIFF timings)."""
     locators = {k: make(scenario.locator_room, scenario.locator_camera) for k, make in makers.items()}
-    out = {k: ([], []) for k in makers}
+    out: dict[str, tuple[list[FrameRecord], list[TiffTiming]]] = {k: ([], []) for k in makers}
     with tempfile.TemporaryDirectory(prefix="vlp-bench-") as tmp:
         for index, (shot, frame) in enumerate(scenario.frames()):
             name = f"{shot.stem}.{scenario.image_suffix}"
@@ -189,7 +190,7 @@ def run_folder(folder: str | Path, progress=None, make_locator=None) -> list[Fra
     return records
 
 
-def scenario_summary(name: str, records: list[FrameRecord], tiffs: list[TiffTiming] = ()) -> dict:
+def scenario_summary(name: str, records: list[FrameRecord], tiffs: Sequence[TiffTiming] = ()) -> dict:
     """The numbers the bench prints for one scenario: rig.evaluation's summary of every frame,
     its fix rate also over the frames that show >= 3 luminaires and over those not all on one line."""
     eligible = [r for r in records if r.shown >= 3]
@@ -286,7 +287,7 @@ def compare_table(summaries: list[dict]) -> str:
     for s in summaries:
         e = s.get("error_2d_m")
         errors = f"{100 * e['mean']:.2f} / {100 * e['median']:.2f} / {100 * e['p95']:.2f} cm" if e else "–"
-        lines.append(f"| {PATH_LABELS.get(s.get('path'), s.get('path', s['scenario']))} | {_pct(s['id_accuracy'])} "
+        lines.append(f"| {PATH_LABELS.get(str(s.get('path')), s.get('path', s['scenario']))} | {_pct(s['id_accuracy'])} "
                      f"| {_pct(s['fix_rate'])} | {errors} | {s['gross_errors']} | {s['cpu_ms']['median']:.0f} |")
     return "\n".join(lines)
 

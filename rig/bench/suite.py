@@ -8,7 +8,7 @@ Each returns (or yields, as it goes) the summaries that `rig.bench.locate`, `rig
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 from rig.bench import locate, real, track
 from rig.errors import ConfigError
@@ -30,7 +30,7 @@ def locator_maker(model: str | None = None, id_mode: str = "vote", yolo: str | N
         load_classifier(model_path, Room.load(), id_mode)      # a wrong file fails before any frame
     if yolo_path is not None:
         load_yolo(yolo_path, Room.load())
-    centres = {"yolo_centres": yolo_centres} if yolo_path is not None else {}
+    centres: dict[str, Any] = {"yolo_centres": yolo_centres} if yolo_path is not None else {}
     return lambda room, camera, **options: make_locator(room, camera, model=model_path, id_mode=id_mode,
                                                         yolo=yolo_path, **centres, **options)
 

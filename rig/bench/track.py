@@ -39,7 +39,7 @@ def run(*, duration_s: float = 2.0, fps: float = 30.0, speed_m_s: float = 0.5, s
                         seed=seed, progress=progress)
     back_to_back = _back_to_back(StreamLocator(Locator(room, stream_camera)), sim, fps)
     full_only = _back_to_back(Locator(room, stream_camera), sim, fps)
-    messages = []
+    messages: list[dict] = []
     tracker = Tracker(Locator(room, stream_camera), [messages.append], frame_period_s=1 / fps)
     stats = tracker.run(sim.frames())
     return {"scenario": "track", "frames": len(sim), "fps": fps, "speed_m_s": speed_m_s,
@@ -53,7 +53,11 @@ def run(*, duration_s: float = 2.0, fps: float = 30.0, speed_m_s: float = 0.5, s
 def _back_to_back(locator, sim: SimTrajectory, fps: float) -> dict:
     """Every frame located on this thread, stamped as the stream would stamp it (a StreamLocator
     takes the fast path where it can, as `track` does)."""
-    wall, cpu, fixes, fast_cpu, full_cpu = [], [], 0, [], []
+    wall: list[float] = []
+    cpu: list[float] = []
+    fast_cpu: list[float] = []
+    full_cpu: list[float] = []
+    fixes = 0
     for n, (bayer, pattern, black, _) in enumerate(sim.frames_rendered):
         t, c = time.perf_counter(), time.thread_time()
         result = locator.locate_bayer(bayer, pattern, black, timestamp_s=n / fps)

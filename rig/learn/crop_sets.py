@@ -28,9 +28,10 @@ def balanced_split(labels, test_fraction: float = 0.2, seed: int = 0):
         return np.array([], int), np.array([], int)
     keep = int(counts.min())
     n_test = int(round(keep * test_fraction))
-    train, test = [], []
+    train: list[int] = []
+    test: list[int] = []
     for cls in classes:
         idx = rng.permutation(np.flatnonzero(labels == cls))[:keep]
         test.extend(idx[:n_test])
         train.extend(idx[n_test:])
-    return np.sort(np.array(train, int)), np.sort(np.array(test, int))
+    return np.sort(np.array(train, np.int64)), np.sort(np.array(test, np.int64))

@@ -67,7 +67,7 @@ def load_datasets(folders: list[Path], imgsz: tuple[int, int]) -> DetectionSet:
                 boxed, lb = letterbox(grey, imgsz)
                 bxs = bxs * lb.scale + np.array([lb.left, lb.top, lb.left, lb.top])
                 images.append(boxed); boxes.append(bxs.astype(np.float32)); classes.append(cls); split.append(part)
-    if not images:
+    if not images or names is None:
         raise ConfigError(f"no labelled images in {', '.join(map(str, folders))}")
     return DetectionSet(np.stack(images), boxes, classes, split, names)
 

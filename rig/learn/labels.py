@@ -87,7 +87,8 @@ def voc_xml(item: LabelledImage, names: list[str], folder: str = "images") -> st
 
 
 def coco_document(items: list[LabelledImage], names: list[str]) -> dict:
-    images, annotations = [], []
+    images: list[dict] = []
+    annotations: list[dict] = []
     for image_id, item in enumerate(items, start=1):
         images.append({"id": image_id, "file_name": f"images/{item.split}/{item.name}",
                        "width": item.width, "height": item.height})

@@ -316,7 +316,7 @@ def cut_shots(room: Room, camera: CameraModel, rng, count: int, x_range, y_range
     (CUT_FRACTIONS of it inside the frame) and at least `min_shown` are a third or more inside."""
     sim = Simulator(room, camera)
     lo, hi = CUT_FRACTIONS
-    shots = []
+    shots: list[ShotSpec] = []
     while len(shots) < count:
         shot = random_shots(rng, 1, x_range, y_range, **pose_options)[0]
         fractions = [t.visible_fraction for t in
@@ -509,7 +509,7 @@ def _three_leds(quick, full, rng) -> Scenario:
     three = room.with_leds([room.by_id("LED7"), room.by_id("LED8"), room.by_id("LED14")])
     camera = thesis_camera()
     sim = Simulator(three, camera)
-    shots = []
+    shots: list[ShotSpec] = []
     while len(shots) < _count(quick, 16):
         (shot,) = random_shots(rng, 1, (0.8, 1.3), (1.1, 1.6), tilt_deg=2.0)
         truths = [sim._led_truth(led, shot.pose, 0.0) for led in three.leds]

@@ -46,7 +46,8 @@ def grid_shots(step_deg: float, points: list[str] | None = None, height_m: float
 def shots_from_file(path: str | Path) -> list[ShotSpec]:
     """Poses from a JSON-lines file: {"point", "position_m", "servo_deg", "tilt_x_deg", "tilt_y_deg"}
     or {"point", "position_m", "rotation"} (3x3 room->camera); iterations count per point."""
-    shots, counts = [], {}
+    shots: list[ShotSpec] = []
+    counts: dict[str, int] = {}
     for n, line in enumerate(Path(path).read_text().splitlines(), start=1):
         if not line.strip():
             continue

@@ -17,7 +17,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -179,7 +179,7 @@ class Tracker:
 
 def pose_message(frame: StreamFrame, result, fix_position, stream_filter: ConstantVelocityFilter) -> dict:
     """The JSON line of one frame: the filtered pose, the fix it came from, and what it rests on."""
-    doc = {"frame": frame.index, "sensor_timestamp_ns": int(frame.sensor_ns), "ok": bool(result.ok)}
+    doc: dict[str, Any] = {"frame": frame.index, "sensor_timestamp_ns": int(frame.sensor_ns), "ok": bool(result.ok)}
     if result.ok:
         doc["position_m"] = [round(float(v), 4) for v in result.position_m]
         doc["quaternion_xyzw"] = [round(float(v), 6) for v in camera_quaternion(result.rotation)]

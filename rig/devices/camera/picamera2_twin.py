@@ -105,7 +105,7 @@ _IGNORED_RAW_KEYS = ("bit_depth", "crop_limits", "exposure_limits", "fps", "unpa
 # picamera2's signatures default main/raw/controls/sensor to {} ("the defaults"), and None means
 # "no such stream", so None cannot stand in for the default: a read-only empty mapping keeps
 # picamera2's meaning without one dict shared by every call.
-_DEFAULTS = MappingProxyType({})
+_DEFAULTS: MappingProxyType = MappingProxyType({})
 _MAX_EXPOSURE_US = 11_766_829
 _MAX_GAIN = 10.666666984558105
 

@@ -80,6 +80,7 @@ def pty_process(argv: list[str], marker: str = "") -> Iterator[str]:
     """Run a program that prints the pty it serves (after `marker`); stop it afterwards."""
     process = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                stderr=subprocess.DEVNULL, text=True)
+    assert process.stdout is not None and process.stdin is not None     # both PIPE, just above
     try:
         for line in process.stdout:
             if line.startswith(marker) and "/dev/" in line:
