@@ -20,6 +20,7 @@ from pathlib import Path
 
 from rig.config import defaults
 from rig.daemon.run import Daemon
+from rig.devices.display.sim import SimDisplay
 from rig.errors import ConfigError, RigError
 from rig.evaluation import error_line, pose_errors
 from rig.evaluation import summarise as summarise_errors
@@ -63,6 +64,7 @@ def run_demo(out: Path, point: int = 6, step: int = 40, binning: int = 1, write_
         if not daemon.started.wait(60):
             raise RigError("the daemon did not start")
         screen = daemon.display
+        assert isinstance(screen, SimDisplay)      # demo_config's [display] backend is sim
         status = _wait(daemon, lambda s: s["reason"] != "opening the devices", 120)
         _wait_screen(screen, "main.t_status", status["state"])
         say(f"rig ready; the screen shows {screen.shows('main.t_status')!r}")

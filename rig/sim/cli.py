@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from typing import Any
 
 from rig import config as rigconfig
 from rig.errors import ConfigError
@@ -161,7 +162,7 @@ def _run_random_poses(args) -> int:
         raise ConfigError("--count must be at least 1")
     scenario = sc.build(args.scenario, seed=args.seed)
     rng = np.random.default_rng(args.seed)
-    poses = {"height_range": (args.height - 0.015, args.height + 0.015), "tilt_deg": 2.0}
+    poses: dict[str, Any] = {"height_range": (args.height - 0.015, args.height + 0.015), "tilt_deg": 2.0}
     if args.cut:
         scenario.shots = sc.cut_shots(scenario.room, scenario.camera, rng, args.count,
                                       *sc.footprint(scenario.room, args.margin), point=f"{args.scenario}-cut",

@@ -146,8 +146,14 @@ class Picamera2Camera(Camera):
 
     # --- set-up -------------------------------------------------------------------------------
 
+    def _picamera(self):
+        """The open Picamera2; a CameraError once the camera is closed."""
+        if self._cam is None:
+            raise CameraError("the camera is closed")
+        return self._cam
+
     def _configure(self) -> None:
-        cam = self._cam
+        cam = self._picamera()
         modes = [m for m in cam.sensor_modes if "size" in m and "unpacked" in m]
         if not modes:
             raise CameraError("the camera lists no raw sensor modes")
@@ -167,7 +173,7 @@ class Picamera2Camera(Camera):
         self.mode = mode
 
     def _start_manual(self, exposure_us: float, gain: float, apply_frames: int) -> None:
-        cam = self._cam
+        cam = self._picamera()
         limits = cam.camera_controls
         exp_min, exp_max, _ = limits["ExposureTime"]
         gain_min, gain_max, _ = limits["AnalogueGain"]
@@ -233,7 +239,7 @@ class Picamera2Camera(Camera):
 
     def _request(self, flush: bool):
         try:
-            return self._cam.capture_request(flush=sensor_clock_ns() if flush else None,
+            return self._picamera().capture_request(flush=sensor_clock_ns() if flush else None,
                                              wait=self.capture_timeout_s)
         except TimeoutError as exc:
             # The timed-out job stays queued; left there it would take the next frame for nobody
@@ -303,7 +309,8 @@ class Picamera2Camera(Camera):
             raise CameraError("the camera is closed")
         mode = self._video_mode(binning, fps)
         raw = self._start_video(mode, fps)
-        size, stride = tuple(int(v) for v in raw["size"]), int(raw["stride"])
+        width, height = (int(v) for v in raw["size"])
+        size, stride = (width, height), int(raw["stride"])
         try:
             settled = False
             while True:
@@ -327,9 +334,10 @@ class Picamera2Camera(Camera):
         if binning < 1 or fps <= 0:
             raise CameraError(f"binning {binning} at {fps:g} fps: give binning >= 1 and a positive rate")
         want = (self.mode["size"][0] // binning, self.mode["size"][1] // binning)
-        modes = [m for m in self._cam.sensor_modes if tuple(m.get("size", ())) == want and "unpacked" in m]
+        sensor_modes = self._picamera().sensor_modes
+        modes = [m for m in sensor_modes if tuple(m.get("size", ())) == want and "unpacked" in m]
         if not modes:
-            sizes = sorted({tuple(m["size"]) for m in self._cam.sensor_modes if "size" in m})
+            sizes = sorted({tuple(m["size"]) for m in sensor_modes if "size" in m})
             raise CameraError(f"the camera has no {want[0]}x{want[1]} mode for binning {binning} (it has {sizes})")
         mode = max(modes, key=lambda m: m["bit_depth"])
         if fps > float(mode["fps"]) + 1e-6:
@@ -339,7 +347,7 @@ class Picamera2Camera(Camera):
 
     def _start_video(self, mode: dict, fps: float) -> dict:
         """Stop the still configuration, start the video one; the configured raw stream."""
-        cam = self._cam
+        cam = self._picamera()
         self._flush_jobs()                     # nothing queued, so stop() cannot wait behind a job
         cam.stop()
         duration_us = int(round(1e6 / fps))
