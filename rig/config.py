@@ -249,6 +249,12 @@ def _check_ports(values: dict[str, dict[str, Any]], source: str) -> None:
         seen[real] = key
 
 
+def _of_kind(value: Any, kind: type) -> bool:
+    """Whether a value is of a key's kind; a bool is no number here, as in TOML. (A function, not
+    an isinstance in _check: there mypy would narrow the value to `object`.)"""
+    return isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
+
+
 def _check(section: str, key: str, value: Any, source: str) -> Any:
     where = f"{source}: [{section}] {key}"
     spec = SCHEMA[section].get(key)
@@ -256,7 +262,7 @@ def _check(section: str, key: str, value: Any, source: str) -> Any:
         raise ConfigError(f"{where}: unknown key; [{section}] takes {', '.join(SCHEMA[section])}")
     if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    if spec.kind is not bool and isinstance(value, bool) or not isinstance(value, spec.kind):
+    if not _of_kind(value, spec.kind):
         raise ConfigError(f"{where}: expected {spec.kind.__name__}, got {type(value).__name__} {value!r}")
     if spec.kind is float and not math.isfinite(value):
         raise ConfigError(f"{where}: must be finite, got {value!r}")
