@@ -18,6 +18,12 @@ import cv2
 import numpy as np
 
 
+def xyz(values) -> tuple[float, float, float]:
+    """Three coordinates as plain floats (a position_m, from a numpy vector)."""
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
 def rot_x(deg: float) -> np.ndarray:
     c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])

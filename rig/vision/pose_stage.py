@@ -18,14 +18,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rig.model.camera import CameraModel
-from rig.model.pose import Pose
+from rig.model.pose import Pose, xyz
 from rig.model.room import MIRROR_KEY, MIRROR_X, Room
 from rig.stats import median
 from rig.vision import centre as ctr
 from rig.vision.centre_stage import OutlinedLed, led_fixes
 from rig.vision.outline_pose import solve_from_outlines
 from rig.vision.pnp import PoseSolution, collinear, refine_from, reprojection, solve_pose
-from rig.vision.results import LedFix, LocateResult, xyz
+from rig.vision.results import LedFix, LocateResult
 from rig.vision.uncertainty import centre_sigma_px, outline_residual_parts, pose_covariance, position_sigma_m
 
 # The outline check's limit, from its cost on right and wrong poses. Right poses: at most 0.019 on

@@ -23,12 +23,6 @@ from rig.vision.uncertainty import position_sigma_m
 ROW_TIME_WARN = 0.01        # a frame's row time this far from the camera file's is worth a note
 
 
-def xyz(values) -> tuple[float, float, float]:
-    """Three coordinates as plain floats (a result's position_m, from a numpy vector)."""
-    x, y, z = (float(v) for v in values)
-    return x, y, z
-
-
 class StageLaps:
     """The time of each pipeline stage (LocateResult.timings, ms): call it with a stage's name as
     the stage ends."""

@@ -30,11 +30,12 @@ import numpy as np
 from rig.errors import ImageError, RigError
 from rig.vision.yolo import Detection, YoloDetector
 from rig.model.camera import CameraModel
+from rig.model.pose import xyz
 from rig.model.room import Room
 from rig.vision.boxes import frame_background
 from rig.vision.frames import FrameView, image_to_view, load_file
 from rig.vision.locator import Locator
-from rig.vision.results import IdentifiedRegion, LedFix, LocateResult, xyz
+from rig.vision.results import IdentifiedRegion, LedFix, LocateResult
 from rig.vision.pnp import collinear, solve_pose
 
 _BAYER_TO_RGB = {"BGGR": cv2.COLOR_BayerBGGR2RGB, "RGGB": cv2.COLOR_BayerRGGB2RGB,
