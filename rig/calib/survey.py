@@ -34,6 +34,7 @@ from scipy.sparse import lil_matrix
 
 from rig.errors import RigError
 from rig.model.camera import CameraModel, undistort_points
+from rig.model.pose import xyz
 from rig.model.room import MIRROR_KEY, MIRROR_X, Room
 
 log = logging.getLogger("rig.calib")
@@ -113,7 +114,7 @@ class SurveyResult:
         """The room with flagged LEDs (or every LED estimated, with `replace_all`) moved."""
         moved = {led.id: led.estimate_m for led in self.leds
                  if led.estimate_m is not None and (led.flagged or replace_all)}
-        return room.with_leds(replace(led, position_m=tuple(float(v) for v in moved[led.id]))
+        return room.with_leds(replace(led, position_m=xyz(moved[led.id]))
                               if led.id in moved else led for led in room.leds)
 
 

@@ -27,7 +27,7 @@ import numpy as np
 from rig.vision.crops import MIN_VISIBLE, letterbox_crop
 from rig.model.camera import CameraModel, visible_part
 from rig.model.room import Room
-from rig.vision.centre import distort_px
+from rig.vision.centre import RegionMeasurement, distort_px
 from rig.vision.centre_stage import outline_circle
 from rig.vision.decode import Decoded, RowProfile
 from rig.vision.detect import detect_regions
@@ -46,7 +46,7 @@ class FoundLed:
     profile: RowProfile
     led_id: str | None = None
     score: float = 0.0
-    measurement: object = None                # the region as measured (rig.vision.centre), if found
+    measurement: RegionMeasurement | None = None   # the region as measured (rig.vision.centre), if found
     decoded: Decoded | None = None            # the decoder's reading (Locator.decode), if measured
 
     @property
@@ -173,20 +173,27 @@ def _frame_pose(found: list[FoundLed], view: FrameView, room: Room, camera: Came
     whole = [f for f in usable if not f.cut]
     if len(whole) < 2 or len(whole) == len(usable):
         return None
-    first = locator.solve_identified(view, [IdentifiedRegion(f.measurement, index[f.led_id], f.score)
-                                            for f in whole])
+    first = locator.solve_identified(view, [_as_identified(f, index) for f in whole])
     if not first.ok:
         return None
     names = dict((id(led), led_id) for led, led_id in _rename(usable, _projected_rims(first, room, camera),
                                                               apply=False))
     if len(set(names.values())) < len(names):
         return None                                  # two discs where one LED should be
-    renamed = [IdentifiedRegion(f.measurement, index[names[id(f)]], f.score) for f in usable if id(f) in names]
+    renamed = [_as_identified(f, index, names[id(f)]) for f in usable if id(f) in names]
     confirmed = locator.solve_identified(view, renamed)
     if not confirmed.ok or sum(f.used for f in confirmed.leds) < 3:
         return None
     _rename(usable, _projected_rims(confirmed, room, camera))
     return confirmed
+
+
+def _as_identified(found: FoundLed, index: dict[str, int], led_id: str | None = None) -> IdentifiedRegion:
+    """A measured disc as the Locator's input, named `led_id` (default: its own name)."""
+    name = led_id or found.led_id
+    if found.measurement is None or name is None:
+        raise ValueError("only a measured, named disc can be handed to the Locator")
+    return IdentifiedRegion(found.measurement, index[name], found.score)
 
 
 def _rename(found: list[FoundLed], rims: dict[str, np.ndarray], apply: bool = True) -> list[tuple[FoundLed, str]]:
@@ -197,7 +204,7 @@ def _rename(found: list[FoundLed], rims: dict[str, np.ndarray], apply: bool = Tr
     for led in found:
         cx, cy, r = led.circle
         dist = {led_id: float(np.hypot(*(c - (cx, cy)))) for led_id, c in centres.items()}
-        nearest = min(dist, key=dist.get, default=None)
+        nearest = min(dist, key=lambda led_id: dist[led_id], default=None)
         if nearest is not None and dist[nearest] < r / 3:
             if apply:
                 led.led_id = nearest

@@ -66,9 +66,10 @@ def random_board_poses(camera: CameraModel, board: Checkerboard, count: int, see
     rng = np.random.default_rng(seed)
     width_m = (board.cols + 1 + 2 * BoardScene.margin_squares) * board.square_m
     centre = np.array([(board.cols - 1) / 2, (board.rows - 1) / 2, 0.0]) * board.square_m
-    poses = []
+    poses: list[tuple[np.ndarray, np.ndarray]] = []
     while len(poses) < count:
-        rot = board_rotation(*rng.uniform(-max_tilt_deg, max_tilt_deg, 2), rng.uniform(-180, 180))
+        tilt_x, tilt_y = rng.uniform(-max_tilt_deg, max_tilt_deg, 2)
+        rot = board_rotation(tilt_x, tilt_y, rng.uniform(-180, 180))
         distance = camera.fx * width_m / (camera.width * rng.uniform(*fill))
         offset = rng.uniform(-0.5, 0.5, 2) * np.array([camera.width, camera.height]) * 0.55
         direction = np.array([offset[0] / camera.fx, offset[1] / camera.fy, 1.0])   # ray to the centre

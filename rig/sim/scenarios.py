@@ -48,7 +48,7 @@ import numpy as np
 from rig.imaging.raw import tiff_bytes
 from rig.model.camera import CameraModel
 from rig.model.points import CAMERA_HEIGHT_M, THESIS_POINTS
-from rig.model.pose import Pose
+from rig.model.pose import Pose, xyz
 from rig.model.room import Led, Room
 from rig.sim.appearance import BareLed, RingLuminaire
 from rig.sim.isp import IspModel, centred_crop, develop, encode_jpeg
@@ -377,7 +377,7 @@ def _survey_error(quick, full, rng) -> Scenario:
     x0, x1, y0, y1 = _grid_span()
     room, camera = thesis_room(), thesis_camera()
     shots = random_shots(rng, _count(quick, 16), (x0, x1), (y0, y1))
-    taped = room.with_leds(replace(led, position_m=tuple(float(v) for v in led.position + rng.normal(0, [0.003, 0.003, 0.002])))
+    taped = room.with_leds(replace(led, position_m=xyz(led.position + rng.normal(0, [0.003, 0.003, 0.002])))
                            for led in room.leds)
     k = camera.matrix.copy()
     k[0, 0] *= 1 + rng.normal(0, 0.002)
