@@ -52,6 +52,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
+from typing import Any, Callable
 
 import numpy as np
 
@@ -114,7 +115,7 @@ _MAX_GAIN = 10.666666984558105
 class FakeRig:
     """What the fake camera sees and how it misbehaves; tests change it, `reset()` restores it."""
     cameras: int = 1
-    pose: object = None                 # callable -> rig.model.pose.Pose; None: point 6, 0°
+    pose: Callable[[], Any] | None = None   # -> rig.model.pose.Pose; None: point 6, 0°
     ae_exposure_us: float = 30_000.0    # what auto-exposure settles on in a lit room
     ae_gain: float = 2.0
     awb_gains: tuple = (1.83, 1.62)
@@ -164,7 +165,7 @@ class Picamera2:
         self.camera_idx = camera_num
         self.is_open = True
         self.started = False
-        self.camera_config = None
+        self.camera_config: dict | None = None
         self._mode = self._native_mode()
         self.sensor_resolution = self._mode["size"]
         self.sensor_format = str(self._mode["format"])
@@ -181,6 +182,8 @@ class Picamera2:
         self._frames_delivered = 0
         self.helpers = Helpers(self)
         self._jobs: list[str] = []          # picamera2's _job_list: jobs the event loop has not finished
+        self._frame_duration_us = 0.0       # set by start(), as the next two
+        self._t0_ns = 0
         self._event_loop_running = False    # the NullPreview thread start() launches
 
     # --- sensor modes and controls ----------------------------------------------------------
@@ -349,7 +352,7 @@ class Picamera2:
         if size[0] % 2 or size[1] % 2:
             raise RuntimeError("width and height should be even")
 
-    def camera_configuration(self) -> dict:
+    def camera_configuration(self) -> dict | None:
         return self.camera_config
 
     def stream_configuration(self, name="main") -> dict:
@@ -528,7 +531,7 @@ class Helpers:
 
         from rig.imaging.raw import dng_bytes
 
-        args = (dict(config), dict(metadata))
+        args: tuple = (dict(config), dict(metadata))
         if RIG.dng_model_argument:
             args += (self.picam2.camera_properties["Model"],)
         Picamera2Camera(*args)
@@ -552,9 +555,10 @@ class CompletedRequest:
         self.picam2 = picam2
         self.frame = frame
         self.ref_count = 1
-        self.config = {k: (dict(v) if isinstance(v, dict) else v) for k, v in picam2.camera_config.items()}
+        self.config: dict | None = {k: (dict(v) if isinstance(v, dict) else v)
+                                    for k, v in (picam2.camera_config or {}).items()}
         self._metadata = metadata
-        self._bayer = None
+        self._bayer: np.ndarray | None = None
 
     def acquire(self) -> None:
         if self.ref_count == 0:
@@ -569,23 +573,23 @@ class CompletedRequest:
             self.picam2._held -= 1
             self.config = None
 
-    def _require_live(self) -> None:
+    def _require_live(self) -> dict:
+        """The request's stream configuration, while it is not released."""
         if self.ref_count <= 0 or self.config is None:
             raise RuntimeError("CompletedRequest: this request has been released")
+        return self.config
 
     def get_metadata(self) -> dict:
         self._require_live()
         return dict(self._metadata)
 
     def make_buffer(self, name: str) -> np.ndarray:
-        self._require_live()
-        if self.config.get(name) is None:
+        if self._require_live().get(name) is None:
             raise RuntimeError(f"Stream {name!r} is not defined")
         return self.make_array(name).reshape(-1).copy()
 
     def make_array(self, name: str) -> np.ndarray:
-        self._require_live()
-        stream = self.config.get(name)
+        stream = self._require_live().get(name)
         if stream is None:
             raise RuntimeError(f"Stream {name!r} is not defined")
         if name == "raw":
@@ -594,8 +598,7 @@ class CompletedRequest:
 
     def save_dng(self, file_output, name: str = "raw") -> None:
         """request.py: Helpers.save_dng of this request's buffer, metadata and stream config."""
-        self._require_live()
-        stream = self.config.get(name)
+        stream = self._require_live().get(name)
         if stream is None:
             raise RuntimeError(f"Stream {name!r} is not defined")
         self.picam2.helpers.save_dng(self.make_buffer(name), self.get_metadata(), stream, file_output)
