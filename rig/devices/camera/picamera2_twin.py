@@ -356,7 +356,12 @@ class Picamera2:
         return self.camera_config
 
     def stream_configuration(self, name="main") -> dict:
-        return self.camera_config[name]
+        return self._configured()[name]
+
+    def _configured(self) -> dict:
+        if self.camera_config is None:
+            raise RuntimeError("Camera has not been configured")
+        return self.camera_config
 
     # --- running -----------------------------------------------------------------------------
 
@@ -417,7 +422,7 @@ class Picamera2:
     def _run_queued_jobs(self) -> None:
         """Jobs left by timed-out captures take the next frames; their requests reach no one, so
         each keeps a buffer (the future's result is never read or released)."""
-        while self._jobs and self._frames_flowing() and self._held < self.camera_config["buffer_count"]:
+        while self._jobs and self._frames_flowing() and self._held < self._configured()["buffer_count"]:
             self._jobs.pop(0)
             self._next_frame(None)
 
