@@ -425,6 +425,8 @@ class Daemon:
         state = DaemonState(str(self.runner.state))
         if state == DaemonState.RUNNING and self.update is not None:
             return Condition(state, f"point {self.update.point}, step {self.step_deg:g} deg")
+        if state == DaemonState.ERROR:      # the session failed; its update may not be handled yet
+            return Condition(state, self.runner.reason)
         return Condition(state)
 
     def _shown_fault(self) -> str | None:
