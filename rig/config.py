@@ -124,6 +124,17 @@ SCHEMA: dict[str, dict[str, Key]] = {
 class Config:
     """Validated configuration: `cfg.section.key`, plus `path_of` for path keys."""
 
+    # the sections of SCHEMA, set in __init__ (declared for the type checker; a test holds them equal)
+    room: _Section
+    camera: _Section
+    sensor: _Section
+    servo: _Section
+    display: _Section
+    capture: _Section
+    positioning: _Section
+    sim: _Section
+    daemon: _Section
+
     def __init__(self, values: dict[str, dict[str, Any]], source: str, base_dir: Path,
                  given: frozenset[tuple[str, str]] = frozenset()):
         self._values = values
@@ -166,6 +177,11 @@ class _Section:
     def __init__(self, name: str, values: dict[str, Any]):
         self.__dict__.update(values)
         self._name = name
+
+    def __getattr__(self, key: str) -> Any:
+        # only reached for a key the section lacks (the keys are set in __init__): the type
+        # checker learns that a key's value is Any; self is not read (unpickling calls this early)
+        raise AttributeError(key)
 
     def __repr__(self) -> str:
         return f"<[{self._name}] {dict((k, v) for k, v in self.__dict__.items() if k != '_name')}>"
@@ -233,6 +249,12 @@ def _check_ports(values: dict[str, dict[str, Any]], source: str) -> None:
         seen[real] = key
 
 
+def _of_kind(value: Any, kind: type) -> bool:
+    """Whether a value is of a key's kind; a bool is no number here, as in TOML. (A function, not
+    an isinstance in _check: there mypy would narrow the value to `object`.)"""
+    return isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
+
+
 def _check(section: str, key: str, value: Any, source: str) -> Any:
     where = f"{source}: [{section}] {key}"
     spec = SCHEMA[section].get(key)
@@ -240,7 +262,7 @@ def _check(section: str, key: str, value: Any, source: str) -> Any:
         raise ConfigError(f"{where}: unknown key; [{section}] takes {', '.join(SCHEMA[section])}")
     if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    if spec.kind is not bool and isinstance(value, bool) or not isinstance(value, spec.kind):
+    if not _of_kind(value, spec.kind):
         raise ConfigError(f"{where}: expected {spec.kind.__name__}, got {type(value).__name__} {value!r}")
     if spec.kind is float and not math.isfinite(value):
         raise ConfigError(f"{where}: must be finite, got {value!r}")

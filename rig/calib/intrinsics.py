@@ -18,9 +18,7 @@ import cv2
 import numpy as np
 
 from rig.model.board import Checkerboard
-from rig.calib.images import grey_from_raw
 from rig.imaging.grey import stretch_to_uint8, to_grey
-from rig.devices.base import RawFrame
 from rig.errors import ConfigError, ImageError, RigError
 from rig.model.camera import CameraModel
 

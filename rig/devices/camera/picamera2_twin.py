@@ -51,6 +51,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Callable
 
 import numpy as np
 
@@ -101,6 +103,10 @@ _RAW_FORMAT = re.compile(r"^(S(RGGB|GRBG|GBRG|BGGR)(8|10|12|16)(_CSI2P)?|(RGGB|G
 _PIXEL_FORMATS = {"BGR888": 3, "RGB888": 3, "XBGR8888": 4, "XRGB8888": 4, "YUV420": 1.5}
 _STREAM_KEYS = ("format", "size", "stride", "preserve_ar")
 _IGNORED_RAW_KEYS = ("bit_depth", "crop_limits", "exposure_limits", "fps", "unpacked")
+# picamera2's signatures default main/raw/controls/sensor to {} ("the defaults"), and None means
+# "no such stream", so None cannot stand in for the default: a read-only empty mapping keeps
+# picamera2's meaning without one dict shared by every call.
+_DEFAULTS: MappingProxyType = MappingProxyType({})
 _MAX_EXPOSURE_US = 11_766_829
 _MAX_GAIN = 10.666666984558105
 
@@ -109,7 +115,7 @@ _MAX_GAIN = 10.666666984558105
 class FakeRig:
     """What the fake camera sees and how it misbehaves; tests change it, `reset()` restores it."""
     cameras: int = 1
-    pose: object = None                 # callable -> rig.model.pose.Pose; None: point 6, 0°
+    pose: Callable[[], Any] | None = None   # -> rig.model.pose.Pose; None: point 6, 0°
     ae_exposure_us: float = 30_000.0    # what auto-exposure settles on in a lit room
     ae_gain: float = 2.0
     awb_gains: tuple = (1.83, 1.62)
@@ -159,7 +165,7 @@ class Picamera2:
         self.camera_idx = camera_num
         self.is_open = True
         self.started = False
-        self.camera_config = None
+        self.camera_config: dict | None = None
         self._mode = self._native_mode()
         self.sensor_resolution = self._mode["size"]
         self.sensor_format = str(self._mode["format"])
@@ -176,6 +182,8 @@ class Picamera2:
         self._frames_delivered = 0
         self.helpers = Helpers(self)
         self._jobs: list[str] = []          # picamera2's _job_list: jobs the event loop has not finished
+        self._frame_duration_us = 0.0       # set by start(), as the next two
+        self._t0_ns = 0
         self._event_loop_running = False    # the NullPreview thread start() launches
 
     # --- sensor modes and controls ----------------------------------------------------------
@@ -256,30 +264,31 @@ class Picamera2:
         raw = self._stream({"format": self.sensor_format, "size": main["size"]}, raw, _IGNORED_RAW_KEYS)
         config = {"use_case": use_case, "transform": transform or {"hflip": 0, "vflip": 0},
                   "colour_space": colour_space or "Sycc", "buffer_count": buffer_count, "queue": queue,
-                  "main": main, "lores": lores, "raw": raw, "controls": dict(controls), "sensor": sensor}
+                  "main": main, "lores": lores, "raw": raw, "controls": dict(controls),
+                  "sensor": dict(sensor)}
         for name in (display, encode):
             if name is not None and config.get(name) is None:
                 raise RuntimeError(f"Display stream {name} was not defined")
         config["display"], config["encode"] = display, encode
         return config
 
-    def create_still_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
-                                   buffer_count=1, controls={}, display=None, encode=None, queue=True,
-                                   sensor={}, use_case="still") -> dict:
+    def create_still_configuration(self, main=_DEFAULTS, lores=None, raw=_DEFAULTS, transform=None,
+                                   colour_space=None, buffer_count=1, controls=_DEFAULTS, display=None,
+                                   encode=None, queue=True, sensor=_DEFAULTS, use_case="still") -> dict:
         return self._create(use_case, {"format": "BGR888", "size": self.sensor_resolution, "preserve_ar": True},
                             main, lores, raw, buffer_count, controls, display, encode, queue, sensor,
                             transform, colour_space)
 
-    def create_preview_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
-                                     buffer_count=4, controls={}, display="main", encode="main", queue=True,
-                                     sensor={}, use_case="preview") -> dict:
+    def create_preview_configuration(self, main=_DEFAULTS, lores=None, raw=_DEFAULTS, transform=None,
+                                     colour_space=None, buffer_count=4, controls=_DEFAULTS, display="main",
+                                     encode="main", queue=True, sensor=_DEFAULTS, use_case="preview") -> dict:
         return self._create(use_case, {"format": "XBGR8888", "size": (640, 480), "preserve_ar": True},
                             main, lores, raw, buffer_count, controls, display, encode, queue, sensor,
                             transform, colour_space)
 
-    def create_video_configuration(self, main={}, lores=None, raw={}, transform=None, colour_space=None,
-                                   buffer_count=6, controls={}, display="main", encode="main", queue=True,
-                                   sensor={}, use_case="video") -> dict:
+    def create_video_configuration(self, main=_DEFAULTS, lores=None, raw=_DEFAULTS, transform=None,
+                                   colour_space=None, buffer_count=6, controls=_DEFAULTS, display="main",
+                                   encode="main", queue=True, sensor=_DEFAULTS, use_case="video") -> dict:
         """picamera2.py: a 1280x720 XBGR8888 main stream, six buffers, and the controls
         NoiseReductionMode Fast and FrameDurationLimits (33333, 33333) (30 fps) unless given."""
         controls = {"NoiseReductionMode": 1, "FrameDurationLimits": (33333, 33333), **controls}
@@ -343,11 +352,16 @@ class Picamera2:
         if size[0] % 2 or size[1] % 2:
             raise RuntimeError("width and height should be even")
 
-    def camera_configuration(self) -> dict:
+    def camera_configuration(self) -> dict | None:
         return self.camera_config
 
     def stream_configuration(self, name="main") -> dict:
-        return self.camera_config[name]
+        return self._configured()[name]
+
+    def _configured(self) -> dict:
+        if self.camera_config is None:
+            raise RuntimeError("Camera has not been configured")
+        return self.camera_config
 
     # --- running -----------------------------------------------------------------------------
 
@@ -408,7 +422,7 @@ class Picamera2:
     def _run_queued_jobs(self) -> None:
         """Jobs left by timed-out captures take the next frames; their requests reach no one, so
         each keeps a buffer (the future's result is never read or released)."""
-        while self._jobs and self._frames_flowing() and self._held < self.camera_config["buffer_count"]:
+        while self._jobs and self._frames_flowing() and self._held < self._configured()["buffer_count"]:
             self._jobs.pop(0)
             self._next_frame(None)
 
@@ -522,7 +536,7 @@ class Helpers:
 
         from rig.imaging.raw import dng_bytes
 
-        args = (dict(config), dict(metadata))
+        args: tuple = (dict(config), dict(metadata))
         if RIG.dng_model_argument:
             args += (self.picam2.camera_properties["Model"],)
         Picamera2Camera(*args)
@@ -546,9 +560,10 @@ class CompletedRequest:
         self.picam2 = picam2
         self.frame = frame
         self.ref_count = 1
-        self.config = {k: (dict(v) if isinstance(v, dict) else v) for k, v in picam2.camera_config.items()}
+        self.config: dict | None = {k: (dict(v) if isinstance(v, dict) else v)
+                                    for k, v in (picam2.camera_config or {}).items()}
         self._metadata = metadata
-        self._bayer = None
+        self._bayer: np.ndarray | None = None
 
     def acquire(self) -> None:
         if self.ref_count == 0:
@@ -563,23 +578,23 @@ class CompletedRequest:
             self.picam2._held -= 1
             self.config = None
 
-    def _require_live(self) -> None:
+    def _require_live(self) -> dict:
+        """The request's stream configuration, while it is not released."""
         if self.ref_count <= 0 or self.config is None:
             raise RuntimeError("CompletedRequest: this request has been released")
+        return self.config
 
     def get_metadata(self) -> dict:
         self._require_live()
         return dict(self._metadata)
 
     def make_buffer(self, name: str) -> np.ndarray:
-        self._require_live()
-        if self.config.get(name) is None:
+        if self._require_live().get(name) is None:
             raise RuntimeError(f"Stream {name!r} is not defined")
         return self.make_array(name).reshape(-1).copy()
 
     def make_array(self, name: str) -> np.ndarray:
-        self._require_live()
-        stream = self.config.get(name)
+        stream = self._require_live().get(name)
         if stream is None:
             raise RuntimeError(f"Stream {name!r} is not defined")
         if name == "raw":
@@ -588,8 +603,7 @@ class CompletedRequest:
 
     def save_dng(self, file_output, name: str = "raw") -> None:
         """request.py: Helpers.save_dng of this request's buffer, metadata and stream config."""
-        self._require_live()
-        stream = self.config.get(name)
+        stream = self._require_live().get(name)
         if stream is None:
             raise RuntimeError(f"Stream {name!r} is not defined")
         self.picam2.helpers.save_dng(self.make_buffer(name), self.get_metadata(), stream, file_output)
