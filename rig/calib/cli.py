@@ -3,6 +3,7 @@
 calibrate camera   checkerboard photographs (or views taken by the rig's camera) -> camera file
 calibrate rowtime  a photograph of one LED of known frequency -> row time (and exposure)
 survey check       captures at known floor points -> where each LED really is; a corrected room
+survey solve       frames taken anywhere -> every LED's position (rig.calib.solve_cli)
 """
 
 from __future__ import annotations
@@ -61,8 +62,9 @@ def register(sub) -> None:
     row.add_argument("--json", action="store_true")
     row.set_defaults(func=run_rowtime)
 
-    survey = sub.add_parser("survey", help="check the room file's LED positions against captures",
-                            description="Check where the LEDs of a room file really are.")
+    survey = sub.add_parser("survey", help="check the room file's LED positions, or survey them from a walk",
+                            description="Check where the LEDs of a room file really are, or find them from "
+                                        "frames taken anywhere under the ceiling (survey solve).")
     action = survey.add_subparsers(dest="action", metavar="ACTION", required=True)
     chk = action.add_parser("check", help="estimate each LED's position from captures at known points",
                             description="Bundle-adjust the LED positions to captures at known floor points "
@@ -88,6 +90,8 @@ def register(sub) -> None:
     chk.add_argument("--replace-all", action="store_true", help="with --write-room: move every LED estimated")
     chk.add_argument("--json", action="store_true")
     chk.set_defaults(func=run_survey)
+    from rig.calib import solve_cli
+    solve_cli.register(action)
 
 
 def _camera(args, beside: Path | None = None):

@@ -757,3 +757,17 @@ def normalised_errors(result: SelfSurvey, truth: np.ndarray) -> np.ndarray:
         e = aligned[i] - truth[i]
         out.append(float(e @ np.linalg.pinv(cov[3 * i:3 * i + 3, 3 * i:3 * i + 3]) @ e) / 3)
     return np.array(out)
+
+
+def surveyed_room(result: SelfSurvey, rough: Room, sources: list[str], camera_height_m: float) -> Room:
+    """The room file's content: the rough room's IDs, frequencies and diameters at the surveyed
+    positions with their sigmas, and a [survey] table saying how they were found."""
+    solved = {led.id: led for led in result.leds}
+    leds = [replace(led, position_m=tuple(float(v) for v in solved[led.id].position_m),
+                    sigma_m=tuple(float(v) for v in solved[led.id].sigma_m)) for led in rough.leds]
+    survey = {"method": "vlp-rig survey solve (self-survey by bundle adjustment)",
+              "frame": result.frame_definition, "scale": result.scale,
+              "camera_height_m": camera_height_m, "frames_used": len(result.used_frames),
+              "frames_dropped": len(result.dropped_frames), "outlier_sightings": len(result.outliers),
+              "reprojection_rms_px": round(result.rms_px, 4), "rough_room": rough.source, "captures": list(sources)}
+    return Room(tuple(leds), "<self-survey>", False, survey)

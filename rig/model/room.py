@@ -18,13 +18,17 @@ plan seen from above: the same room, mirrored. Such a file says so with one top-
 and keeps its coordinates (and the floor points measured the same way) as surveyed: the
 positioning solves in the mirrored, right-handed frame (`Room.right_handed`) and reports
 positions in the file's own coordinates.
+
+Optional, as `vlp-rig survey solve` writes them: `sigma_m = [sx, sy, sz]` on a luminaire (its
+position's 1-sigma uncertainty per axis) and a top-level `[survey]` table saying how the positions
+were found (the frame's definition, the scale, the captures); both are kept as read.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -38,6 +42,8 @@ BUILTIN = {"thesis": "thesis_room.toml", "thesis-from-below": "thesis_room_from_
 MIRROR_KEY = "surveyed_from_below"
 MIRROR_X = np.diag([-1.0, 1.0, 1.0])     # file coordinates <-> the right-handed room they describe
 _LED_KEYS = {"id": str, "frequency_hz": (int, float), "position_m": list, "diameter_m": (int, float)}
+SIGMA_KEY = "sigma_m"        # optional per luminaire: [sx, sy, sz], 1-sigma of its position
+SURVEY_KEY = "survey"        # optional top-level table: how the positions were found
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,7 @@ class Led:
     frequency_hz: float
     position_m: tuple[float, float, float]
     diameter_m: float
+    sigma_m: tuple[float, float, float] | None = None    # 1-sigma of the position, per axis
 
     @property
     def position(self) -> np.ndarray:
@@ -57,6 +64,7 @@ class Room:
     leds: tuple[Led, ...]
     source: str = "<embedded thesis room>"
     surveyed_from_below: bool = False      # x mirrored: the plan was drawn looking up
+    survey: dict | None = field(default=None, compare=False)   # [survey]: how the positions were found
 
     def right_handed(self) -> "Room":
         """The room in a right-handed frame (x negated when the file was surveyed from below)."""
@@ -96,7 +104,7 @@ class Room:
         return np.array([led.position_m for led in self.leds], dtype=np.float64)
 
     def with_leds(self, leds) -> "Room":
-        return Room(tuple(leds), self.source, self.surveyed_from_below)
+        return Room(tuple(leds), self.source, self.surveyed_from_below, self.survey)
 
     # --- files -------------------------------------------------------------------------------
 
@@ -123,10 +131,13 @@ class Room:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
-        unknown = set(doc) - {"led", MIRROR_KEY}
+        unknown = set(doc) - {"led", MIRROR_KEY, SURVEY_KEY}
         if unknown:
             raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; a room file holds [[led]] tables "
-                              f"and optionally {MIRROR_KEY} = true")
+                              f"and optionally {MIRROR_KEY} = true and a [{SURVEY_KEY}] table")
+        survey = doc.get(SURVEY_KEY)
+        if survey is not None and not isinstance(survey, dict):
+            raise ConfigError(f"{source}: {SURVEY_KEY}: expected a table, got {survey!r}")
         below = doc.get(MIRROR_KEY, False)
         if not isinstance(below, bool):
             raise ConfigError(f"{source}: {MIRROR_KEY}: expected true or false, got {below!r}")
@@ -135,25 +146,43 @@ class Room:
             raise ConfigError(f"{source}: no [[led]] entries")
         leds = [_parse_led(entry, f"{source}: led[{i}]") for i, entry in enumerate(entries)]
         _check_unique(leds, source)
-        return cls(tuple(leds), source, below)
+        return cls(tuple(leds), source, below, survey)
 
     def dumps(self) -> str:
         head = {MIRROR_KEY: True} if self.surveyed_from_below else {}
-        return tomli_w.dumps({**head, "led": [
-            {"id": led.id, "frequency_hz": led.frequency_hz,
-             "position_m": [round(float(v), 6) for v in led.position_m], "diameter_m": led.diameter_m}
-            for led in self.leds]})
+        if self.survey:
+            head[SURVEY_KEY] = self.survey
+        return tomli_w.dumps({**head, "led": [_led_doc(led) for led in self.leds]})
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(self.dumps())
 
 
+def _led_doc(led: Led) -> dict:
+    doc = {"id": led.id, "frequency_hz": led.frequency_hz,
+           "position_m": [round(float(v), 6) for v in led.position_m], "diameter_m": led.diameter_m}
+    if led.sigma_m is not None:
+        doc[SIGMA_KEY] = [round(float(v), 6) for v in led.sigma_m]
+    return doc
+
+
+def _parse_sigma(value, where: str) -> tuple[float, float, float] | None:
+    if value is None:
+        return None
+    if (not isinstance(value, list) or len(value) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+                       for v in value)):
+        raise ConfigError(f"{where}.{SIGMA_KEY}: expected three numbers >= 0 [sx, sy, sz] in metres, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
 def _parse_led(entry, where: str) -> Led:
     if not isinstance(entry, dict):
         raise ConfigError(f"{where}: must be a table")
-    unknown = set(entry) - set(_LED_KEYS)
+    unknown = set(entry) - set(_LED_KEYS) - {SIGMA_KEY}
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; expected {sorted(_LED_KEYS)}")
+        raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; expected {sorted(_LED_KEYS)} "
+                          f"and optionally {SIGMA_KEY}")
     for key, kind in _LED_KEYS.items():
         if key not in entry:
             raise ConfigError(f"{where}.{key}: missing")
@@ -172,7 +201,7 @@ def _parse_led(entry, where: str) -> Led:
         raise ConfigError(f"{where}.diameter_m: {diameter} m is outside (0, 5] m")
     if not entry["id"]:
         raise ConfigError(f"{where}.id: empty")
-    return Led(entry["id"], freq, tuple(float(v) for v in pos), diameter)
+    return Led(entry["id"], freq, tuple(float(v) for v in pos), diameter, _parse_sigma(entry.get(SIGMA_KEY), where))
 
 
 def _check_unique(leds: list[Led], source: str) -> None:
