@@ -45,6 +45,7 @@ log = logging.getLogger("rig.calib")
 GAUGE_SIGMA_M = 0.1        # a weak pull of each luminaire's x, y to its start: holds the free x, y, turn
 LINK_TOLERANCE_M = 0.05    # shared luminaires agreeing within this, plus LINK_TOLERANCE_SHARE of their
 LINK_TOLERANCE_SHARE = 0.1  # offset from the camera (the start assumes the heights), chain a frame
+ROUGH_LIMIT_M = 0.9        # a first sighting this far from the rough room's guess is taken for a wrong ID
 MAX_SIGMA_M = 0.05         # a luminaire known worse than this along some direction is undetermined
 FIRST_ROBUST_SCALE = 40.0  # in sigmas (20 px): the first pass's robust scale, while the start is rough
 MOSTLY_WRONG = 0.5         # a frame with more of its sightings outlying than this is dropped
@@ -184,12 +185,14 @@ def _rot2(angle: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def _chain(frames, observed, n_leds: int, depth_m: np.ndarray):
+def _chain(frames, observed, rough_xy: np.ndarray, depth_m: np.ndarray):
     """Place frames in 2D one at a time, each on luminaires already placed that it shares (two or
     more agreeing, within LINK_TOLERANCE_M and a share of their offset). A luminaire is first
     leaned on once two frames agree where it is: one placed by a single sighting may be a wrong
-    ID. Returns the groups: each a dict with the frames' (centre, heading) and the luminaires'
-    2D positions."""
+    ID. Once three luminaires are confirmed, a sighting that puts a luminaire more than
+    ROUGH_LIMIT_M from where the rough room file (fitted onto them) says is not taken: a wrong ID
+    seen first would place its luminaire a spacing or more away. Returns the groups: each a dict
+    with the frames' (centre, heading) and the luminaires' 2D positions."""
     by_frame: dict[int, dict[int, np.ndarray]] = {}
     for ob in observed:
         # the frame's own luminaire offsets, level camera: (Z - H) times the ideal coordinates;
@@ -209,7 +212,9 @@ def _chain(frames, observed, n_leds: int, depth_m: np.ndarray):
         stage, refined = 0, False
         while True:
             need, confirmed_only = stages[stage]
-            anchors = {led: _place(xy) for led, xy in places.items() if not confirmed_only or _confirmed(xy)}
+            anchors = {led: _place(xy) for led, xy in places.items()
+                       if (_confirmed(xy) if confirmed_only else _undisputed(xy))}
+            expected = _rough_in_chain(places, rough_xy)
             grew = False
             for k in sorted(waiting, key=lambda k: -len(set(local[k]) & set(anchors))):
                 link = _link(local[k], anchors, need)
@@ -217,8 +222,9 @@ def _chain(frames, observed, n_leds: int, depth_m: np.ndarray):
                     continue
                 t, angle, disagree = link
                 for led, q in local[k].items():
-                    if led not in disagree:
-                        places.setdefault(led, []).append(t + _rot2(angle) @ q)
+                    xy = t + _rot2(angle) @ q
+                    if led not in disagree and (expected is None or np.linalg.norm(xy - expected[led]) <= ROUGH_LIMIT_M):
+                        places.setdefault(led, []).append(xy)
                 placed_frames[k] = (t, angle)
                 waiting.discard(k)
                 grew = True
@@ -238,16 +244,45 @@ def _chain(frames, observed, n_leds: int, depth_m: np.ndarray):
     return groups
 
 
+def _rough_in_chain(places: dict, rough_xy: np.ndarray) -> np.ndarray | None:
+    """Where the rough room puts each luminaire in the chain's frame (fitted robustly onto the
+    confirmed ones), or None before three are confirmed."""
+    confirmed = [led for led, xy in places.items() if _confirmed(xy)]
+    if len(confirmed) < 3:
+        return None
+    chain = np.array([_place(places[led]) for led in confirmed])
+    rough = rough_xy[confirmed]
+    use = np.ones(len(confirmed), bool)
+    for _ in range(3):
+        t, angle = _kabsch_2d(rough[use], chain[use])
+        misfit = np.linalg.norm(rough @ _rot2(angle).T + t - chain, axis=1)
+        keep = misfit <= max(0.05, 3 * float(np.median(misfit)))
+        if keep.sum() < 3 or np.array_equal(keep, use):
+            break
+        use = keep
+    return rough_xy @ _rot2(angle).T + t
+
+
+def _cluster(estimates: list) -> np.ndarray:
+    """The estimates that agree with the most others (within LINK_TOLERANCE_M): a luminaire
+    placed once from a wrong ID sits apart from where the rest put it."""
+    points = np.array(estimates)
+    close = np.linalg.norm(points[:, None] - points[None], axis=2) <= LINK_TOLERANCE_M
+    return points[close[int(np.argmax(close.sum(axis=1)))]]
+
+
 def _place(estimates: list) -> np.ndarray:
-    return np.median(np.array(estimates), axis=0)
+    return _cluster(estimates).mean(axis=0)
 
 
 def _confirmed(estimates: list) -> bool:
     """Two or more frames agree where the luminaire is."""
-    if len(estimates) < 2:
-        return False
-    spread = np.linalg.norm(np.array(estimates) - _place(estimates), axis=1)
-    return int((spread <= LINK_TOLERANCE_M).sum()) >= 2
+    return len(_cluster(estimates)) >= 2
+
+
+def _undisputed(estimates: list) -> bool:
+    """Placed once, or confirmed: not two frames that disagree and none that settles it."""
+    return len(estimates) == 1 or _confirmed(estimates)
 
 
 def _adjust_2d(placed_frames: dict, local: dict, places: dict, seed: int, rounds: int = 3):
@@ -255,10 +290,10 @@ def _adjust_2d(placed_frames: dict, local: dict, places: dict, seed: int, rounds
     least squares in (cos, sin, shift) with the scale held at 1 about the last solution, the
     seed frame held; sightings off by more than the link tolerance leave, and it is solved again."""
     frames = sorted(placed_frames)
-    leds = sorted({led for k in frames for led in local[k]})
+    leds = sorted(places)
     f_col = {k: 4 * n for n, k in enumerate(frames)}
     l_col = {led: 4 * len(frames) + 2 * n for n, led in enumerate(leds)}
-    pairs = [(k, led) for k in frames for led in local[k]]
+    pairs = [(k, led) for k in frames for led in local[k] if led in places]
     keep = np.ones(len(pairs), bool)
     # a faint pull to where the chain put everything keeps what loses all its sightings in place
     x0 = np.concatenate([np.r_[np.cos(placed_frames[k][1]), np.sin(placed_frames[k][1]), placed_frames[k][0]]
@@ -565,7 +600,7 @@ def solve_self_survey(rough: Room, camera: CameraModel, frames: list[WalkFrame],
     kept, reports, observed = _normalised(frames, camera, index)
     heights = [(None if h.led_id is None else index[h.led_id], h.height_m, h.sigma_m) for h in options.heights]
     depth = _start_depths(room, options) - options.camera_height_m
-    groups = _chain(kept, observed, len(ids), depth)
+    groups = _chain(kept, observed, room.positions[:, :2], depth)
     _refuse_gaps(groups, ids)
     group = groups[0]
     for k in range(len(kept)):

@@ -197,6 +197,7 @@ def _pose_line(doc: dict) -> str:
 # --- bench ---------------------------------------------------------------------------------
 
 TRACK = "track"     # the live stream's bench (rig.track.stream_bench), after the scenarios
+SURVEY_WALK = "survey-walk"   # the self-survey's bench (rig.calib.selfsurvey_bench), only when named
 
 
 def _track_bench(args) -> dict:
@@ -278,12 +279,13 @@ def run_bench(args) -> int:
     else:
         names = args.scenario or list(sc.QUICK_NAMES if args.quick else sc.NAMES) + [TRACK]
         points = args.points.split(",") if args.points else None
-        unknown = [n for n in names if n not in sc.NAMES and n != TRACK]
+        unknown = [n for n in names if n not in sc.NAMES and n not in (TRACK, SURVEY_WALK)]
         if unknown:
-            raise ConfigError(f"--scenario {unknown[0]}: no such scenario; the scenarios are {', '.join(sc.NAMES)}")
+            raise ConfigError(f"--scenario {unknown[0]}: no such scenario; the scenarios are "
+                              f"{', '.join(sc.NAMES)}, {TRACK}, {SURVEY_WALK}")
         try:
             built = [sc.build(n, quick=args.quick, full=args.full, seed=args.seed, points=points)
-                     for n in names if n != TRACK]
+                     for n in names if n not in (TRACK, SURVEY_WALK)]
         except ValueError as exc:
             raise ConfigError(f"--points {args.points}: {exc}") from None
         bar = tqdm(total=sum(len(s.shots) for s in built), unit="frame", file=sys.stderr,
@@ -299,6 +301,11 @@ def run_bench(args) -> int:
         bar.close()
         if TRACK in names:
             summaries.append(_track_bench(args))
+        if SURVEY_WALK in names:
+            from rig.calib import selfsurvey_bench
+            summaries.append(selfsurvey_bench.run(args.seed, args.quick))
+            if not args.json:
+                print(selfsurvey_bench.format_summary(summaries[-1]), flush=True)
     if args.data and not args.json:
         print(bench.format_summary(summaries[-1]))
     if args.json:
