@@ -233,14 +233,18 @@ def _chain(frames, observed, rough_xy: np.ndarray, depth_m: np.ndarray):
             elif not refined:
                 # stuck: the chain's drift, not a gap, may keep the rest from agreeing: all placed
                 # frames adjusted at once in 2D, then the rest tried again
-                placed_frames, places = _adjust_2d(placed_frames, local, places, seed)
+                placed_frames, places, _ = _adjust_2d(placed_frames, local, places, seed)
                 refined = True
             elif stage + 1 < len(stages):
                 stage, refined = stage + 1, False
             else:
                 break
-        placed_frames, places = _adjust_2d(placed_frames, local, places, seed)
-        groups.append({"frames": placed_frames, "leds": {led: _place(xy) for led, xy in places.items()}})
+        placed_frames, places, suspect = _adjust_2d(placed_frames, local, places, seed)
+        # the sightings the 2D start could not fit (a wrong ID, most often) sit out the first passes
+        suspect |= {(k, led) for k in placed_frames for led in local[k]
+                    if led not in places or not _close(placed_frames[k], local[k][led], places[led])}
+        groups.append({"frames": placed_frames, "leds": {led: _place(xy) for led, xy in places.items()},
+                       "suspect": suspect})
     return groups
 
 
@@ -261,6 +265,12 @@ def _rough_in_chain(places: dict, rough_xy: np.ndarray) -> np.ndarray | None:
             break
         use = keep
     return rough_xy @ _rot2(angle).T + t
+
+
+def _close(pose, q: np.ndarray, estimates: list) -> bool:
+    t, angle = pose
+    limit = LINK_TOLERANCE_M + LINK_TOLERANCE_SHARE * np.linalg.norm(q)
+    return bool(np.linalg.norm(t + _rot2(angle) @ q - _place(estimates)) <= limit)
 
 
 def _cluster(estimates: list) -> np.ndarray:
@@ -285,57 +295,62 @@ def _undisputed(estimates: list) -> bool:
     return len(estimates) == 1 or _confirmed(estimates)
 
 
-def _adjust_2d(placed_frames: dict, local: dict, places: dict, seed: int, rounds: int = 3):
+def _adjust_2d(placed_frames: dict, local: dict, places: dict, seed: int, rounds: int = 6):
     """All placed frames and their luminaires in 2D at once: each frame a turn and shift, linear
-    least squares in (cos, sin, shift) with the scale held at 1 about the last solution, the
-    seed frame held; sightings off by more than the link tolerance leave, and it is solved again."""
+    least squares in (cos, sin, shift) with the scale held at 1 about the last solution and the
+    seed frame holding the gauge, reweighted (Cauchy, at the link tolerance) so that a wrong ID
+    pulls neither its frame nor its luminaire. Returns the frames' poses, the luminaires'
+    estimates and the sightings that stay off by more than the tolerance."""
     frames = sorted(placed_frames)
     leds = sorted(places)
     f_col = {k: 4 * n for n, k in enumerate(frames)}
     l_col = {led: 4 * len(frames) + 2 * n for n, led in enumerate(leds)}
     pairs = [(k, led) for k in frames for led in local[k] if led in places]
-    keep = np.ones(len(pairs), bool)
+    limit = LINK_TOLERANCE_M + LINK_TOLERANCE_SHARE * np.array([np.linalg.norm(local[k][led]) for k, led in pairs])
     # a faint pull to where the chain put everything keeps what loses all its sightings in place
-    x0 = np.concatenate([np.r_[np.cos(placed_frames[k][1]), np.sin(placed_frames[k][1]), placed_frames[k][0]]
-                         for k in frames] + [_place(places[led]) for led in leds])
-    faint = 1e-3 * identity(len(x0), format="csr")
+    x = np.concatenate([np.r_[np.cos(placed_frames[k][1]), np.sin(placed_frames[k][1]), placed_frames[k][0]]
+                        for k in frames] + [_place(places[led]) for led in leds])
+    weights = np.array([1.0 if _close(placed_frames[k], local[k][led], places[led]) else 0.01 for k, led in pairs])
     for _ in range(rounds):
-        rows, cols, vals, rhs = [], [], [], []
-        for j, (k, led) in enumerate(p for p, ok in zip(pairs, keep) if ok):
-            (qx, qy), c, lc = local[k][led], f_col[k], l_col[led]
-            # x = a qx - b qy + tx - X = 0 ; y = b qx + a qy + ty - Y = 0
-            rows += [2 * j] * 4 + [2 * j + 1] * 4
-            cols += [c, c + 1, c + 2, lc, c, c + 1, c + 3, lc + 1]
-            vals += [qx, -qy, 1.0, -1.0, qy, qx, 1.0, -1.0]
-        n = 2 * int(keep.sum())
-        c = f_col[seed]
-        rows += [n, n + 1, n + 2, n + 3]          # the seed frame holds the gauge
-        cols += [c, c + 1, c + 2, c + 3]
-        vals += [1e3] * 4
-        rhs = np.zeros(n + 4 + len(frames))
-        rhs[n] = 1e3
-        for m, k in enumerate(frames):            # each frame's scale held at 1 (linearised)
-            a0, b0 = x0[f_col[k]:f_col[k] + 2] / np.hypot(*x0[f_col[k]:f_col[k] + 2])
-            rows += [n + 4 + m] * 2
-            cols += [f_col[k], f_col[k] + 1]
-            vals += [10 * a0, 10 * b0]
-            rhs[n + 4 + m] = 10.0
-        a = coo_matrix((vals, (rows, cols)), shape=(len(rhs), 4 * len(frames) + 2 * len(leds))).tocsr()
-        x = spsolve((a.T @ a + faint.T @ faint).tocsc(), a.T @ rhs + faint.T @ (faint @ x0))
-        xy = {led: x[l_col[led]:l_col[led] + 2] for led in leds}
-        x0 = x
-        misfit = np.array([np.linalg.norm(_similarity(x[f_col[k]:f_col[k] + 4], local[k][led]) - xy[led])
-                           for k, led in pairs])
-        limit = LINK_TOLERANCE_M + LINK_TOLERANCE_SHARE * np.array([np.linalg.norm(local[k][led]) for k, led in pairs])
-        if np.array_equal(misfit <= limit, keep):
-            break
-        keep = misfit <= limit
+        x = _solve_2d(x, pairs, weights, local, f_col, l_col, seed, frames)
+        misfit = np.array([np.linalg.norm(_similarity(x[f_col[k]:f_col[k] + 4], local[k][led])
+                                          - x[l_col[led]:l_col[led] + 2]) for k, led in pairs])
+        weights = 1.0 / (1.0 + (misfit / limit) ** 2)
+    keep = misfit <= limit
     poses = {k: (x[f_col[k] + 2:f_col[k] + 4], float(np.arctan2(x[f_col[k] + 1], x[f_col[k]]))) for k in frames}
     kept = {}
     for (k, led), ok in zip(pairs, keep):
         if ok:
             kept.setdefault(led, []).append(_similarity(x[f_col[k]:f_col[k] + 4], local[k][led]))
-    return poses, {led: kept.get(led, [xy[led]]) for led in leds}
+    rejected = {pair for pair, ok in zip(pairs, keep) if not ok}
+    return poses, {led: kept.get(led, [x[l_col[led]:l_col[led] + 2]]) for led in leds}, rejected
+
+
+def _solve_2d(x0, pairs, weights, local, f_col, l_col, seed, frames) -> np.ndarray:
+    """One weighted linear solve of _adjust_2d about x0."""
+    rows, cols, vals = [], [], []
+    for j, ((k, led), w) in enumerate(zip(pairs, np.sqrt(weights))):
+        (qx, qy), c, lc = local[k][led], f_col[k], l_col[led]
+        # x = a qx - b qy + tx - X = 0 ; y = b qx + a qy + ty - Y = 0
+        rows += [2 * j] * 4 + [2 * j + 1] * 4
+        cols += [c, c + 1, c + 2, lc, c, c + 1, c + 3, lc + 1]
+        vals += [w * v for v in (qx, -qy, 1.0, -1.0, qy, qx, 1.0, -1.0)]
+    n = 2 * len(pairs)
+    c = f_col[seed]
+    rows += [n, n + 1, n + 2, n + 3]          # the seed frame holds the gauge
+    cols += [c, c + 1, c + 2, c + 3]
+    vals += [1e3] * 4
+    rhs = np.zeros(n + 4 + len(frames))
+    rhs[n] = 1e3
+    for m, k in enumerate(frames):            # each frame's scale held at 1 (linearised)
+        a0, b0 = x0[f_col[k]:f_col[k] + 2] / np.hypot(*x0[f_col[k]:f_col[k] + 2])
+        rows += [n + 4 + m] * 2
+        cols += [f_col[k], f_col[k] + 1]
+        vals += [10 * a0, 10 * b0]
+        rhs[n + 4 + m] = 10.0
+    a = coo_matrix((vals, (rows, cols)), shape=(len(rhs), len(x0))).tocsr()
+    faint = 1e-3 * identity(len(x0), format="csr")
+    return spsolve((a.T @ a + faint.T @ faint).tocsc(), a.T @ rhs + faint.T @ (faint @ x0))
 
 
 def _similarity(params: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -609,7 +624,8 @@ def solve_self_survey(rough: Room, camera: CameraModel, frames: list[WalkFrame],
                                                                      "with the other frames")
     in_group = sorted(group["frames"])
     problem, start = _build(kept, in_group, observed, group, depth, room, camera, options, heights)
-    fit, problem, outliers, dropped = _adjust(problem, start, options.outlier_px, kept, in_group, ids)
+    suspect = np.array([(in_group[f], l) in group["suspect"] for f, l in zip(problem.frame_index, problem.led_index)])
+    fit, problem, outliers, dropped = _adjust(problem, start, options.outlier_px, kept, in_group, ids, suspect)
     for k, why in dropped.items():
         reports[kept[k].name] = FrameReport(kept[k].name, False, why)
     leds, rotations, centres = problem.unpack(fit.x)
@@ -706,12 +722,13 @@ def _build(kept, in_group, observed, group, depth, room, camera, options, height
     return problem, start
 
 
-def _adjust(problem: _Problem, start, outlier_px: float, kept, in_group, ids):
+def _adjust(problem: _Problem, start, outlier_px: float, kept, in_group, ids, suspect: np.ndarray):
     """Robust passes, outlying sightings out (a frame mostly outlying goes whole), plain pass."""
     # From the start's errors (centimetres: tens of pixels) a tight robust scale would treat
     # every sighting as an outlier and crawl; a wide one first brings the geometry in.
-    robust = _fit(problem, _fit(problem, start, "soft_l1", FIRST_ROBUST_SCALE).x, "soft_l1")
-    error = np.linalg.norm(problem.reprojection(robust.x), axis=1)
+    trusted = problem.with_observations(~suspect)
+    robust = _fit(trusted, _fit(trusted, start, "soft_l1", FIRST_ROBUST_SCALE).x, "soft_l1")
+    error = np.linalg.norm(problem.reprojection(robust.x), axis=1)        # every sighting, suspects too
     bad = error > outlier_px
     dropped = {}
     for n, k in enumerate(in_group):
