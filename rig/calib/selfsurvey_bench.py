@@ -25,6 +25,7 @@ import numpy as np
 from rig.calib.selfsurvey import (HeightReference, SelfSurveyError, SolveOptions, WalkFrame, moved_by,
                                   normalised_errors, rigid_xy_fit, solve_self_survey, surveyed_room)
 from rig.calib.survey import Sighting
+from rig.calib.walk_frames import usable_fixes
 from rig.evaluation import pose_errors
 from rig.model.camera import CameraModel
 from rig.model.room import Room
@@ -73,8 +74,7 @@ def thesis_case(rng, walk: int, fresh: int, progress=None) -> dict:
     ids = [led.id for led in room.leds]
     for shot, frame in _rendered(realistic, room, camera, sw.walk_shots(rng, walk, xr, yr, CAMERA_HEIGHT_M), progress):
         found = locator.locate_bayer(frame.bayer, frame.sensor.pattern, frame.sensor.black_level)
-        seen, n = sw.with_wrong_ids([(f.id, f.center_px) for f in [*found.leds, *found.dropped]], ids, rng,
-                                    WRONG_ID_RATE)
+        seen, n = sw.with_wrong_ids([(f.id, f.center_px) for f in usable_fixes(found)], ids, rng, WRONG_ID_RATE)
         swapped += n
         frames.append(WalkFrame(shot.stem, [Sighting(i, tuple(c)) for i, c in seen], camera.size))
     started = time.process_time()

@@ -76,7 +76,7 @@ def walk_frames(images: list[Path], room: Room, camera: CameraModel, points: dic
         result = locator.locate_view(view)
         if progress is not None:
             progress()
-        fixes = [*result.leds, *result.dropped]
+        fixes = usable_fixes(result)
         if not fixes:
             skipped.append(Skipped(path.name, result.reason or "no luminaire identified"))
             continue
@@ -84,6 +84,15 @@ def walk_frames(images: list[Path], room: Room, camera: CameraModel, points: dic
                                 _known_point(path, points, camera_height_m), point_sigma_m))
         log.info("%s: %d luminaire(s) identified", path.name, len(fixes))
     return frames, skipped
+
+
+WHOLE = 0.95     # a disc cut by the border gives a centre biased by its missing part: not used
+
+
+def usable_fixes(result) -> list:
+    """The luminaires of a LocateResult whose centres the survey can use: identified (in the pose
+    or left out of it: the rough room's positions do not judge them), wholly in the frame."""
+    return [f for f in [*result.leds, *result.dropped] if f.visible_fraction >= WHOLE]
 
 
 def _known_point(path: Path, points: dict | None, height: float) -> np.ndarray | None:
