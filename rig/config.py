@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.devices.registry import names as _backend_names
+from rig.devices import registry
 from rig.errors import ConfigError
 from rig.model.text_files import read_text_file
 
@@ -32,9 +32,10 @@ class Key:
     help: str = ""
 
 
-SERVO_BACKENDS = _backend_names("servo")        # registered in rig.devices.registry
-CAMERA_BACKENDS = _backend_names("camera")
-DISPLAY_BACKENDS = _backend_names("display")
+# The registry is a declaration (names, keys, ports; no device code), a layer below the config.
+SERVO_BACKENDS = registry.names("servo")
+CAMERA_BACKENDS = registry.names("camera")
+DISPLAY_BACKENDS = registry.names("display")
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "room": {
@@ -80,7 +81,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "save_workers": Key(int, 1, "", 1, 8, help="frames saved in parallel while the rig moves on"),
     },
     "positioning": {
-        "enabled": Key(bool, False),
+        "enabled": Key(bool, False, help="locate every frame as it is saved: poses on the touchscreen, to "
+                                         "`ctl subscribe` and in the sidecars; `run --sim` and `demo` turn it on "
+                                         "unless the file sets it"),
         "model": Key(str, "", help="LED-ID classifier ONNX (path, or builtin:led_id_small); empty: frequency decoder only"),
         "id_mode": Key(str, "vote", choices=("vote", "replace"),
                        help="the classifier votes with the frequency decoder, or replaces it"),
@@ -121,10 +124,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
 class Config:
     """Validated configuration: `cfg.section.key`, plus `path_of` for path keys."""
 
-    def __init__(self, values: dict[str, dict[str, Any]], source: str, base_dir: Path):
+    def __init__(self, values: dict[str, dict[str, Any]], source: str, base_dir: Path,
+                 given: frozenset[tuple[str, str]] = frozenset()):
         self._values = values
         self.source = source
         self.base_dir = base_dir
+        self._given = given
         for name, section in values.items():
             setattr(self, name, _Section(name, section))
 
@@ -139,6 +144,10 @@ class Config:
     def get(self, section: str, key: str) -> Any:
         return self._values[section][key]
 
+    def given(self, section: str, key: str) -> bool:
+        """Whether the file (or a command-line override) set this key, rather than its default."""
+        return (section, key) in self._given
+
     def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> "Config":
         """A copy with some keys replaced (command-line flags), validated like the file."""
         merged = {s: dict(v) for s, v in self._values.items()}
@@ -146,7 +155,8 @@ class Config:
             for key, value in keys.items():
                 merged[section][key] = _check(section, key, value, f"{self.source} (override)")
         _check_ports(merged, f"{self.source} (override)")
-        return Config(merged, self.source, self.base_dir)
+        given = self._given | {(section, key) for section, keys in overrides.items() for key in keys}
+        return Config(merged, self.source, self.base_dir, given)
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         return {s: dict(v) for s, v in self._values.items()}
@@ -192,21 +202,19 @@ def parse(text: str, source: str = "<rig.toml>", base_dir: Path | None = None) -
         for key, value in table.items():
             values[section][key] = _check(section, key, value, source)
     _check_ports(values, source)
-    return Config(values, source, base_dir or Path.cwd())
+    given = frozenset((section, key) for section, table in doc.items() for key in table)
+    return Config(values, source, base_dir or Path.cwd(), given)
 
 
 def serial_ports_in_use(values: dict[str, dict[str, Any]]) -> dict[str, str]:
     """{"[servo] port": device, "[display] port": device} for the devices that open a serial
     port, each the configured one or its backend's default."""
-    from rig.devices.display import DEFAULT_PORT as DISPLAY_PORT
-    from rig.devices.servo.backends import DEFAULT_PORTS as SERVO_PORTS
-
     used = {}
-    servo, display = values["servo"], values["display"]
-    if servo["backend"] in SERVO_PORTS:
-        used["[servo] port"] = servo["port"] or SERVO_PORTS[servo["backend"]]
-    if display["backend"] == "nextion":
-        used["[display] port"] = display["port"] or DISPLAY_PORT
+    for kind in ("servo", "display"):
+        section = values[kind]
+        default = registry.backend(kind, section["backend"]).default_port
+        if default:
+            used[f"[{kind}] port"] = section["port"] or default
     return used
 
 
@@ -251,6 +259,19 @@ def _check(section: str, key: str, value: Any, source: str) -> Any:
     return value
 
 
+def positioning_summary(cfg: Config) -> str:
+    """One line saying whether the rig locates its frames, and with what; or how to turn it on."""
+    pos = cfg.positioning
+    where = "" if cfg.source == DEFAULT_SOURCE else f" in {cfg.source}"
+    if not pos.enabled:
+        return (f"positioning off ([positioning] enabled = false{where}): frames are saved, not located; "
+                "set enabled = true to see poses")
+    how = (f"YOLO detector {pos.yolo}" if pos.yolo else
+           f"ROI + frequency decoder, LED-ID classifier {pos.model} ({pos.id_mode})" if pos.model else
+           "ROI + frequency decoder")
+    return f"positioning on: every frame is located as it is saved ({how})"
+
+
 def check_host(cfg: Config) -> None:
     """What only this machine can tell (run by `config check` and the daemon): the socket's group exists."""
     group = cfg.daemon.socket_group
@@ -263,13 +284,15 @@ def check_host(cfg: Config) -> None:
 
 
 def load_room_and_camera(cfg: Config):
-    """The room and camera a config names, the camera's timing overridden by [sensor]."""
+    """The room and camera a config names, the camera's timing overridden by [sensor]; a room
+    whose frequencies the camera cannot tell apart is refused."""
     from rig.model.camera import CameraModel
-    from rig.model.room import Room
+    from rig.model.room import Room, check_separable
 
     room = _named_by(cfg, "room", Room.load)
     camera = _named_by(cfg, "camera", CameraModel.load)
     camera = camera.with_timing(cfg.sensor.row_time_us or None, cfg.sensor.exposure_us or None)
+    check_separable(room, camera.row_time_us, camera.height, camera.source)
     return room, camera
 
 
@@ -289,7 +312,7 @@ def resolve_room_and_camera(cfg: Config, room_path=None, camera_path=None, besid
     a rig.toml the user gave, then a room.toml/camera.yaml in the folder `beside` the images
     (simulated and captured folders carry them), then the embedded thesis room and camera."""
     from rig.model.camera import CameraModel
-    from rig.model.room import Room
+    from rig.model.room import Room, check_separable
 
     room, camera = load_room_and_camera(cfg)
     beside = Path(beside) if beside is not None and cfg.source == DEFAULT_SOURCE else None
@@ -301,6 +324,7 @@ def resolve_room_and_camera(cfg: Config, room_path=None, camera_path=None, besid
         camera = CameraModel.load(camera_path)
     elif beside is not None and (beside / "camera.yaml").is_file():
         camera = CameraModel.load(beside / "camera.yaml")
+    check_separable(room, camera.row_time_us, camera.height, camera.source)
     return room, camera
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +39,8 @@ def backend(fake_picamera2):
 
 
 def test_importing_rig_and_the_sim_camera_never_imports_picamera2():
-    code = ("import sys, rig, rig.cli, rig.devices.camera as c, rig.config as k; rig.cli.build_parser(); "
-            "cam = c.open_camera(k.defaults().with_overrides({'sim': {'binning': 8}})); cam.capture(); "
+    code = ("import sys, rig, rig.cli, rig.wiring as w, rig.config as k; rig.cli.build_parser(); "
+            "cam = w.open_camera(k.defaults().with_overrides({'sim': {'binning': 8}})); cam.capture(); "
             "print('picamera2' in sys.modules, 'libcamera' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
@@ -75,10 +76,9 @@ def test_frames_show_the_scene_the_fake_camera_looks_at(backend, fake_picamera2,
     with backend(0) as cam:
         frame = cam.capture()
     truth = Simulator(room, camera.with_timing(exposure_us=75.0)).render(pose).leds
-    assert len(truth) >= 3
-    for led in truth:
-        if led.visible_fraction < 1:
-            continue
+    whole = [led for led in truth if led.visible_fraction == 1]
+    assert len(whole) >= 3
+    for led in whole:
         x, y = (int(round(v)) for v in led.center_px)
         patch = frame.bayer[y - 20:y + 20, x - 20:x + 20].astype(float)
         assert patch.mean() > 64 + 40, f"{led.id} is not lit at its projected centre"
@@ -136,7 +136,7 @@ def test_a_camera_that_stops_delivering_frames(backend, fake_picamera2):
 
 
 def test_open_camera_picks_the_backend_from_the_config(fake_picamera2):
-    from rig.devices.camera import open_camera
+    from rig.wiring import open_camera
 
     cfg = defaults().with_overrides({"camera": {"backend": "picamera2"}})
     cam = open_camera(cfg, picamera2_module=fake_picamera2)
@@ -297,12 +297,24 @@ def test_pi5_unpacked_raw_is_16_bit_and_keeps_its_levels(backend, fake_picamera2
 def test_pi5_compressed_raw_is_named_and_refused_in_plain_words(backend):
     from rig.devices.camera.picamera2_backend import check_unpacked, parse_raw_format
 
-    assert parse_raw_format("BGGR16_PISP_COMP1") == ("BGGR", 16, "PISP_COMP1")
+    assert parse_raw_format("BGGR_PISP_COMP1") == ("BGGR", 16, "PISP_COMP1")
+    assert parse_raw_format("BGGR16_PISP_COMP1") == ("BGGR", 16, "PISP_COMP1")   # before libcamera's rename
     assert parse_raw_format("SBGGR16") == ("BGGR", 16, None)
-    with pytest.raises(CameraError, match=r"PiSP-compressed raw BGGR16_PISP_COMP1.*SRGGB10 was asked for"):
-        check_unpacked("BGGR16_PISP_COMP1", "SRGGB10")
+    with pytest.raises(CameraError, match="not a Bayer format"):
+        parse_raw_format("SBGGR_CSI2P")
+    with pytest.raises(CameraError, match=r"PiSP-compressed raw BGGR_PISP_COMP1.*SRGGB10 was asked for"):
+        check_unpacked("BGGR_PISP_COMP1", "SRGGB10")
     with pytest.raises(CameraError, match=r"packed raw SBGGR10_CSI2P"):
         check_unpacked("SBGGR10_CSI2P", "SRGGB10")
+
+
+def test_the_pi5_twin_names_compressed_raw_as_picamera2_does(fake_picamera2):
+    fake_picamera2.RIG.platform = "pisp"
+    with fake_picamera2.Picamera2(0) as cam:
+        with pytest.raises(RuntimeError, match="Unrecognised raw format BGGR16_PISP_COMP1"):
+            cam.configure(cam.create_still_configuration(raw={"format": "BGGR16_PISP_COMP1"}))
+        cam.configure(cam.create_still_configuration(raw={"format": "SRGGB10_CSI2P", "size": (3280, 2464)}))
+        assert cam.camera_configuration()["raw"]["format"] == "BGGR_PISP_COMP1"
 
 
 @pytest.mark.slow
@@ -347,7 +359,7 @@ def test_the_pi_install_never_pulls_pypi_pidng():
         "a base dependency on PyPI's pidng shadows the apt python3-pidng picamera2 needs"
     assert any(d.startswith("pidng") for d in project["optional-dependencies"]["dng"])
     install = (root / "systemd" / "install.sh").read_text()
-    assert "python3-pidng" in install and 'pip" install --upgrade "$SRC"' in install
+    assert "python3-pidng" in install and '--only-binary "$COMPILED" "$SRC"\n' in install   # no [dng] extra
 
 
 def test_dng_writing_without_pidng_says_how_to_get_it(monkeypatch):
@@ -357,3 +369,79 @@ def test_dng_writing_without_pidng_says_how_to_get_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "pidng.core", None)
     with pytest.raises(ImageError, match=r"needs PiDNG.*python3-pidng.*vlp-rig\[dng\]"):
         dng_bytes(np.zeros((4, 4), np.uint16), "BGGR", 64, 1023)
+
+
+@pytest.mark.parametrize("loop_batch, oldest_age_frames", [(1, 0), (3, 2)])
+def test_under_load_the_newest_request_is_not_always_the_newest_frame(fake_picamera2, loop_batch,
+                                                                      oldest_age_frames):
+    """picamera2 runs a waiting capture before it trims its completed requests: when its event loop
+    takes several frames a pass, a waiting capture_request gets the oldest of them."""
+    from rig.model.clock import sensor_clock_ns
+
+    frame_us = 50_000
+    fake_picamera2.RIG.loop_batch = loop_batch
+    with fake_picamera2.Picamera2(0) as cam:
+        cam.configure(cam.create_video_configuration(raw={"format": "SRGGB10", "size": (640, 480)},
+                                                     controls={"FrameDurationLimits": (frame_us, frame_us)}))
+        cam.start()
+        ages = []
+        for _ in range(4):
+            request = cam.capture_request()
+            md = request.get_metadata()
+            started_ns = md["SensorTimestamp"] - 1000 * md["ExposureTime"]
+            ages.append((sensor_clock_ns() - started_ns) / 1e3 / frame_us)
+            request.release()
+    # an age counts from the frame's start, so a frame handed over as it completes is 1 frame old
+    assert max(ages) == pytest.approx(1 + oldest_age_frames, abs=0.5)
+
+
+@pytest.fixture
+def broken_picamera2(tmp_path, monkeypatch):
+    """A `picamera2` whose import fails as it does with a pip numpy 2 shadowing apt's 1.24."""
+    package = tmp_path / "broken" / "picamera2"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text(
+        'raise ValueError("numpy.dtype size changed, may indicate binary incompatibility. '
+        'Expected 96 from C header, got 88 from PyObject")\n')
+    monkeypatch.syspath_prepend(str(package.parent))
+    monkeypatch.delitem(sys.modules, "picamera2", raising=False)
+    return package
+
+
+def test_a_numpy_abi_break_at_the_picamera2_import_names_the_fix(broken_picamera2):
+    from rig.devices.base import InstallError
+    from rig.devices.camera.picamera2_backend import Picamera2Camera
+
+    with pytest.raises(InstallError, match=r"picamera2 cannot be imported with numpy .*dtype size changed.*"
+                                           r"pip numpy shadows the apt numpy.*pip uninstall numpy") as caught:
+        Picamera2Camera(0)
+    assert caught.value.retry is False
+
+
+def test_the_daemon_shows_a_broken_install_once_and_stops_retrying(broken_picamera2, tmp_path):
+    from tests.test_daemon import Rig, rig_config
+
+    attempts = []
+
+    def devices(cfg):
+        attempts.append(1)
+        return open_rig_devices_with_picamera2(cfg)
+
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    try:
+        status = rig.wait_for(lambda s: s["reason"].startswith("install:"))
+        assert status["state"] == "error" and "pip uninstall numpy" in status["reason"]
+        assert "not retried" in status["reason"]
+        seen = len(attempts)
+        deadline = time.monotonic() + 1.0     # five retry periods of 0.2 s: none may open again
+        while time.monotonic() < deadline:
+            rig.status()
+        assert len(attempts) == seen == 1
+    finally:
+        rig.stop()
+
+
+def open_rig_devices_with_picamera2(cfg):
+    from rig.wiring import open_rig_devices
+
+    return open_rig_devices(cfg.with_overrides({"camera": {"backend": "picamera2"}}))

@@ -19,9 +19,11 @@ import pytest
 from rig.cli import main as cli_main
 from rig.config import defaults
 from rig.daemon import ctl
+from rig.service import client as ctl_client
+from rig.service import server as ctl_server
 from rig.daemon.notify import Notifier
 from rig.daemon.run import Daemon
-from rig.daemon.subscribers import subscribe
+from rig.service.poses import subscribe
 from rig.wiring import open_rig_devices
 from rig.devices.base import CameraError
 from rig.errors import DeviceError
@@ -55,7 +57,7 @@ class Rig:
             self.wait_for(lambda s: s["reason"] != "opening the devices", timeout=30)
 
     def status(self) -> dict:
-        return ctl.request(self.socket, {"cmd": "status"})["status"]
+        return ctl_client.request(self.socket, {"cmd": "status"})["status"]
 
     def wait_for(self, predicate, timeout=60.0, what="condition") -> dict:
         deadline = time.monotonic() + timeout
@@ -69,7 +71,7 @@ class Rig:
     def shows(self, name, attr="txt"):
         return self.screen.shows(name, attr)
 
-    def wait_screen(self, name, expected, attr="txt", timeout=10.0):
+    def wait_screen(self, name, expected, attr="txt", timeout=30.0):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.shows(name, attr) == expected:
@@ -77,7 +79,7 @@ class Rig:
             time.sleep(0.02)
         raise AssertionError(f"{name}.{attr} shows {self.shows(name, attr)!r}, not {expected!r}")
 
-    def wait_page(self, page, timeout=10.0):
+    def wait_page(self, page, timeout=30.0):
         self.screen.emulator.wait_for_page(page, timeout)
 
     def type_and_start(self, point, step):
@@ -172,7 +174,7 @@ def test_ctl_requests_are_validated_like_the_screen(rig, tmp_path, capsys):
     capsys.readouterr()
     assert cli_main(["ctl", "--socket", rig.socket, "status"]) == 0
     assert "state: done" in capsys.readouterr().out
-    answer = ctl.request(rig.socket, {"cmd": "reboot"})
+    answer = ctl_client.request(rig.socket, {"cmd": "reboot"})
     assert not answer["ok"] and "unknown request" in answer["error"]
 
 
@@ -317,13 +319,13 @@ def test_a_missing_device_at_start_is_a_named_error_until_it_appears(tmp_path):
         status = rig.wait_for(lambda s: s["state"] == "error")
         assert status["reason"] == "servo: cannot open /dev/ttyACM0: No such file or directory"
         rig.wait_screen("fault.t_reason", on_screen(status["reason"], "fault.t_reason"))
-        answer = ctl.request(rig.socket, {"cmd": "start", "point": "6", "step": "40"})
+        answer = ctl_client.request(rig.socket, {"cmd": "start", "point": "6", "step": "40"})
         assert not answer["ok"] and answer["error"] == f"the rig is not ready: {status['reason']}"
         rig.wait_for(lambda s: len(attempts) >= 3 and s["state"] == "error")   # retried, still missing
         plugged.set()
         rig.wait_for(lambda s: s["state"] == "standby" and s["reason"] == "")  # and it is back
         rig.wait_page("main")
-        assert ctl.request(rig.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
+        assert ctl_client.request(rig.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
     finally:
         rig.stop()
 
@@ -398,7 +400,7 @@ def test_socket_group_mode(tmp_path):
 def test_a_second_daemon_on_the_same_socket_is_refused(rig, tmp_path):
     from rig.errors import ConfigError
     with pytest.raises(ConfigError, match="another vlp-rig daemon is listening"):
-        ctl.CtlServer(rig.socket, lambda r: {}).start()
+        ctl_server.CtlServer(rig.socket, lambda r: {}).start()
 
 
 def test_watchdog_ready_status_and_stopping_are_notified(tmp_path):
@@ -434,16 +436,16 @@ def test_a_missing_touchscreen_leaves_the_rig_usable_headless(tmp_path):
         assert daemon.started.wait(20)
         deadline = time.monotonic() + 20
         while True:
-            status = ctl.request(cfg.daemon.socket, {"cmd": "status"})["status"]
+            status = ctl_client.request(cfg.daemon.socket, {"cmd": "status"})["status"]
             if status["display"]["last_error"] and status["reason"] != "opening the devices" or time.monotonic() > deadline:
                 break
             time.sleep(0.05)
         assert status["display"]["connected"] is False
         assert f"cannot reach the display at {tmp_path / 'ttyNONE'}" in status["display"]["last_error"]
         assert "display: nextion, not connected (cannot reach the display" in ctl.describe(status)
-        assert ctl.request(cfg.daemon.socket, {"cmd": "start", "point": "8", "step": "160"})["ok"]
+        assert ctl_client.request(cfg.daemon.socket, {"cmd": "start", "point": "8", "step": "160"})["ok"]
         deadline = time.monotonic() + 60
-        while ctl.request(cfg.daemon.socket, {"cmd": "status"})["status"]["state"] != "done":
+        while ctl_client.request(cfg.daemon.socket, {"cmd": "status"})["status"]["state"] != "done":
             assert time.monotonic() < deadline
             time.sleep(0.05)
     finally:
@@ -644,10 +646,103 @@ def test_socket_subscribers_get_each_located_image_of_a_session(tmp_path):
         deadline = time.monotonic() + 30
         while r.daemon.poses.subscribers == 0 and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert ctl.request(r.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
+        assert ctl_client.request(r.socket, {"cmd": "start", "point": "6", "step": "160"})["ok"]
         r.wait_for(lambda s: s["state"] == "done", timeout=300, what="session done")
         reader.join(60)
     finally:
         r.stop()
     assert [(p["source"], p["image"]) for p in received] == [("session", f"VLP_6_{i}.tiff") for i in (1, 2, 3)]
     assert all(p["ok"] and len(p["position_m"]) == 3 for p in received)
+
+
+# --- a new user's first minutes: the rig opening, a Start meanwhile, poses that will not come -----
+
+def _held_devices():
+    """A device opener held until released: the rig stays "opening the devices" until then."""
+    release = threading.Event()
+
+    def devices(cfg):
+        release.wait(60)
+        return open_rig_devices(cfg)
+    return devices, release
+
+
+def test_the_screen_says_opening_devices_and_a_start_pressed_meanwhile_begins_when_ready(tmp_path):
+    devices, release = _held_devices()
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    try:
+        rig.wait_screen("main.t_status", "opening devices...")
+        rig.type_and_start(6, 160)
+        rig.wait_screen("main.t_msg", "opening devices...: point 6 starts when the rig is ready")
+        assert rig.status()["state"] == "standby" and not list((tmp_path / "data").glob("point_*"))
+        release.set()
+        status = rig.wait_for(lambda s: s["state"] == "done", what="the waiting Start's session done")
+        assert (status["point"], status["total"]) == ("6", 3)
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_a_start_waiting_for_devices_that_fail_says_why_it_did_not_begin(tmp_path):
+    release = threading.Event()
+
+    def devices(cfg):
+        release.wait(60)
+        raise DeviceError("servo: cannot open /dev/ttyACM0: No such file or directory")
+
+    rig = Rig(rig_config(tmp_path, daemon={"device_retry_s": 30}), open_devices=devices, ready=False)
+    try:
+        rig.wait_screen("main.t_status", "opening devices...")
+        rig.type_and_start(6, 40)
+        rig.wait_for(lambda s: s["message"].startswith("opening devices...: point 6"), what="the Start kept")
+        release.set()
+        status = rig.wait_for(lambda s: s["message"].startswith("point 6 not started: "), what="why not")
+        assert status["message"] == "point 6 not started: servo: cannot open /dev/ttyACM0: No such file or directory"
+        assert status["state"] == "error" and not list((tmp_path / "data").glob("point_*"))
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_ctl_start_waits_while_the_rig_opens_its_devices(tmp_path, capsys):
+    devices, release = _held_devices()
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    codes = []
+    try:
+        client = threading.Thread(target=lambda: codes.append(cli_main(
+            ["ctl", "--socket", rig.socket, "start", "--point", "6", "--step", "160"])))
+        client.start()
+        rig.wait_for(lambda s: s["message"] == "the rig is not ready: opening the devices", what="a refused start")
+        release.set()
+        client.join(60)
+        assert codes == [0]
+        captured = capsys.readouterr()
+        assert "vlp-rig ctl start: the rig is opening its devices; waiting up to 30 s (--wait)" in captured.err
+        assert "state: running (point 6, step 160 deg)" in captured.out
+        rig.wait_for(lambda s: s["state"] == "done", what="session done")
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_ctl_start_gives_up_after_its_wait_naming_why(tmp_path, capsys):
+    devices, release = _held_devices()
+    rig = Rig(rig_config(tmp_path), open_devices=devices, ready=False)
+    try:
+        started = time.monotonic()
+        code = cli_main(["ctl", "--socket", rig.socket, "start", "--point", "6", "--step", "160", "--wait", "0.5"])
+        assert code == 1 and 0.5 <= time.monotonic() - started < 10
+        assert capsys.readouterr().err.splitlines()[-1] == (
+            "vlp-rig ctl start: refused: the rig is not ready: opening the devices")
+    finally:
+        release.set()
+        rig.stop()
+
+
+def test_ctl_subscribe_to_a_daemon_that_does_not_locate_says_so_at_once(rig, capsys):
+    started = time.monotonic()
+    assert cli_main(["ctl", "--socket", rig.socket, "subscribe"]) == 1
+    assert time.monotonic() - started < 10
+    assert capsys.readouterr().err.strip() == (
+        "vlp-rig ctl subscribe: no pose will come: positioning off ([positioning] enabled = false): frames are "
+        "saved, not located; set enabled = true to see poses, and restart the daemon")

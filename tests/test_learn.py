@@ -97,7 +97,8 @@ def test_classification_report_and_normalised_confusion():
 @pytest.mark.slow
 def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
     from rig.cli import main
-    from rig.sim.dataset import DatasetWriter, ShotSpec
+    from rig.sim.dataset import DatasetWriter
+    from rig.sim.shots import ShotSpec
     from rig.sim.render import Simulator
 
     camera = CameraModel.load()
@@ -112,6 +113,7 @@ def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
     out = tmp_path / "dataset"
     assert main(["label", str(tmp_path / "captures"), "--out", str(out), "--model", str(MODEL), "--no-flips"]) == 0
     names = (out / "classes.txt").read_text().split()
+    checked = 0
     for stem, leds in truth.items():
         lines = next(out.glob(f"labels/*/{stem}.txt")).read_text().splitlines()
         found = {}
@@ -123,6 +125,8 @@ def test_label_with_the_model_names_the_leds_as_the_truth(tmp_path):
                 x0, y0, x1, y1 = led.bbox
                 assert led.id in found, (stem, led.id)
                 assert abs(found[led.id][0] - (x0 + x1 + 1) / 2) < 4 and abs(found[led.id][1] - (y0 + y1 + 1) / 2) < 4
+                checked += 1
+    assert checked >= 6
 
 
 def tiny_model(path, recipe: str, span_us):
@@ -177,3 +181,15 @@ def test_fixed_time_model_crops_by_its_span_and_the_image_row_time(tmp_path):
     slow = LedClassifier(tmp_path / "rows.onnx", camera=camera.with_timing(row_time_us=2 * camera.row_time_us))
     assert stripe_period(slow.crop(full, (420, 1120, 580, 1280))) == pytest.approx(2 * period_full, abs=0.6)
     assert len(clf.classify(full, [(420, 1120, 580, 1280)])) == 1
+
+
+@pytest.mark.slow
+def test_judging_the_shipped_model_takes_50_crops_per_led_and_says_how_far_it_has_got(capsys):
+    from rig.cli import main
+
+    assert main(["train", "--simulate", "0", "--evaluate", "builtin:led_id_small", "--no-decoder"]) == 0
+    captured = capsys.readouterr()
+    leds = len(Room.load().leds)
+    assert f"CNN: 100.00 % of {50 * leds} (0 wrong)" in captured.out
+    assert f"train: simulating crops: {50 * leds}/{50 * leds} crops, " in captured.err
+    assert "left" in captured.err.splitlines()[0]

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rig.model.clock import sensor_clock_ns
 from rig.cli import main
-from rig.daemon import ctl
-from rig.daemon.subscribers import subscribe
+from rig.service import client as ctl_client
+from rig.service.poses import subscribe
 from rig.sim.trajectory import thesis_loop
 from rig.track.sources import SimTrajectory, binned_mode
 from rig.track.stream import LatestFrame, StreamFrame, Tracker
@@ -26,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _frame(n: int) -> StreamFrame:
-    return StreamFrame(n, np.zeros((4, 4), np.uint16), "BGGR", 64, time.monotonic_ns())
+    return StreamFrame(n, np.zeros((4, 4), np.uint16), "BGGR", 64, sensor_clock_ns())
 
 
 def test_latest_frame_keeps_only_the_newest_and_counts_the_rest():
@@ -68,6 +69,22 @@ def test_a_stream_faster_than_the_locator_drops_frames_and_never_queues(room, ca
         assert m["latency_ms"] > 0
 
 
+def test_a_simulated_stream_too_big_to_render_first_is_refused_with_what_it_needs(room, camera):
+    from rig.errors import ConfigError
+
+    binned = binned_mode(camera, 2)
+    with pytest.raises(ConfigError, match=r"--sim: 1800 frames of 1640x1232 need 7.3 GB to render first, more than "
+                                          r"the 1.0 GB this machine can spare now \(at most 247 frames\)"):
+        SimTrajectory(room, binned, thesis_loop(0.5), fps=30, duration_s=60, max_bytes=10**9)
+
+
+def test_a_simulated_stream_says_the_memory_it_needs_before_rendering(room, camera, caplog):
+    with caplog.at_level("WARNING", logger="rig.track"):
+        sim = SimTrajectory(room, binned_mode(camera, 8), thesis_loop(0.5), fps=20, duration_s=0.1)
+    assert len(sim) == 2
+    assert caplog.messages[0] == "rendering 2 simulated frames of 410x308 first (505.1 kB in memory)"
+
+
 def _summary(stderr: str) -> dict:
     """The stream's summary line `track: {...}` that vlp-rig track ends with on stderr."""
     return json.loads([line for line in stderr.splitlines() if line.startswith("track: {")][-1][7:])
@@ -89,7 +106,7 @@ def test_track_sim_streams_poses_to_a_socket_subscriber(tmp_path):
     try:
         _wait_for(lambda: sock.exists() or proc.poll() is not None)
         assert proc.poll() is None, proc.stderr.read().decode()
-        assert ctl.request(sock, {"cmd": "status"})["status"]["state"] == "tracking"
+        assert ctl_client.request(sock, {"cmd": "status"})["status"]["state"] == "tracking"
         received = []
         reader = threading.Thread(target=lambda: received.extend(subscribe(sock, timeout_s=120)), daemon=True)
         reader.start()
@@ -103,7 +120,7 @@ def test_track_sim_streams_poses_to_a_socket_subscriber(tmp_path):
     printed = [json.loads(line) for line in out.decode().splitlines()]
     assert received and [m["frame"] for m in received] == [m["frame"] for m in printed][-len(received):]
     fixes = [m for m in received if m["ok"]]
-    assert len(fixes) >= len(received) - 1
+    assert fixes and len(fixes) >= len(received) - 1
     for m in fixes:
         assert np.linalg.norm(np.subtract(m["position_m"], m["truth"]["position_m"])) < 0.05
     summary = _summary(err.decode())
@@ -205,9 +222,9 @@ def test_a_consumer_slower_than_the_camera_gets_the_newest_frame_and_the_misses_
     frames = []                # (frame, when the consumer asked for the next one)
     for frame in camera_frames(sim, binning=8, fps=1 / period_s):
         # a consumer busy for three frame periods after the frame began
-        while time.monotonic_ns() < frame.sensor_ns + 3 * period_s * 1e9:
+        while sensor_clock_ns() < frame.sensor_ns + 3 * period_s * 1e9:
             time.sleep(0.005)
-        frames.append((frame, time.monotonic_ns()))
+        frames.append((frame, sensor_clock_ns()))
         if len(frames) == 5:
             break
     sim.close()
@@ -225,10 +242,22 @@ def test_a_consumer_slower_than_the_camera_gets_the_newest_frame_and_the_misses_
 
 @pytest.mark.slow
 def test_track_streams_the_picamera2_binned_mode_and_locates_its_frames(twin, tmp_path, capsys):
+    """Until two poses have come (however long a loaded machine takes), then `ctl stop`."""
     rig_toml = tmp_path / "rig.toml"
     rig_toml.write_text('[camera]\nbackend = "picamera2"\n')
-    assert main(["track", "--config", str(rig_toml), "--socket", str(tmp_path / "s.sock"),
-                 "--fps", "10", "--duration", "1.5"]) == 0
+    sock = tmp_path / "s.sock"
+    exit_code = []
+    run = threading.Thread(target=lambda: exit_code.append(main(["track", "--config", str(rig_toml), "--socket",
+                                                                  str(sock), "--fps", "10"])), daemon=True)
+    run.start()
+    _wait_for(lambda: sock.exists() or not run.is_alive())
+    poses_seen = subscribe(sock, timeout_s=120)
+    for _ in range(2):
+        next(poses_seen)
+    poses_seen.close()
+    assert ctl.request(sock, {"cmd": "stop"})["ok"]
+    run.join(timeout=60)
+    assert exit_code == [0]
     out = capsys.readouterr()
     poses = [json.loads(line) for line in out.out.splitlines()]
     stats = _summary(out.err)
@@ -254,3 +283,19 @@ def test_the_simulated_camera_streams_buffers_and_keeps_dngs_for_stills(room, ca
     still = sim.capture()
     assert still.dng is not None and still.dng[:4] in (b"II*\x00", b"MM\x00*")
     sim.close()
+
+
+def test_track_honours_the_configs_positioning_keys(tmp_path, capsys):
+    """`track --config`: [positioning] max_position_sigma_m turns every fix the stream would
+    give into a refusal that names the key; without it the same frames are located."""
+    run = ["track", "--sim", "--duration", "0.2", "--fps", "5"]
+    assert main(run) == 0
+    free = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(free) == 1 and all(m["ok"] for m in free)
+    rig_toml = tmp_path / "rig.toml"
+    rig_toml.write_text("[positioning]\nmax_position_sigma_m = 0.000001\n")
+    assert main(run + ["--config", str(rig_toml)]) == 0
+    limited = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [m["frame"] for m in limited] == [m["frame"] for m in free]
+    assert not any(m["ok"] for m in limited)
+    assert all("[positioning] max_position_sigma_m" in m["reason"] for m in limited)

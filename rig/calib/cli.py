@@ -29,7 +29,12 @@ def register(sub) -> None:
                          description="Calibrate the camera: intrinsics and distortion from checkerboard "
                                      "photographs, or the sensor's row time from one blinking LED.")
     what = cal.add_subparsers(dest="what", metavar="WHAT", required=True)
+    _register_camera(what)
+    _register_rowtime(what)
+    _register_survey(sub)
 
+
+def _register_camera(what) -> None:
     cam = what.add_parser("camera", help="intrinsics and distortion from checkerboard photographs",
                           description="Find the checkerboard's inner corners in each image, calibrate, drop "
                                       "views that disagree with the rest, and write the camera file.")
@@ -47,6 +52,8 @@ def register(sub) -> None:
     cam.add_argument("--json", action="store_true", help="print the result as one JSON object")
     cam.set_defaults(func=run_camera)
 
+
+def _register_rowtime(what) -> None:
     row = what.add_parser("rowtime", help="row time (and exposure) from a photograph of one LED",
                           description="Fit the rolling-shutter stripe model to the rows of one LED blinking "
                                       "at a known frequency; the others must be off. A DNG is measured on its "
@@ -62,6 +69,8 @@ def register(sub) -> None:
     row.add_argument("--json", action="store_true")
     row.set_defaults(func=run_rowtime)
 
+
+def _register_survey(sub) -> None:
     survey = sub.add_parser("survey", help="check the room file's LED positions, or survey them from a walk",
                             description="Check where the LEDs of a room file really are, or find them from "
                                         "frames taken anywhere under the ceiling (survey solve).")
@@ -100,13 +109,9 @@ def _camera(args, beside: Path | None = None):
 
 
 def _captures_folder(images: list[Path]) -> Path | None:
-    """The folder whose camera.yaml describes the captures: theirs if they share one folder, or
-    if every folder they are in holds the same camera.yaml (simulated and copied captures)."""
-    folders = sorted({p.parent for p in images})
-    if len(folders) == 1:
-        return folders[0]
-    texts = {(f / "camera.yaml").read_text() if (f / "camera.yaml").is_file() else None for f in folders}
-    return folders[0] if len(texts) == 1 and None not in texts else None
+    from rig.calib.walk_frames import captures_folder
+
+    return captures_folder(images)
 
 
 def _write(path: str | Path, text: str) -> None:
@@ -120,8 +125,9 @@ def _write(path: str | Path, text: str) -> None:
 def run_camera(args) -> int:
     from rig.model.board import Checkerboard
     from rig.calib.images import load_grey
-    from rig.calib.intrinsics import calibrate, carry_timing, view_from_image
+    from rig.calib.intrinsics import calibrate, carry_timing, find_views
     from rig.model.camera import CameraModel
+    from rig.progress import Progress
 
     board = Checkerboard.parse(args.board, args.square_mm)
     if args.from_rig:
@@ -129,7 +135,9 @@ def run_camera(args) -> int:
     else:
         if not args.images:
             raise ConfigError("give checkerboard images, or --from-rig N")
-        views = [view_from_image(Path(p).name, load_grey(p), board) for p in args.images]
+        images = [(Path(p).name, lambda p=p: load_grey(p)) for p in args.images]
+        with Progress(len(images), f"calibrate: looking for the {args.board} board", "image") as bar:
+            views = find_views(images, board, on_view=lambda view: bar.update())
     result = calibrate(views, board, fix_k3=args.fix_k3)
     out = Path(args.out)
     previous = CameraModel.load(out) if out.exists() else None
@@ -206,17 +214,14 @@ def _save_view(path: Path, grey) -> None:
 
 
 def _refuse_wrong_board_size(args, board, grey) -> None:
-    """Squares counted instead of inner corners: the board shows at one less each way."""
-    from rig.calib.intrinsics import detect_corners
-    from rig.model.board import Checkerboard
+    """A slip in --board (squares counted, sides swapped): the board shows at that size."""
+    from rig.calib.intrinsics import detect_corners, likely_slips
 
-    if board.cols < 3 or board.rows < 3:
-        return
-    smaller = Checkerboard(board.cols - 1, board.rows - 1, board.square_m)
-    if detect_corners(grey, smaller) is not None:
+    slip = next((s for s in likely_slips(board) if detect_corners(grey, s) is not None), None)
+    if slip is not None:
         raise ConfigError(f"--board {args.board}: no board of {board.cols}x{board.rows} inner corners in 3 views, "
-                          f"but one of {smaller.cols}x{smaller.rows}: --board counts inner corners (squares less "
-                          f"one each way); give --board {smaller.cols}x{smaller.rows}")
+                          f"but one of {slip.cols}x{slip.rows}: --board counts inner corners (squares less "
+                          f"one each way), COLSxROWS; give --board {slip.cols}x{slip.rows}")
 
 
 def _camera_json(result, camera, out: str) -> dict:

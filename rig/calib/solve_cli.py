@@ -13,11 +13,7 @@ per-frame residuals and the frames dropped (with reasons) are printed; a refusal
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
-
-import numpy as np
-from tqdm import tqdm
 
 from rig import config as rigconfig
 from rig.errors import ConfigError
@@ -56,10 +52,11 @@ def register(action) -> None:
 
 
 def run_solve(args) -> int:
-    from rig.calib.cli import _captures_folder, _write
-    from rig.calib.selfsurvey import SolveOptions, solve_self_survey, surveyed_room
-    from rig.calib.walk_frames import capture_files, walk_frames
+    from rig.calib.selfsurvey import solve_self_survey, surveyed_room
+    from rig.calib.walk_frames import capture_files, captures_folder, walk_frames
     from rig.model.room import Room
+    from rig.progress import Progress
+    from rig.storage import atomic_write
 
     options = _options(args)
     rough = Room.load(args.like)
@@ -69,14 +66,13 @@ def run_solve(args) -> int:
         require_matplotlib()                       # before minutes of locating
     images, skipped = capture_files(args.captures)
     cfg = rigconfig.load(args.config)
-    camera = rigconfig.resolve_room_and_camera(cfg, camera_path=args.camera, beside=_captures_folder(images))[1]
+    camera = rigconfig.resolve_room_and_camera(cfg, camera_path=args.camera, beside=captures_folder(images))[1]
     points = _points(args.points) if args.points else None
-    bar = tqdm(total=len(images), unit="frame", file=sys.stderr, disable=args.json or not sys.stderr.isatty())
-    frames, unread = walk_frames(images, rough, camera, points, args.camera_height, progress=bar.update)
-    bar.close()
+    with Progress(len(images), "survey solve: locating") as bar:
+        frames, unread = walk_frames(images, rough, camera, points, args.camera_height, progress=bar.update)
     result = solve_self_survey(rough, camera, frames, options)
     room = surveyed_room(result, rough, [str(p) for p in images], args.camera_height)
-    _write(args.out, room.dumps())
+    atomic_write(Path(args.out), room.dumps().encode())
     if args.map:
         from rig.calib.survey_map import draw_ceiling_map
         draw_ceiling_map(result, args.map, previous=previous)

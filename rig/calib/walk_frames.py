@@ -58,6 +58,16 @@ def capture_files(paths: list[str]) -> tuple[list[Path], list[Skipped]]:
     return images, skipped
 
 
+def captures_folder(images: list[Path]) -> Path | None:
+    """The folder whose camera.yaml describes the captures: theirs if they share one folder, or
+    if every folder they are in holds the same camera.yaml (simulated and copied captures)."""
+    folders = sorted({p.parent for p in images})
+    if len(folders) == 1:
+        return folders[0]
+    texts = {(f / "camera.yaml").read_text() if (f / "camera.yaml").is_file() else None for f in folders}
+    return folders[0] if len(texts) == 1 and None not in texts else None
+
+
 def walk_frames(images: list[Path], room: Room, camera: CameraModel, points: dict | None = None,
                 camera_height_m: float = 0.0, point_sigma_m: float = 0.003, progress=None):
     """(WalkFrame per readable image, Skipped for the rest)."""

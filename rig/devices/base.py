@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Iterator
 
 from rig.errors import DeviceError, RigError
+from rig.model.clock import sensor_clock_ns  # noqa: F401 - the camera backends' clock
 
 if TYPE_CHECKING:          # numpy only for the annotation: `vlp-rig servo` starts without it
     import numpy as np
@@ -31,6 +32,12 @@ class ServoTimeout(DeviceError, TimeoutError):
 
 class CameraError(DeviceError):
     """The camera failed to configure or capture."""
+
+
+class InstallError(DeviceError):
+    """The software a device needs is missing or broken (an import fails): retrying cannot mend
+    it, only the installation can, so the daemon shows it once and stops retrying."""
+    retry = False
 
 
 @dataclass(frozen=True)
@@ -105,10 +112,6 @@ class Camera(ABC):
     @abstractmethod
     def capture(self) -> RawFrame:
         """One frame whose exposure began after this call (flush), as raw Bayer."""
-
-    def stand_at(self, point: str) -> None:
-        """The rig has been set up at floor point `point` (a session there begins). A real camera
-        goes where it is carried and ignores this; the simulated one moves to that point."""
 
     def stream(self, *, binning: int = 1, fps: float = 30.0) -> Iterator[RawFrame]:
         """Frames of a live stream (`vlp-rig track`) until the generator is closed: the sensor

@@ -34,6 +34,17 @@ SENSOR_SIZE = (3280, 2464)     # the IMX219's full frame, which the rig and the 
 MAX_BORDER = 0.02              # a centred border of at most 2 % of each side is a converter's crop
 
 
+
+def undistort_points(points: np.ndarray, matrix: np.ndarray, distortion: np.ndarray, R: np.ndarray,
+                     P: np.ndarray, criteria: tuple) -> np.ndarray:
+    """cv2.undistortPoints iterated to `criteria`. OpenCV 4 names that variant undistortPointsIter
+    (its undistortPoints takes no criteria); OpenCV 5 folds it into undistortPoints. The Pi's
+    Bookworm install gets 4.x (the last built for its numpy 1.24), a fresh one 5.x."""
+    iterate = getattr(cv2, "undistortPointsIter", None)
+    if iterate is not None:
+        return iterate(points, matrix, distortion, R, P, criteria)
+    return cv2.undistortPoints(points, matrix, distortion, R=R, P=P, criteria=criteria)
+
 @dataclass(frozen=True)
 class CameraModel:
     matrix: np.ndarray            # 3x3 intrinsic matrix, pixels
@@ -99,7 +110,7 @@ class CameraModel:
                 f"image is {width}x{height} but the camera file {self.source} is calibrated for "
                 f"{self.width}x{self.height}; only a uniform scale of that size, or one less a "
                 f"centred border of up to {MAX_BORDER:.0%} of each side, can be used")
-        border = tuple(round(b, 3) for b in border)
+        border = (round(border[0], 3), round(border[1], 3))
         return self._rescaled(scale, scale, border, 1.0 / scale)
 
     def _rescaled(self, sx: float, sy: float, border: tuple[float, float], row_ratio: float) -> "CameraModel":

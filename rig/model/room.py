@@ -27,7 +27,7 @@ were found (the frame's definition, the scale, the captures); both are kept as r
 from __future__ import annotations
 
 import math
-import tomllib
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -36,12 +36,12 @@ import numpy as np
 import tomli_w
 
 from rig.errors import ConfigError
-from rig.model.text_files import read_text_file
+from rig.model.text_files import parse_toml, read_text_file
 
 BUILTIN = {"thesis": "thesis_room.toml", "thesis-from-below": "thesis_room_from_below.toml"}
 MIRROR_KEY = "surveyed_from_below"
 MIRROR_X = np.diag([-1.0, 1.0, 1.0])     # file coordinates <-> the right-handed room they describe
-_LED_KEYS = {"id": str, "frequency_hz": (int, float), "position_m": list, "diameter_m": (int, float)}
+_LED_KEYS: dict[str, type | tuple[type, ...]] = {"id": str, "frequency_hz": (int, float), "position_m": list, "diameter_m": (int, float)}
 SIGMA_KEY = "sigma_m"        # optional per luminaire: [sx, sy, sz], 1-sigma of its position
 SURVEY_KEY = "survey"        # optional top-level table: how the positions were found
 
@@ -127,10 +127,7 @@ class Room:
 
     @classmethod
     def parse(cls, text: str, source: str = "<room>") -> "Room":
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+        doc = parse_toml(text, source)
         unknown = set(doc) - {"led", MIRROR_KEY, SURVEY_KEY}
         if unknown:
             raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; a room file holds [[led]] tables "
@@ -173,7 +170,8 @@ def _parse_sigma(value, where: str) -> tuple[float, float, float] | None:
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
                        for v in value)):
         raise ConfigError(f"{where}.{SIGMA_KEY}: expected three numbers >= 0 [sx, sy, sz] in metres, got {value!r}")
-    return tuple(float(v) for v in value)
+    sx, sy, sz = (float(v) for v in value)
+    return sx, sy, sz
 
 
 def _parse_led(entry, where: str) -> Led:
@@ -201,18 +199,51 @@ def _parse_led(entry, where: str) -> Led:
         raise ConfigError(f"{where}.diameter_m: {diameter} m is outside (0, 5] m")
     if not entry["id"]:
         raise ConfigError(f"{where}.id: empty")
-    return Led(entry["id"], freq, tuple(float(v) for v in pos), diameter, _parse_sigma(entry.get(SIGMA_KEY), where))
+    x, y, z = (float(v) for v in pos)
+    return Led(entry["id"], freq, (x, y, z), diameter, _parse_sigma(entry.get(SIGMA_KEY), where))
 
 
 def _check_unique(leds: list[Led], source: str) -> None:
-    ids = [led.id for led in leds]
-    dup = {i for i in ids if ids.count(i) > 1}
+    """IDs and frequencies used once each; counted, so a room of any size is checked at once."""
+    ids = Counter(led.id for led in leds)
+    dup = sorted(i for i, n in ids.items() if n > 1)
     if dup:
-        raise ConfigError(f"{source}: led id(s) {sorted(dup)} appear more than once")
-    freqs = [led.frequency_hz for led in leds]
-    dupf = {f for f in freqs if freqs.count(f) > 1}
+        raise ConfigError(f"{source}: led id(s) {_few(dup)} appear more than once")
+    freqs = Counter(led.frequency_hz for led in leds)
+    dupf = sorted(f for f, n in freqs.items() if n > 1)
     if dupf:
-        raise ConfigError(f"{source}: frequency(ies) {sorted(dupf)} Hz used by more than one led; IDs must differ")
+        raise ConfigError(f"{source}: frequency(ies) {_few(dupf)} Hz used by more than one led; IDs must differ")
+
+
+def frequency_resolution_hz(row_time_us: float, rows: int) -> float:
+    """The closest two blink frequencies can be and still be told apart in one frame of a
+    rolling-shutter camera reading `rows` rows `row_time_us` apart: one cycle of difference
+    over the whole frame's readout (the Fourier resolution of the longest stripe pattern a
+    frame can hold; a luminaire covers fewer rows, so real frames need more)."""
+    return 1.0 / (rows * row_time_us * 1e-6)
+
+
+def check_separable(room: Room, row_time_us: float | None, rows: int, camera_source: str = "the camera") -> None:
+    """ConfigError naming the closest pair of the room's frequencies when it is closer than a
+    frame of the camera can tell apart (frequency_resolution_hz); nothing to check without a
+    row time (the frequencies are then not read at all)."""
+    if not row_time_us or len(room.leds) < 2:
+        return
+    resolution = frequency_resolution_hz(row_time_us, rows)
+    ordered = sorted(room.leds, key=lambda led: led.frequency_hz)
+    gaps = np.diff([led.frequency_hz for led in ordered])
+    k = int(np.argmin(gaps))
+    if gaps[k] < resolution:
+        a, b = ordered[k], ordered[k + 1]
+        raise ConfigError(f"{room.source}: {a.id} ({a.frequency_hz:.10g} Hz) and {b.id} ({b.frequency_hz:.10g} Hz) are "
+                          f"{gaps[k]:.4g} Hz apart; no frame of {camera_source} ({rows} rows of {row_time_us:g} µs, "
+                          f"{rows * row_time_us * 1e-3:.3g} ms) tells frequencies closer than {resolution:.3g} Hz apart")
+
+
+def _few(values: list, shown: int = 10) -> str:
+    """The first `shown` of a sorted list, and how many more."""
+    more = f" and {len(values) - shown} more" if len(values) > shown else ""
+    return f"{values[:shown]}{more}"
 
 
 def _kind_name(kind) -> str:

@@ -4,7 +4,8 @@
 angle and any fault in plain words. `baud RATE` (HerkuleX) writes the servo's UART rate to its
 EEPROM, reads it back, reboots it and reconnects at the new rate (through the bridge, whose
 firmware drives the servo at a fixed rate, it says which firmware to flash instead). Exit codes: 0 ok, 3 the servo reports a fault, 4 it timed out or did not
-answer, 2 any other error (bad config, port that will not open, angle outside the limits).
+answer, 2 any other error (bad config, port that will not open or is held by the service or
+another program, angle outside the limits). A held port is named before anything is opened.
 """
 
 from __future__ import annotations
@@ -67,6 +68,10 @@ def run(args) -> int:
     cfg = rigconfig.load(args.config)
     overrides = {"backend": args.backend, "port": args.port, "timeout_s": args.timeout, "baudrate": args.baudrate}
     cfg = cfg.with_overrides({"servo": {k: v for k, v in overrides.items() if v is not None}})
+    busy = _port_busy(cfg.servo)
+    if busy:                       # said before the port is opened: opening an Uno resets it
+        print(f"servo: {busy}", file=sys.stderr)
+        return 2
     servo = None
     try:
         servo = open_servo(cfg, for_session=False)   # by hand, the servo settles itself
@@ -86,17 +91,56 @@ def run(args) -> int:
             servo.close()
 
 
+def _port_busy(section) -> str | None:
+    """Why the configured servo port cannot be used now (the service or another program holds it)."""
+    if section.backend == "sim":
+        return None
+    from rig.devices.holders import serial_busy
+    from rig.devices.servo.backends import DEFAULT_PORTS
+
+    return serial_busy(section.port or DEFAULT_PORTS[section.backend])
+
+
 def _act(servo, args, home_deg: float) -> int:
     if args.action == "torque":
         servo.set_torque(args.state == "on")
     elif args.action in ("move", "step", "home"):
+        before = servo.status()
         target = {"move": lambda: args.degrees, "home": lambda: home_deg,
-                  "step": lambda: servo.status().angle_deg + args.degrees}[args.action]()
-        measured = servo.move_to(target)
-        print(f"moved to {number(measured, 2)}° (commanded {number(target, 2)}°)")
+                  "step": lambda: before.angle_deg + args.degrees}[args.action]()
+        measured = servo.move_to(target)      # also turns the torque on, to hold it there
+        if args.action == "home" and _was_there(before, target):
+            print(f"already home at {number(measured, 2)}° (home_deg {number(home_deg, 2)}°): no move")
+        else:
+            print(_arrival(measured, target, servo))
     status = servo.status()
     print(describe(status))
     return EXIT_FAULT if status.faults else 0
+
+
+def _margin_deg(servo) -> float:
+    """How far from its goal the servo counts as arrived: a HerkuleX's own in-position margin
+    (RAM 44), otherwise the configured tolerance."""
+    from rig.protocols.herkulex import DEG_PER_COUNT
+
+    counts = getattr(servo, "in_position_margin", None)
+    return counts * DEG_PER_COUNT if counts is not None else servo.tolerance_deg
+
+
+def _was_there(status: ServoStatus, target: float) -> bool:
+    """At rest within a count of `target` before the move (the smallest step a servo makes)."""
+    from rig.protocols.herkulex import DEG_PER_COUNT
+
+    return not status.moving and abs(status.angle_deg - target) <= DEG_PER_COUNT + 1e-9
+
+
+def _arrival(measured: float, target: float, servo) -> str:
+    """'moved to 89.67° (commanded 90.00°, within the servo's margin of ±0.98°)': a servo rests
+    where its position loop stops, which may be short of the goal by less than its margin."""
+    if round(measured, 2) == round(target, 2):
+        return f"moved to {number(measured, 2)}°"
+    return (f"moved to {number(measured, 2)}° (commanded {number(target, 2)}°, within the servo's margin "
+            f"of ±{number(_margin_deg(servo), 2)}°)")
 
 
 def _change_baud(servo, cfg, rate: int) -> int:

@@ -2,8 +2,8 @@
 replacing the decoder, or the thesis's YOLO detector path (`locate --model/--yolo`, rig.toml
 `[positioning] model / id_mode / yolo`).
 
-Model values: a path to an ONNX file, or `builtin:NAME` for a model shipped in the source
-checkout's models/ folder (`builtin:led_id_small`). Each file is checked for being the right kind
+Model values: a path to an ONNX file, or `builtin:NAME` for a model shipped in models/
+(`builtin:led_id_small`), package data installed with vlp-rig. Each file is checked for being the right kind
 of model before use, so a YOLO detector given as the classifier (or the reverse) is refused by
 name instead of failing on the first frame. onnxruntime is imported only when a model is asked for.
 """
@@ -13,27 +13,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from rig.errors import ConfigError
+from rig.vision.shipped_models import BUILTIN_PREFIX, MODELS_DIR, resolve_model  # noqa: F401 (re-exported)
 
-BUILTIN_PREFIX = "builtin:"
 ID_MODES = ("vote", "replace")
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"   # the source checkout's models/
-
-
-def resolve_model(value: str, base_dir: Path | None = None) -> Path:
-    """The file a model value names: `builtin:NAME` (models/NAME.onnx) or a path, relative to
-    `base_dir` (a config file's folder) when given, else to the working directory."""
-    if value.startswith(BUILTIN_PREFIX):
-        name = value[len(BUILTIN_PREFIX):]
-        path = MODELS_DIR / f"{name}.onnx"
-        if not path.is_file():
-            shipped = sorted(p.stem for p in MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
-            raise ConfigError(f"{value}: no shipped model {path.name} (shipped: {', '.join(shipped) or 'none'}; "
-                              f"builtin models exist in a source checkout only - give the file's path)")
-        return path
-    path = Path(value).expanduser()
-    if not path.is_absolute() and base_dir is not None:
-        path = base_dir / path
-    return path
 
 
 def load_classifier(path: Path, room, id_mode: str = "vote"):
