@@ -23,7 +23,7 @@ from dataclasses import replace
 import numpy as np
 
 from rig.calib.selfsurvey import (HeightReference, SelfSurveyError, SolveOptions, WalkFrame, moved_by,
-                                  normalised_errors, rigid_xy_fit, solve_self_survey, surveyed_room)
+                                  normalised_errors, rigid_xy_fit, solve_self_survey, surveyed_room, xyz)
 from rig.calib.survey import Sighting
 from rig.calib.walk_frames import usable_fixes
 from rig.evaluation import pose_errors
@@ -82,7 +82,7 @@ def thesis_case(rng, walk: int, fresh: int, progress=None) -> dict:
     cpu = time.process_time() - started
     surveyed = surveyed_room(result, rough, [], CAMERA_HEIGHT_M)
     onto = moved_by(lambda p: rigid_xy_fit(p, room.positions))
-    aligned = surveyed.with_leds(replace(led, position_m=tuple(float(v) for v in p))
+    aligned = surveyed.with_leds(replace(led, position_m=xyz(p))
                                  for led, p in zip(surveyed.leds, onto(surveyed.positions)))
     rooms = {"true": room, "self-surveyed": aligned, "tape 1-3 cm": sw.taped_room(room, rng)}
     fresh_shots = sw.walk_shots(rng, fresh, xr, yr, CAMERA_HEIGHT_M, point="F")
@@ -106,9 +106,9 @@ def _fresh_errors(realistic, room, camera, rooms: dict, shots, progress) -> dict
 
     # the tape's room is declared as well known as it is (2 cm a luminaire), as a user would, or its
     # luminaires fail the pose's consistency test (5 mrad, ~1.2 cm at the ceiling)
-    told = {"tape 1-3 cm": {"survey_sigma_m": 0.02, "consistency_rad": 0.015}}
-    locators = {name: Locator(r, camera, **told.get(name, {})) for name, r in rooms.items()}
-    errors = {name: [] for name in rooms}
+    locators = {name: Locator(r, camera) for name, r in rooms.items()}
+    locators["tape 1-3 cm"] = Locator(rooms["tape 1-3 cm"], camera, survey_sigma_m=0.02, consistency_rad=0.015)
+    errors: dict[str, list[float]] = {name: [] for name in rooms}
     fixes = {name: 0 for name in rooms}
     for shot, frame in _rendered(realistic, room, camera, shots, progress):
         for name, locator in locators.items():

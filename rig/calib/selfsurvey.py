@@ -152,7 +152,9 @@ class _Observed:
 def _normalised(frames: list[WalkFrame], camera: CameraModel, index: dict[str, int]):
     """Each frame's sightings of the room's luminaires, undistorted; frames with fewer than two
     are reported and left out."""
-    kept, reports, observed = [], {}, []
+    kept: list[WalkFrame] = []
+    reports: dict[str, FrameReport] = {}
+    observed: list[_Observed] = []
     for frame in frames:
         known = [s for s in frame.sightings if s.led_id in index]
         if len(known) < 2:
@@ -193,7 +195,7 @@ def _chain(frames, observed, rough_xy: np.ndarray, depth_m: np.ndarray):
     ROUGH_LIMIT_M from where the rough room file (fitted onto them) says is not taken: a wrong ID
     seen first would place its luminaire a spacing or more away. Returns the groups: each a dict
     with the frames' (centre, heading) and the luminaires' 2D positions."""
-    by_frame: dict[int, dict[int, np.ndarray]] = {}
+    by_frame: dict[int, dict[int, np.ndarray | None]] = {}
     for ob in observed:
         # the frame's own luminaire offsets, level camera: (Z - H) times the ideal coordinates;
         # an ID seen twice in one frame (a reflection, a wrong ID) links nothing
@@ -318,7 +320,7 @@ def _adjust_2d(placed_frames: dict, local: dict, places: dict, seed: int, rounds
         weights = 1.0 / (1.0 + (misfit / limit) ** 2)
     keep = misfit <= limit
     poses = {k: (x[f_col[k] + 2:f_col[k] + 4], float(np.arctan2(x[f_col[k] + 1], x[f_col[k]]))) for k in frames}
-    kept = {}
+    kept: dict[int, list] = {}
     for (k, led), ok in zip(pairs, keep):
         if ok:
             kept.setdefault(led, []).append(_similarity(x[f_col[k]:f_col[k] + 4], local[k][led]))
@@ -571,7 +573,7 @@ def define_frame(estimates: np.ndarray, ids: list[str], rough: np.ndarray, optio
     """(motion, description): motion(luminaires) is the (translation, angle) in x, y that puts
     them in the user's frame, a smooth function of every estimate."""
     if options.origin:
-        o, a = ids.index(options.origin), ids.index(options.x_axis)
+        o, a = ids.index(options.origin), ids.index(str(options.x_axis))
 
         def by_leds(points):
             d = points[a, :2] - points[o, :2]
@@ -677,7 +679,7 @@ def _refuse_gaps(groups, ids: list[str]) -> None:
     if not groups:
         raise SelfSurveyError("no frame saw two or more luminaires of the room file")
     first = set(groups[0]["leds"])
-    apart = []
+    apart: list[list[int]] = []
     for g in groups[1:]:
         extra = set(g["leds"]) - first
         if extra and not any(extra <= set(other) for other in apart):
@@ -744,7 +746,7 @@ def _adjust(problem: _Problem, start, outlier_px: float, kept, in_group, ids, su
     problem = problem.with_observations(~bad)
     # a frame left with fewer than two sightings only drifts: its pose rests on nothing
     counts = np.bincount(problem.frame_index, minlength=problem.n_frames)
-    for n in np.flatnonzero(counts < 2):
+    for n in map(int, np.flatnonzero(counts < 2)):
         dropped.setdefault(in_group[n], "fewer than two of its sightings fit the others")
     # the plain pass weighs the centres by the noise they show, so the priors keep their own weight
     problem.pixel_sigma = _measured_pixel_sigma(problem, robust.x)
@@ -811,12 +813,18 @@ def normalised_errors(result: SelfSurvey, truth: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def xyz(values) -> tuple[float, float, float]:
+    """Three numbers as a room file's plain floats."""
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
 def surveyed_room(result: SelfSurvey, rough: Room, sources: list[str], camera_height_m: float) -> Room:
     """The room file's content: the rough room's IDs, frequencies and diameters at the surveyed
     positions with their sigmas, and a [survey] table saying how they were found."""
     solved = {led.id: led for led in result.leds}
-    leds = [replace(led, position_m=tuple(float(v) for v in solved[led.id].position_m),
-                    sigma_m=tuple(float(v) for v in solved[led.id].sigma_m)) for led in rough.leds]
+    leds = [replace(led, position_m=xyz(solved[led.id].position_m), sigma_m=xyz(solved[led.id].sigma_m))
+            for led in rough.leds]
     survey = {"method": "vlp-rig survey solve (self-survey by bundle adjustment)",
               "frame": result.frame_definition, "scale": result.scale,
               "camera_height_m": camera_height_m, "frames_used": len(result.used_frames),

@@ -146,7 +146,7 @@ class Room:
         return cls(tuple(leds), source, below, survey)
 
     def dumps(self) -> str:
-        head = {MIRROR_KEY: True} if self.surveyed_from_below else {}
+        head: dict[str, object] = {MIRROR_KEY: True} if self.surveyed_from_below else {}
         if self.survey:
             head[SURVEY_KEY] = self.survey
         return tomli_w.dumps({**head, "led": [_led_doc(led) for led in self.leds]})

@@ -105,7 +105,8 @@ def taped_room(room: Room, rng: np.random.Generator, low_m: float = 0.01, high_m
     for led in room.leds:
         angle, size = rng.uniform(0, 2 * np.pi), rng.uniform(low_m, high_m)
         offset = np.array([size * np.cos(angle), size * np.sin(angle), rng.normal(0, 0.003)])
-        leds.append(replace(led, position_m=tuple(float(v) for v in led.position + offset)))
+        x, y, z = (float(v) for v in led.position + offset)
+        leds.append(replace(led, position_m=(x, y, z)))
     return room.with_leds(leds)
 
 
