@@ -206,3 +206,14 @@ def test_a_track_recording_alone_is_refused_saying_why(tmp_path, capsys):
                  "--camera-height", "0.256", "--ceiling-height", "2.71"]) == 2
     err = capsys.readouterr().err.strip()
     assert "poses only" in err and len(err.splitlines()) == 1
+
+
+def test_walk_guidance_pins_luminaires_as_frames_come_in(room, half_camera, rng):
+    from rig.calib.selfsurvey import walk_progress
+
+    frames, _ = _walk(room, half_camera, rng, 30)
+    rough, options = sw.rough_room(room, rng), _options(room, rng)
+    early = walk_progress(rough, half_camera, frames[:2], options)
+    assert early.why and not early.pinned and early.next_led in [led.id for led in room.leds]
+    done = walk_progress(rough, half_camera, frames, options)
+    assert not done.why and sorted(done.pinned) == sorted(led.id for led in room.leds) and done.next_led is None

@@ -101,6 +101,7 @@ def _register_survey(sub) -> None:
     chk.set_defaults(func=run_survey)
     from rig.calib import solve_cli
     solve_cli.register(action)
+    solve_cli.register_walk(action)
 
 
 def _camera(args, beside: Path | None = None):

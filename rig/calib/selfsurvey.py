@@ -831,3 +831,37 @@ def surveyed_room(result: SelfSurvey, rough: Room, sources: list[str], camera_he
               "frames_dropped": len(result.dropped_frames), "outlier_sightings": len(result.outliers),
               "reprojection_rms_px": round(result.rms_px, 4), "rough_room": rough.source, "captures": list(sources)}
     return Room(tuple(leds), "<self-survey>", False, survey)
+
+
+PINNED_M = 0.01        # a luminaire known to this (1-sigma, its worst direction) is pinned
+
+
+@dataclass
+class WalkProgress:
+    """How far a walk has got: what the frames so far pin, and where to go next."""
+    frames: int
+    pinned: list[str]
+    loose: list[tuple[str, float]]      # (ID, sigma of its worst direction, m)
+    unseen: list[str]
+    why: str = ""                       # why nothing can be solved yet
+    next_led: str | None = None          # the luminaire to stand under (or beside) next
+
+
+def walk_progress(rough: Room, camera: CameraModel, frames: list[WalkFrame], options: SolveOptions,
+                  pinned_m: float = PINNED_M) -> WalkProgress:
+    """The self-survey of the frames so far, as guidance: the luminaires pinned to `pinned_m`,
+    those still loose, those never seen, and the one to take frames of next (never seen first,
+    then the loosest)."""
+    seen = {s.led_id for f in frames for s in f.sightings}
+    unseen = [led.id for led in rough.leds if led.id not in seen]
+    try:
+        result = solve_self_survey(rough, camera, frames, options)
+    except SelfSurveyError as exc:
+        counts = {led.id: sum(any(s.led_id == led.id for s in f.sightings) for f in frames) for led in rough.leds}
+        target = unseen[0] if unseen else min(counts, key=counts.get)
+        return WalkProgress(len(frames), [], [], unseen, str(exc), target)
+    worst = {led.id: float(np.sqrt(np.linalg.eigvalsh(result.covariance[3 * i:3 * i + 3, 3 * i:3 * i + 3]).max()))
+             for i, led in enumerate(result.leds)}
+    pinned = [i for i, s in worst.items() if s <= pinned_m]
+    loose = sorted(((i, s) for i, s in worst.items() if s > pinned_m), key=lambda item: -item[1])
+    return WalkProgress(len(frames), pinned, loose, unseen, "", loose[0][0] if loose else None)

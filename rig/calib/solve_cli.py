@@ -154,3 +154,65 @@ def _print(result, skipped, args) -> None:
     for o in result.outliers:
         print(f"  outlier: {o.frame} {o.led_id} off by {o.error_px:.1f} px (a wrong ID?)")
     print(f"wrote {args.out}" + (f" and {args.map}" if args.map else ""))
+
+
+def register_walk(action) -> None:
+    p = action.add_parser("walk", help="while walking: which luminaires are pinned yet, where to go next",
+                          description="Survey the frames so far after each new one (in the order given; with "
+                                      "--watch, also each new frame that appears in the folders) and say which "
+                                      "luminaires are pinned to ±1 cm and which to take frames of next.")
+    p.add_argument("captures", nargs="+", metavar="CAPTURE", help="frames or folders, in the order taken")
+    p.add_argument("--like", required=True, metavar="ROUGH.toml", help="room file naming the luminaires")
+    p.add_argument("--camera-height", type=float, required=True, metavar="M")
+    p.add_argument("--camera-height-sigma-mm", type=float, default=2.0)
+    p.add_argument("--ceiling-height", type=float, metavar="M")
+    p.add_argument("--led-height", action="append", default=[], metavar="ID=M")
+    p.add_argument("--height-sigma-mm", type=float, default=2.0)
+    p.add_argument("--tilt-sigma-deg", type=float, default=1.0)
+    p.add_argument("--pinned-mm", type=float, default=10.0, help="a luminaire known to this (1 σ) is pinned, mm")
+    p.add_argument("--watch", action="store_true", help="keep going: survey each new frame as it appears (Ctrl-C ends)")
+    p.add_argument("--camera", help="camera file")
+    p.add_argument("--config", help="rig.toml")
+    p.set_defaults(func=run_walk, origin=None, x_axis=None)
+
+
+WATCH_POLL_S = 1.0     # how often --watch looks for new frames
+
+
+def run_walk(args) -> int:
+    import time
+
+    from rig.calib.selfsurvey import walk_progress
+    from rig.calib.walk_frames import capture_files, captures_folder, walk_frames
+    from rig.model.room import Room
+
+    options = _options(args)
+    rough = Room.load(args.like)
+    images, _ = capture_files(args.captures)
+    cfg = rigconfig.load(args.config)
+    camera = rigconfig.resolve_room_and_camera(cfg, camera_path=args.camera, beside=captures_folder(images))[1]
+    frames, done = [], set()
+    while True:
+        for path in (p for p in images if p not in done):
+            done.add(path)
+            new, skipped = walk_frames([path], rough, camera, None, args.camera_height)
+            frames += new
+            progress = walk_progress(rough, camera, frames, options, args.pinned_mm / 1000)
+            print(_walk_line(path.name, progress, skipped), flush=True)
+        if not args.watch:
+            return 0
+        time.sleep(WATCH_POLL_S)             # a person walks: a second between looks is plenty
+        images = capture_files(args.captures)[0]
+
+
+def _walk_line(name: str, progress, skipped) -> str:
+    if skipped:
+        return f"{name}: skipped ({skipped[0].reason})"
+    head = f"{name}: {progress.frames} frame(s)"
+    if progress.why:
+        return f"{head}: not solved yet: {progress.why}; next: frames that see {progress.next_led}"
+    loose = ", ".join(f"{i} ±{100 * s:.1f} cm" for i, s in progress.loose)
+    pinned = f"{len(progress.pinned)} of {len(progress.pinned) + len(progress.loose)} pinned"
+    if not progress.loose:
+        return f"{head}: all {len(progress.pinned)} luminaires pinned; run `survey solve` on these frames"
+    return f"{head}: {pinned}; loose: {loose}; next: frames around {progress.next_led}, from further to each side"
