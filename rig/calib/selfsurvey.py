@@ -858,7 +858,7 @@ def walk_progress(rough: Room, camera: CameraModel, frames: list[WalkFrame], opt
         result = solve_self_survey(rough, camera, frames, options)
     except SelfSurveyError as exc:
         counts = {led.id: sum(any(s.led_id == led.id for s in f.sightings) for f in frames) for led in rough.leds}
-        target = unseen[0] if unseen else min(counts, key=counts.get)
+        target = unseen[0] if unseen else min(counts, key=lambda led_id: counts[led_id])
         return WalkProgress(len(frames), [], [], unseen, str(exc), target)
     worst = {led.id: float(np.sqrt(np.linalg.eigvalsh(result.covariance[3 * i:3 * i + 3, 3 * i:3 * i + 3]).max()))
              for i, led in enumerate(result.leds)}
