@@ -74,9 +74,11 @@ def thesis_case(rng, walk: int, fresh: int, progress=None) -> dict:
     ids = [led.id for led in room.leds]
     for shot, frame in _rendered(realistic, room, camera, sw.walk_shots(rng, walk, xr, yr, CAMERA_HEIGHT_M), progress):
         found = locator.locate_bayer(frame.bayer, frame.sensor.pattern, frame.sensor.black_level)
-        seen, n = sw.with_wrong_ids([(f.id, f.center_px) for f in usable_fixes(found)], ids, rng, WRONG_ID_RATE)
+        fixes = usable_fixes(found)
+        seen, n = sw.with_wrong_ids([(f.id, f.center_px) for f in fixes], ids, rng, WRONG_ID_RATE)
         swapped += n
-        frames.append(WalkFrame(shot.stem, [Sighting(i, tuple(c)) for i, c in seen], camera.size))
+        frames.append(WalkFrame(shot.stem, [Sighting(i, tuple(c)) for i, c in seen], camera.size,
+                                sigmas_px=[f.sigma_px for f in fixes]))
     started = time.process_time()
     result = solve_self_survey(rough, camera, frames, _options(room, rng))
     cpu = time.process_time() - started

@@ -64,6 +64,7 @@ class WalkFrame:
     image_size: tuple[int, int] | None = None      # (w, h) of the image the centres are in
     known_position_m: np.ndarray | None = None     # optical centre at a known floor point
     known_sigma_m: float = 0.003
+    sigmas_px: list[float] | None = None           # each sighting's centre noise (the Locator's), if known
 
 
 @dataclass(frozen=True)
@@ -147,6 +148,7 @@ class _Observed:
     frame: int
     led: int
     ideal: np.ndarray                # undistorted normalised coordinates
+    sigma_px: float = float("nan")   # its centre's noise as measured, where known
 
 
 def _normalised(frames: list[WalkFrame], camera: CameraModel, index: dict[str, int]):
@@ -156,18 +158,19 @@ def _normalised(frames: list[WalkFrame], camera: CameraModel, index: dict[str, i
     reports: dict[str, FrameReport] = {}
     observed: list[_Observed] = []
     for frame in frames:
-        known = [s for s in frame.sightings if s.led_id in index]
+        sigmas = frame.sigmas_px or [float("nan")] * len(frame.sightings)
+        known = [(s, sd) for s, sd in zip(frame.sightings, sigmas) if s.led_id in index]
         if len(known) < 2:
             reports[frame.name] = FrameReport(frame.name, False, f"saw {len(known)} luminaire(s) of the room file; "
                                                                  "two or more are needed")
             continue
         cam = camera if frame.image_size in (None, camera.size) else camera.scaled_to(*frame.image_size)
-        px = np.array([s.center_px for s in known], np.float64).reshape(-1, 1, 2)
+        px = np.array([s.center_px for s, _ in known], np.float64).reshape(-1, 1, 2)
         ideal = cv2.undistortPoints(px, cam.matrix, cam.distortion, R=np.eye(3), P=np.eye(3),
                                     criteria=_UNDISTORT).reshape(-1, 2)
         k = len(kept)
         kept.append(frame)
-        observed += [_Observed(k, index[s.led_id], xy) for s, xy in zip(known, ideal)]
+        observed += [_Observed(k, index[s.led_id], xy, sd) for (s, sd), xy in zip(known, ideal)]
     return kept, reports, observed
 
 
@@ -398,6 +401,7 @@ class _Problem:
     heights: list                    # (led index or None, height, sigma)
     focal: np.ndarray
     pixel_sigma: float = PIXEL_SIGMA  # each centre coordinate's noise: assumed, then measured
+    relative: np.ndarray | None = None   # (M,) each centre's noise relative to the others (1: alike)
 
     @property
     def n_leds(self) -> int:
@@ -409,7 +413,13 @@ class _Problem:
 
     def with_observations(self, keep: np.ndarray) -> "_Problem":
         return replace(self, frame_index=self.frame_index[keep], led_index=self.led_index[keep],
-                       ideal=self.ideal[keep])
+                       ideal=self.ideal[keep], relative=None if self.relative is None else self.relative[keep])
+
+    @property
+    def centre_sigma(self) -> np.ndarray:
+        """(M, 1) each centre coordinate's noise, pixels."""
+        rel = np.ones(len(self.ideal)) if self.relative is None else self.relative
+        return (self.pixel_sigma * rel)[:, None]
 
     def unpack(self, x: np.ndarray):
         n, f = 3 * self.n_leds, self.n_frames
@@ -431,7 +441,7 @@ class _Problem:
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         cam, leds, rotations, centres = self._in_camera(x)
-        parts = [((cam[:, :2] / cam[:, 2:] - self.ideal) * self.focal / self.pixel_sigma).ravel(),
+        parts = [((cam[:, :2] / cam[:, 2:] - self.ideal) * self.focal / self.centre_sigma).ravel(),
                  (centres[:, 2] - self.camera_height) / self.camera_height_sigma,
                  (rotations[:, 2, :2] / self.tilt_sigma).ravel(),    # the optical axis' lean
                  ((leds[:, :2] - self.gauge_xy) / GAUGE_SIGMA_M).ravel()]
@@ -451,7 +461,7 @@ class _Problem:
         d_proj[:, 0, 0] = inv_z
         d_proj[:, 1, 1] = inv_z
         d_proj[:, :, 2] = -cam[:, :2] * inv_z[:, None] ** 2
-        d_proj *= (self.focal / self.pixel_sigma)[None, :, None]
+        d_proj *= self.focal[None, :, None] / self.centre_sigma[:, :, None]
         rot = rotations[self.frame_index]
         d_led = d_proj @ rot
         d_rot = -d_proj @ _skew(cam) @ left[self.frame_index]
@@ -525,7 +535,8 @@ def _measured_pixel_sigma(problem: _Problem, x: np.ndarray) -> float:
     dof = 2 * len(problem.ideal) - (unknowns - pinned)
     if dof < 5:
         return problem.pixel_sigma
-    return max(float(np.sqrt(np.sum(problem.reprojection(x) ** 2) / dof)), 0.01)
+    rel = np.ones(len(problem.ideal)) if problem.relative is None else problem.relative
+    return max(float(np.sqrt(np.sum((problem.reprojection(x) / rel[:, None]) ** 2) / dof)), 0.01)
 
 
 def _covariance(fit) -> np.ndarray:
@@ -719,9 +730,21 @@ def _build(kept, in_group, observed, group, depth, room, camera, options, height
                        np.array([ob.ideal for ob in obs]), np.array(rotations), leds0[:, :2].copy(),
                        options.camera_height_m, options.camera_height_sigma_m, np.radians(options.tilt_sigma_deg),
                        known, heights,
-                       np.array([camera.fx, camera.fy]))
+                       np.array([camera.fx, camera.fy]), relative=_relative_sigmas([ob.sigma_px for ob in obs]))
     start = np.concatenate([leds0.ravel(), np.zeros(3 * len(in_group)), np.asarray(centres, float).ravel()])
     return problem, start
+
+
+def _relative_sigmas(sigmas: list[float]) -> np.ndarray | None:
+    """Each centre's measured noise over the median's (the Locator's outline fits: a rougher rim
+    or a shorter outline weighs less); None where none was measured. The scale itself is
+    measured from the residuals (_measured_pixel_sigma)."""
+    values = np.array(sigmas, float)
+    known = np.isfinite(values) & (values > 0)
+    if not known.any():
+        return None
+    rel = np.where(known, values, np.median(values[known])) / np.median(values[known])
+    return np.clip(rel, 0.3, 10.0)
 
 
 def _adjust(problem: _Problem, start, outlier_px: float, kept, in_group, ids, suspect: np.ndarray):

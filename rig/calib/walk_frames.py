@@ -1,4 +1,5 @@
-"""The self-survey's input: each capture's named luminaire centres, through the Locator.
+"""The self-survey's input: each capture's named luminaire centres (and each centre's noise, from
+its outline fit), through the Locator.
 
 Any mix of captures works: session folders (`VLP_<Point>_<Iteration>` frames), `camera capture`
 frames (DNG, TIFF, PNG, JPEG) and folders of them. The Locator is given the rough room file: its
@@ -91,7 +92,8 @@ def walk_frames(images: list[Path], room: Room, camera: CameraModel, points: dic
             skipped.append(Skipped(path.name, result.reason or "no luminaire identified"))
             continue
         frames.append(WalkFrame(path.stem, [Sighting(f.id, tuple(f.center_px)) for f in fixes], (view.width, view.height),
-                                _known_point(path, points, camera_height_m), point_sigma_m))
+                                _known_point(path, points, camera_height_m), point_sigma_m,
+                                sigmas_px=[f.sigma_px for f in fixes]))
         log.info("%s: %d luminaire(s) identified", path.name, len(fixes))
     return frames, skipped
 
