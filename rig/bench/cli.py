@@ -104,6 +104,11 @@ def _print_scenarios(args) -> None:
     if suite.TRACK in names:
         with Progress(suite.track_frames(args.quick), "bench: track (rendering)") as bar:
             summaries.append(suite.run_track(quick=args.quick, seed=args.seed, progress=bar.update))
+    if suite.SURVEY_WALK in names:
+        from rig.bench import survey_walk
+        summaries.append(survey_walk.run(args.seed, args.quick))
+        if not args.json:
+            print(survey_walk.format_summary(summaries[-1]), flush=True)
     if args.json:
         for s in summaries:
             print(locate.to_json_line(s))

@@ -14,6 +14,8 @@ from rig.bench import locate, real, track
 from rig.errors import ConfigError
 
 TRACK = "track"     # the live stream's bench (rig.bench.track), after the scenarios
+SURVEY_WALK = "survey-walk"   # the self-survey's bench (rig.bench.survey_walk), only when named
+BENCHES = (TRACK, SURVEY_WALK)
 COMPARE_MODELS = {"model": "builtin:led_id_small", "yolo": "builtin:led_detector"}
 
 
@@ -40,9 +42,10 @@ def scenario_names(chosen: list[str] | None, quick: bool) -> list[str]:
     from rig.sim import scenarios as sc
 
     names = chosen or list(sc.QUICK_NAMES if quick else sc.NAMES) + [TRACK]
-    unknown = [n for n in names if n not in sc.NAMES and n != TRACK]
+    unknown = [n for n in names if n not in sc.NAMES and n not in BENCHES]
     if unknown:
-        raise ConfigError(f"--scenario {unknown[0]}: no such scenario; the scenarios are {', '.join(sc.NAMES)}")
+        raise ConfigError(f"--scenario {unknown[0]}: no such scenario; the scenarios are "
+                          f"{', '.join((*sc.NAMES, *BENCHES))}")
     return names
 
 
@@ -52,7 +55,7 @@ def build_scenarios(names: list[str], *, quick: bool = False, full: bool = False
     from rig.sim import scenarios as sc
 
     try:
-        return [sc.build(n, quick=quick, full=full, seed=seed, points=points) for n in names if n != TRACK]
+        return [sc.build(n, quick=quick, full=full, seed=seed, points=points) for n in names if n not in BENCHES]
     except ValueError as exc:
         raise ConfigError(f"--points {','.join(points or [])}: {exc}") from None
 

@@ -3,6 +3,7 @@
 calibrate camera   checkerboard photographs (or views taken by the rig's camera) -> camera file
 calibrate rowtime  a photograph of one LED of known frequency -> row time (and exposure)
 survey check       captures at known floor points -> where each LED really is; a corrected room
+survey solve       frames taken anywhere -> every LED's position (rig.calib.solve_cli)
 """
 
 from __future__ import annotations
@@ -70,8 +71,9 @@ def _register_rowtime(what) -> None:
 
 
 def _register_survey(sub) -> None:
-    survey = sub.add_parser("survey", help="check the room file's LED positions against captures",
-                            description="Check where the LEDs of a room file really are.")
+    survey = sub.add_parser("survey", help="check the room file's LED positions, or survey them from a walk",
+                            description="Check where the LEDs of a room file really are, or find them from "
+                                        "frames taken anywhere under the ceiling (survey solve).")
     action = survey.add_subparsers(dest="action", metavar="ACTION", required=True)
     chk = action.add_parser("check", help="estimate each LED's position from captures at known points",
                             description="Bundle-adjust the LED positions to captures at known floor points "
@@ -97,6 +99,9 @@ def _register_survey(sub) -> None:
     chk.add_argument("--replace-all", action="store_true", help="with --write-room: move every LED estimated")
     chk.add_argument("--json", action="store_true")
     chk.set_defaults(func=run_survey)
+    from rig.calib import solve_cli
+    solve_cli.register(action)
+    solve_cli.register_walk(action)
 
 
 def _camera(args, beside: Path | None = None):
@@ -105,13 +110,9 @@ def _camera(args, beside: Path | None = None):
 
 
 def _captures_folder(images: list[Path]) -> Path | None:
-    """The folder whose camera.yaml describes the captures: theirs if they share one folder, or
-    if every folder they are in holds the same camera.yaml (simulated and copied captures)."""
-    folders = sorted({p.parent for p in images})
-    if len(folders) == 1:
-        return folders[0]
-    texts = {(f / "camera.yaml").read_text() if (f / "camera.yaml").is_file() else None for f in folders}
-    return folders[0] if len(texts) == 1 and None not in texts else None
+    from rig.calib.walk_frames import captures_folder
+
+    return captures_folder(images)
 
 
 def _write(path: str | Path, text: str) -> None:
