@@ -255,7 +255,7 @@ def test_track_streams_the_picamera2_binned_mode_and_locates_its_frames(twin, tm
     for _ in range(2):
         next(poses_seen)
     poses_seen.close()
-    assert ctl.request(sock, {"cmd": "stop"})["ok"]
+    assert ctl_client.request(sock, {"cmd": "stop"})["ok"]
     run.join(timeout=60)
     assert exit_code == [0]
     out = capsys.readouterr()
