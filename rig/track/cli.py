@@ -7,7 +7,10 @@ Each frame's pose is a JSON line on stdout (frame, sensor_timestamp_ns, ok, posi
 quaternion_xyzw, covariance, position_sigma_m, leds, latency_ms, dropped; with --sim its truth).
 The poses also go to every subscriber of the control socket (`vlp-rig ctl subscribe`): the
 config's [daemon] socket, or --socket; with --sim only where --socket is given. --record writes
-an MCAP file (an optional extra). A summary goes to stderr at the end. The locator honours the
+an MCAP file (an optional extra) in chunks flushed every half second, so a killed recording
+keeps its poses (`--recover FILE` reads them back). stdout has a bounded queue of its own: a
+reader that stalls loses the oldest lines (`stdout_lost`), never the stream. SIGTERM and Ctrl-C
+end the stream as `ctl stop` does. A summary goes to stderr at the end. The locator honours the
 config's [positioning] (mounting tilt, fix-uncertainty limit, sigma keys, LED-ID classifier)
 through rig.wiring.
 """
@@ -16,9 +19,11 @@ from __future__ import annotations
 
 import json
 import logging
-import os
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager
 
 from rig import config as rigconfig
 from rig.errors import ConfigError
@@ -41,6 +46,9 @@ def register(sub) -> None:
     p.add_argument("--row-time-us", type=float, help="the mode's row time when it differs from the camera file's")
     p.add_argument("--socket", help="serve subscribers on this control socket (default: [daemon] socket; --sim: none)")
     p.add_argument("--record", metavar="OUT.mcap", help="record the poses to an MCAP file")
+    p.add_argument("--recover", metavar="FILE.mcap",
+                   help="read back what a killed recording holds and write it to a finished MCAP "
+                        "(--record OUT, default FILE.recovered.mcap); nothing is tracked")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_track)
 
@@ -48,10 +56,13 @@ def register(sub) -> None:
 def run_track(args) -> int:
     from rig.service.poses import PoseHub
     from rig.service.server import CtlServer
+    from rig.track.outlet import QueuedLines
     from rig.track.sources import binned_mode
     from rig.track.stream import Tracker
     from rig.wiring import stream_locator
 
+    if args.recover:
+        return _recover(args.recover, args.record)
     cfg = rigconfig.load(args.config)
     room, camera = rigconfig.resolve_room_and_camera(cfg, args.room, args.camera, None)
     if args.binning < 1:
@@ -62,23 +73,71 @@ def run_track(args) -> int:
     fps = args.fps
     recorder = _recorder(args.record)
     hub = PoseHub()
-    sinks = [_stdout_sink(), hub.publish] + ([recorder] if recorder else [])
+    stdout = QueuedLines(sys.stdout)
+    sinks = [stdout, hub.publish] + ([recorder] if recorder else [])
     tracker = Tracker(stream_locator(cfg, room, stream_camera), sinks, frame_period_s=1 / fps)
     socket_path = args.socket or (None if args.sim else cfg.daemon.socket)
     server = None
     try:
         if socket_path:                      # first, so subscribers can be there for the first pose
-            server = CtlServer(socket_path, _handler(tracker, hub), cfg.daemon.socket_group, hub=hub)
+            server = CtlServer(socket_path, _handler(tracker, hub, stdout, recorder), cfg.daemon.socket_group,
+                               hub=hub)
             server.start()
         frames = _sim_frames(args, room, stream_camera, tracker) if args.sim else \
             _camera_frames(cfg, tracker, room, camera, args)
-        stats = tracker.run(frames)
+        with _stopping_on_signals(tracker):
+            stats = tracker.run(frames)
     finally:
         if server is not None:
             server.close()
         if recorder is not None:
             recorder.close()
-    print("track: " + json.dumps(stats.to_json()), file=sys.stderr)
+        stdout.close()
+    print("track: " + json.dumps({**stats.to_json(), **_outlets(stdout, recorder)}), file=sys.stderr)
+    return 0
+
+
+@contextmanager
+def _stopping_on_signals(tracker):
+    """SIGTERM (systemctl stop, kill) and SIGINT (Ctrl-C) end the stream as `ctl stop` does: the
+    frame in hand is finished, the record closed and the summary printed. Only the main thread
+    can take signals; elsewhere (a test running track in a thread) nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, lambda *_: tracker.stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _outlets(stdout, recorder) -> dict:
+    """What the summary and `ctl status` say about stdout and the record."""
+    doc = {"stdout_lost": stdout.lost}
+    if recorder is not None:
+        doc["recorded"] = recorder.written
+        if recorder.error:
+            doc["record_error"] = recorder.error
+    return doc
+
+
+def _recover(path: str, out: str | None) -> int:
+    """`track --recover FILE`: every whole message of a recording a killed track left, to a
+    finished MCAP (--record OUT, default FILE.recovered.mcap)."""
+    from pathlib import Path
+
+    from rig.track.record import POSE_TOPIC, TRUTH_TOPIC, read_recording, recover
+
+    source = Path(path)
+    if read_recording(source).finished:
+        print(f"{source}: a finished recording; nothing to recover", file=sys.stderr)
+        return 0
+    target = Path(out) if out else source.with_name(source.stem + ".recovered.mcap")
+    recording = recover(source, target)
+    print(f"{source}: {recording.count(POSE_TOPIC)} poses and {recording.count(TRUTH_TOPIC)} truths over "
+          f"{recording.span_s():.2f} s read ({recording.problem}); written to {target}", file=sys.stderr)
     return 0
 
 
@@ -89,19 +148,11 @@ def _recorder(path):
     return McapRecorder(path)
 
 
-def _stdout_sink():
-    def write(message: dict) -> None:
-        try:
-            print(json.dumps(message), flush=True)
-        except BrokenPipeError:              # `vlp-rig track | head`: the stream goes on for the others
-            sys.stdout = open(os.devnull, "w")
-    return write
-
-
-def _handler(tracker, hub):
+def _handler(tracker, hub, stdout, recorder):
     """Control requests while tracking: status (the stream's counts), stop; start is a session's."""
     def handle(request: dict) -> dict:
-        status = {"state": "tracking", **tracker.stats.to_json(), "subscribers": hub.subscribers}
+        status = {"state": "tracking", **tracker.stats.to_json(), **_outlets(stdout, recorder),
+                  "subscribers": hub.subscribers}
         if request.get("cmd") == "stop":
             tracker.stop()
             return {"ok": True, "status": {**status, "state": "stopping"}}
@@ -119,7 +170,6 @@ def _sim_frames(args, room, stream_camera, tracker):
     args.duration = 2.0 if args.duration is None else args.duration
     if args.speed <= 0 or args.duration <= 0 or args.fps <= 0:
         raise ConfigError("--speed, --duration and --fps must be positive")
-    log.warning("rendering %d simulated frames first", round(args.duration * args.fps))
     sim = SimTrajectory(room, stream_camera, thesis_loop(args.speed), fps=args.fps, duration_s=args.duration,
                         seed=args.seed)
     return sim.frames(stop=tracker.stopped)

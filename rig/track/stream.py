@@ -27,6 +27,7 @@ from rig.vision.locator import apply_filter
 from rig.vision.tracking import StreamLocator
 
 Sink = Callable[[dict], None]
+FEEDER_JOIN_S = 0.5           # a stop (ctl stop, SIGTERM) returns within a second whatever the camera does
 
 
 @dataclass
@@ -90,17 +91,24 @@ class TrackStats:
     full: int = 0                  # frames the full pipeline located
 
     @property
-    def rate_hz(self) -> float:
+    def rate_hz(self) -> float | None:
+        """Located frames per second between the first and the last; None below two frames."""
         span = (self.last_ns - self.first_ns) * 1e-9
-        return (self.located - 1) / span if self.located > 1 and span > 0 else float("nan")
+        return (self.located - 1) / span if self.located > 1 and span > 0 else None
 
     def to_json(self) -> dict:
-        lat = np.asarray(self.latencies_ms or [np.nan])
+        """The counts and rates as JSON values: a figure there is nothing to measure by is null,
+        never NaN (which is not JSON)."""
+        lat = np.asarray(self.latencies_ms, dtype=float)
         return {"received": self.received, "located": self.located, "fixes": self.fixes,
                 "dropped": self.dropped, "camera_dropped": self.camera_dropped, "late": self.late,
-                "fast_path": self.fast, "full_path": self.full, "rate_hz": round(self.rate_hz, 2),
-                "latency_ms_p50": round(float(np.median(lat)), 2),
-                "latency_ms_p95": round(float(np.percentile(lat, 95)), 2)}
+                "fast_path": self.fast, "full_path": self.full, "rate_hz": _rounded(self.rate_hz),
+                "latency_ms_p50": _rounded(np.median(lat) if lat.size else None),
+                "latency_ms_p95": _rounded(np.percentile(lat, 95) if lat.size else None)}
+
+
+def _rounded(value) -> float | None:
+    return None if value is None else round(float(value), 2)
 
 
 class Tracker:
@@ -139,9 +147,12 @@ class Tracker:
             message = self.locate(frame)
             for sink in self.sinks:
                 sink(message)
-        feeder.join(timeout=5)
-        self.stats.received, self.stats.dropped = self.slot.received, self.slot.dropped
+        feeder.join(timeout=FEEDER_JOIN_S)     # a camera mid-frame finishes (and closes) on its own
+        self._count_frames()
         return self.stats
+
+    def _count_frames(self) -> None:
+        self.stats.received, self.stats.dropped = self.slot.received, self.slot.dropped
 
     def _feed(self, frames: Iterable[StreamFrame]) -> None:
         try:
@@ -165,6 +176,7 @@ class Tracker:
         latency_ms = (now - frame.sensor_ns) * 1e-6
         message["latency_ms"] = round(latency_ms, 2)
         message["dropped"] = self.slot.dropped
+        self._count_frames()                    # live, for the control socket's status
         st = self.stats
         st.located += 1
         st.fixes += bool(result.ok)
