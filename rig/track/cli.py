@@ -83,9 +83,9 @@ def run_track(args) -> int:
             server = CtlServer(socket_path, _handler(tracker, hub, stdout, recorder), cfg.daemon.socket_group,
                                hub=hub)
             server.start()
-        frames = _sim_frames(args, room, stream_camera, tracker) if args.sim else \
-            _camera_frames(cfg, tracker, room, camera, args)
         with _stopping_on_signals(tracker):
+            frames = _sim_frames(args, room, stream_camera, tracker) if args.sim else \
+                _camera_frames(cfg, tracker, room, camera, args)
             stats = tracker.run(frames)
     finally:
         if server is not None:
@@ -171,7 +171,7 @@ def _sim_frames(args, room, stream_camera, tracker):
     if args.speed <= 0 or args.duration <= 0 or args.fps <= 0:
         raise ConfigError("--speed, --duration and --fps must be positive")
     sim = SimTrajectory(room, stream_camera, thesis_loop(args.speed), fps=args.fps, duration_s=args.duration,
-                        seed=args.seed)
+                        seed=args.seed, stop=tracker.stopped)
     return sim.frames(stop=tracker.stopped)
 
 

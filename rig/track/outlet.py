@@ -20,7 +20,7 @@ from collections import deque
 log = logging.getLogger("rig.track")
 
 QUEUE_LINES = 256             # about 8 s of a 30 fps stream
-CLOSE_WAIT_S = 0.5            # what a stalled reader is given at the end before its lines are given up
+STALL_S = 0.1                 # at the end, a reader that takes no line for this long loses the rest
 
 
 class QueuedLines:
@@ -33,6 +33,7 @@ class QueuedLines:
         self._cond = threading.Condition()
         self._closed = False
         self.lost = 0                  # lines given up because the reader did not keep up
+        self.sent = 0
         self.broken = False            # the reader went away (`| head`): lines are dropped quietly
         self._thread = threading.Thread(target=self._run, name="track-stdout", daemon=True)
         self._thread.start()
@@ -57,18 +58,24 @@ class QueuedLines:
                 line = self._lines.popleft()
             try:
                 self._write(line)
+                self.sent += 1
             except OSError:               # EPIPE: the reader is gone; the stream goes on for the others
                 with self._cond:
                     self.broken = True
                     self._lines.clear()
                 return
 
-    def close(self, wait_s: float = CLOSE_WAIT_S) -> None:
-        """Let the queued lines out for up to `wait_s`; a reader still stalled then loses them."""
+    def close(self, stall_s: float = STALL_S) -> None:
+        """Let the queued lines out while the reader takes them; one that takes none for
+        `stall_s` loses the rest (counted in `lost`)."""
         with self._cond:
             self._closed = True
             self._cond.notify_all()
-        self._thread.join(wait_s)
+        while self._thread.is_alive():
+            before = self.sent
+            self._thread.join(stall_s)
+            if self.sent == before:
+                break
         with self._cond:
             if self._thread.is_alive() and self._lines:
                 self.lost += len(self._lines)

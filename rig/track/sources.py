@@ -119,11 +119,13 @@ class SimTrajectory:
     simulator's pose as truth. They are held in memory, so the memory they need is said
     before rendering starts and a stream needing more than `max_bytes` (by default half the
     memory available, render_budget_bytes) is refused; while rendering, progress is logged
-    every PROGRESS_EVERY_S seconds (or `progress` is called after each frame).
+    every PROGRESS_EVERY_S seconds (or `progress` is called after each frame), and rendering
+    ends early once `stop()` says so.
     """
 
     def __init__(self, room, camera: CameraModel, trajectory, *, fps: float = 30.0, duration_s: float = 2.0,
-                 seed: int = 0, progress: Callable[[], None] | None = None, max_bytes: int | None = None):
+                 seed: int = 0, progress: Callable[[], None] | None = None, max_bytes: int | None = None,
+                 stop: Callable[[], bool] = lambda: False):
         from rig.sim.render import Simulator
 
         if fps <= 0 or duration_s <= 0:
@@ -139,6 +141,8 @@ class SimTrajectory:
         self.frames_rendered = []
         started = last_said = time.monotonic()
         for n in range(count):
+            if stop():                    # ctl stop or SIGTERM while rendering: stream what there is
+                break
             t = n / fps
             pose = trajectory.pose_at(t)
             frame = simulator.render(pose, seed=seed + n)

@@ -4,8 +4,8 @@ overwritten frames counted), the stream filter, and one pose message per located
     tracker = Tracker(locator, sinks=[print_line])
     stats = tracker.run(source.frames())       # blocks until the source ends or stop()
 
-The source runs in its own thread and puts each frame in the slot as it arrives; the loop takes
-the newest one, locates it (rig.vision.tracking's StreamLocator: the fast path from the pose the
+The source runs in its own thread and puts each frame in the slot as it arrives; the loop (a
+thread of its own, so that a stop never waits on a slow frame) takes the newest one, locates it (rig.vision.tracking's StreamLocator: the fast path from the pose the
 last fixes predict, the full pipeline where that cannot vouch for the frame), filters it and
 hands the message to every sink. Latency is from the frame's sensor timestamp
 (CLOCK_BOOTTIME, libcamera's clock for SensorTimestamp: rig.model.clock) to the moment the message is handed
@@ -27,7 +27,8 @@ from rig.vision.locator import apply_filter
 from rig.vision.tracking import StreamLocator
 
 Sink = Callable[[dict], None]
-FEEDER_JOIN_S = 0.5           # a stop (ctl stop, SIGTERM) returns within a second whatever the camera does
+FEEDER_JOIN_S = 0.25          # a stop (ctl stop, SIGTERM) returns within a second whatever the camera
+STOP_GRACE_S = 0.25           # and whatever the locator does: the frame in hand gets this long
 
 
 @dataclass
@@ -123,6 +124,9 @@ class Tracker:
         self.slot = LatestFrame()
         self.stats = TrackStats()
         self._stop = threading.Event()
+        self._dispatch = threading.Lock()       # held while a message goes to the sinks
+        self._sealed = False                    # run() has returned: no sink gets another message
+        self._error: BaseException | None = None
 
     @property
     def locator(self):
@@ -141,15 +145,35 @@ class Tracker:
         return self._stop.is_set()
 
     def run(self, frames: Iterable[StreamFrame]) -> TrackStats:
+        """Locate the frames until the source ends or stop(). A stop returns within about
+        STOP_GRACE_S + FEEDER_JOIN_S: a frame still being located then is given up (no sink
+        gets it), and a camera mid-frame finishes, and closes, on its own."""
         feeder = threading.Thread(target=self._feed, args=(frames,), name="track-frames", daemon=True)
+        worker = threading.Thread(target=self._locate_all, name="track-locate", daemon=True)
         feeder.start()
-        while (frame := self.slot.take()) is not None:
-            message = self.locate(frame)
-            for sink in self.sinks:
-                sink(message)
-        feeder.join(timeout=FEEDER_JOIN_S)     # a camera mid-frame finishes (and closes) on its own
+        worker.start()
+        while worker.is_alive() and not self._stop.is_set():
+            worker.join(0.1)                     # short waits: the main thread takes its signals
+        worker.join(STOP_GRACE_S)
+        with self._dispatch:
+            self._sealed = True
+        feeder.join(timeout=FEEDER_JOIN_S)
         self._count_frames()
+        if self._error is not None:
+            raise self._error
         return self.stats
+
+    def _locate_all(self) -> None:
+        try:
+            while (frame := self.slot.take()) is not None:
+                message = self.locate(frame)
+                with self._dispatch:
+                    if self._sealed:
+                        return
+                    for sink in self.sinks:
+                        sink(message)
+        except BaseException as exc:            # noqa: BLE001 - raised again by run(), in its thread
+            self._error = exc
 
     def _count_frames(self) -> None:
         self.stats.received, self.stats.dropped = self.slot.received, self.slot.dropped

@@ -149,8 +149,8 @@ def _cluster_failure(path: str, exc: Exception):
 
 
 SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
-CONNECT_TIMEOUT_S = 5.0          # Dask's own: how long it retries a refused connection
-HANDSHAKE_LIMIT_S = 8.0          # the whole connection, handshake included: a server that accepts
+CONNECT_TIMEOUT_S = 3.0          # Dask's own: how long it retries a refused connection
+HANDSHAKE_LIMIT_S = 5.0          # the whole connection, handshake included: a server that accepts
                                  # and says nothing (an HTTP server) holds Dask's handshake forever
 
 
