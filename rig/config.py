@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import grp
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rig.devices import registry
 from rig.errors import ConfigError
-from rig.model.text_files import read_text_file
+from rig.model.text_files import parse_toml, read_text_file
 
 
 @dataclass(frozen=True)
@@ -180,10 +179,7 @@ def load(path: str | Path | None = None) -> Config:
 
 
 def parse(text: str, source: str = "<rig.toml>", base_dir: Path | None = None) -> Config:
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+    doc = parse_toml(text, source)
     values = {s: {k: key.default for k, key in keys.items()} for s, keys in SCHEMA.items()}
     for section, table in doc.items():
         if section not in SCHEMA:

@@ -42,6 +42,8 @@ def test_values_are_read_and_ints_become_floats(tmp_path):
     ("[servo]\nid = true\n", ["[servo] id", "expected int"]),
     ("[sim]\nposition_m = [1, 2]\n", ["[sim] position_m", "3 numbers"]),
     ("[servo\n", ["rig.toml", "not valid TOML"]),
+    ("[sim]\nposition_m = " + "[" * 5000 + "]" * 5000 + "\n", ["rig.toml", "nested more than 8 deep"]),
+    ("[servo]\n" + "a." * 3000 + "b = 1\n", ["rig.toml", "nested more than 8 deep"]),
 ])
 def test_bad_config_names_file_and_key(tmp_path, text, words):
     with pytest.raises(ConfigError) as err:

@@ -218,3 +218,25 @@ def test_a_full_target_stops_the_record_in_one_line_and_the_stream_goes_on(tmp_p
     assert len(fixes) == summary["fixes"] > summary["recorded"]        # the stream went on past the record
     kept = read_recording(out)
     assert 1 <= kept.count("/vlp/pose") <= summary["recorded"] and out.stat().st_size <= 6000
+
+
+def test_ctl_subscribe_waits_as_long_as_it_is_told(tmp_path, capsys):
+    from rig.service.poses import PoseHub
+    from rig.service.server import CtlServer
+
+    hub = PoseHub()
+    server = CtlServer(tmp_path / "run" / "s.sock", lambda request: {"ok": True, "status": {}}, hub=hub)
+    server.start()
+    try:
+        started = time.monotonic()
+        assert main(["ctl", "--socket", str(server.path), "subscribe", "--wait", "0.5"]) == 2
+        assert 0.5 <= time.monotonic() - started < 30
+        assert "no pose from" in capsys.readouterr().err
+        publisher = threading.Timer(1.0, lambda: hub.publish({"frame": 7}))   # a pose later than 0.5 s
+        publisher.start()
+        assert main(["ctl", "--socket", str(server.path), "subscribe", "--wait", "0", "--count", "1"]) == 0
+        assert json.loads(capsys.readouterr().out)["frame"] == 7
+        assert main(["ctl", "--socket", str(server.path), "subscribe", "--wait", "-1"]) == 2
+        assert "--wait -1: give seconds" in capsys.readouterr().err
+    finally:
+        server.close()

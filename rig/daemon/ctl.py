@@ -1,6 +1,6 @@
 """`vlp-rig ctl`: the control socket's command line (the client is `rig.service.client`).
 
-    vlp-rig ctl status | start --point P --step S | stop | subscribe [--count N]
+    vlp-rig ctl status | start --point P --step S | stop | subscribe [--count N] [--wait SECONDS]
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 
+from rig.errors import ConfigError
 from rig.service.client import request
 from rig.service.poses import subscribe
 
@@ -51,6 +52,9 @@ def register(sub) -> None:
                             help="print the daemon's JSON answer")
     sub_p = actions.add_parser("subscribe", help="print each pose as a JSON line as it is published")
     sub_p.add_argument("--count", type=int, help="stop after this many poses")
+    sub_p.add_argument("--wait", type=float, default=60.0, metavar="SECONDS",
+                       help="how long to wait for a pose before giving up (default 60; 0: for ever), "
+                            "e.g. beside `track --sim`, which renders its frames first")
     p.set_defaults(func=run_ctl)
 
 
@@ -59,7 +63,9 @@ def run_ctl(args) -> int:
 
     path = args.socket or load(args.config).daemon.socket
     if args.action == "subscribe":
-        return _print_poses(path, args.count)
+        if args.wait < 0:
+            raise ConfigError(f"--wait {args.wait:g}: give seconds, or 0 to wait for ever")
+        return _print_poses(path, args.count, args.wait or None)
     message = {"cmd": args.action}
     if args.action == "start":
         message.update(point=args.point, step=args.step)
@@ -74,8 +80,8 @@ def run_ctl(args) -> int:
     return 0
 
 
-def _print_poses(path, count: int | None) -> int:
-    for n, pose in enumerate(subscribe(path), start=1):
+def _print_poses(path, count: int | None, wait_s: float | None) -> int:
+    for n, pose in enumerate(subscribe(path, timeout_s=wait_s), start=1):
         try:
             print(json.dumps(pose), flush=True)
         except BrokenPipeError:

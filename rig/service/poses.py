@@ -141,9 +141,9 @@ def _send_and_close(conn: socket.socket, answer: dict) -> None:
     conn.close()
 
 
-def subscribe(path: str | Path, timeout_s: float = 60.0):
+def subscribe(path: str | Path, timeout_s: float | None = 60.0):
     """The poses the daemon (or `vlp-rig track`) publishes, one dict each, until it stops;
-    DeviceError when there is no server or no pose for `timeout_s`."""
+    DeviceError when there is no server or no pose for `timeout_s` (None: wait for ever)."""
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     sock.settimeout(timeout_s)
     try:
@@ -160,7 +160,8 @@ def subscribe(path: str | Path, timeout_s: float = 60.0):
     except PermissionError:
         raise DeviceError(f"not allowed to use {path} (run as the daemon's user or group)") from None
     except TimeoutError:
-        raise DeviceError(f"no pose from {path} within {timeout_s:g} s") from None
+        raise DeviceError(f"no pose from {path} within {timeout_s:g} s (`ctl subscribe --wait SECONDS` "
+                          "waits longer)") from None
     except OSError as exc:
         raise DeviceError(f"cannot talk to the daemon at {path}: {exc.strerror or exc}") from exc
     finally:
