@@ -266,3 +266,27 @@ def test_the_labeller_names_luminaires_at_the_frames_own_row_time():
     assert sorted(f.led_id for f in named) == sorted(shown)
     for found in named:
         assert iou(found.bbox, shown[found.led_id]) >= 0.9, (found.led_id, found.bbox, shown[found.led_id])
+
+
+def test_a_corrupt_image_is_skipped_and_listed_and_a_failed_run_leaves_no_dataset(labelled, tmp_path, capsys, caplog):
+    import shutil
+
+    captures, _, _ = labelled
+    mixed = tmp_path / "mixed"
+    shutil.copytree(captures, mixed)
+    (mixed / "VLP_6_99.png").write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
+    out = tmp_path / "dataset"
+    with caplog.at_level("WARNING"):
+        assert main(["label", str(mixed), "--out", str(out), "--no-flips"]) == 0
+    said = capsys.readouterr().out
+    assert "1 unreadable skipped" in said
+    assert [m for m in caplog.messages if m.startswith("skipped ") and "VLP_6_99.png" in m]
+    assert (out / "data.yaml").is_file() and not list(out.glob("labels/*/VLP_6_99.txt"))
+    assert str(out) in (out / "data.yaml").read_text() and ".partial" not in (out / "data.yaml").read_text()
+    assert not list(tmp_path.glob(".dataset.partial-*"))
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "VLP_6_1.png").write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
+    assert main(["label", str(broken), "--out", str(tmp_path / "none")]) == 2
+    assert "no image could be read" in capsys.readouterr().err
+    assert not any((tmp_path / "none").rglob("*")) and not list(tmp_path.glob(".none.partial-*"))

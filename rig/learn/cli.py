@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from rig import config as rigconfig
@@ -159,23 +161,44 @@ def run_label(args) -> int:
     _refuse_shared_names(sources)
     model_path = _classifier_model(args.model) if args.model else None
     out = crop_dataset.fresh_folder(Path(args.out))
-    classifier = labeller = None
-    for source, images in sources:
-        room, camera = _room_camera(args, crop_dataset.folder_of(source))
-        if model_path and classifier is None:
-            from rig.vision.classifier import LedClassifier
-            classifier = LedClassifier(model_path, camera=camera)   # its crops need this camera's row time
-        if labeller is None:
-            labeller = DatasetLabeller(out, room, classifier, flips=not args.no_flips)
-        for image in images:
-            labeller.add(image, room, camera)
-    if labeller is None or not labeller.sources:
-        raise ConfigError("no images found")
-    summary = labeller.finish(args.val_fraction, args.seed)
+    with _partial_folder(out) as partial:
+        classifier = labeller = None
+        for source, images in sources:
+            room, camera = _room_camera(args, crop_dataset.folder_of(source))
+            if model_path and classifier is None:
+                from rig.vision.classifier import LedClassifier
+                classifier = LedClassifier(model_path, camera=camera)   # its crops need this camera's row time
+            if labeller is None:
+                labeller = DatasetLabeller(partial, room, classifier, flips=not args.no_flips, final=out)
+            for image in images:
+                labeller.add(image, room, camera)
+        if labeller is None or not labeller.sources:
+            raise ConfigError("no images found")
+        summary = labeller.finish(args.val_fraction, args.seed)
+    for reason in summary["skipped"]:
+        log.warning("skipped %s", reason)
+    skipped = f"; {len(summary['skipped'])} unreadable skipped" if summary["skipped"] else ""
     print(f"labelled {summary['images']} images ({summary['sources']} captures"
-          f"{' + flips' if not args.no_flips else ''}), {summary['boxes']} boxes, "
+          f"{' + flips' if not args.no_flips else ''}{skipped}), {summary['boxes']} boxes, "
           f"{summary['train']} train / {summary['val']} val -> {out} (data.yaml, coco.json, labels/, voc/)")
     return 0
+
+
+@contextmanager
+def _partial_folder(out: Path):
+    """A temporary folder beside `out` (empty, just made by fresh_folder) that becomes `out`
+    when the block ends well and is removed when it does not: no half-written dataset."""
+    import shutil
+
+    partial = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    try:
+        yield partial
+        out.rmdir()
+        partial.rename(out)
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
 
 
 def _refuse_shared_names(sources) -> None:

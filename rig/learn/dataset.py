@@ -7,7 +7,9 @@
     DATASET/data.yaml, classes.txt          class names = LED ids in room order
 
 A capture and its flipped copies always land in the same split, so validation never sees a
-mirror image of a training frame.
+mirror image of a training frame. An image that cannot be read is skipped and listed in the
+summary (`skipped`); `vlp-rig label` builds the dataset in a temporary folder beside the one
+asked for and renames it when done, so a run that fails leaves no half-written dataset.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rig.errors import ConfigError
+from rig.errors import ConfigError, ImageError
 from rig.learn.labels import FLIPS, LabelledImage, coco_document, data_yaml, flip, split_names, voc_xml, yolo_text
 from rig.learn.regions import find_leds, grey_image, identify, name_by_pose
 from rig.model.room import Room
@@ -37,8 +39,14 @@ def grey8(view: FrameView) -> np.ndarray:
 
 
 class DatasetLabeller:
-    def __init__(self, out: str | Path, room: Room, classifier=None, flips: bool = True):
+    """Labels queued captures into `out`; `final` is where the dataset will live once renamed
+    (data.yaml names it), `out` by default."""
+
+    def __init__(self, out: str | Path, room: Room, classifier=None, flips: bool = True,
+                 final: str | Path | None = None):
         self.out = Path(out)
+        self.final = Path(final) if final is not None else self.out
+        self.skipped: list[str] = []            # "image: why", the images that could not be read
         self.names = [led.id for led in room.leds]
         self.classifier = classifier
         self.flips = FLIPS if flips else ()
@@ -60,11 +68,16 @@ class DatasetLabeller:
                 first[p.stem] = p
         splits = split_names(stems, val_fraction, seed)
         for path, room, camera in self.sources:
-            self._label_one(path, room, camera, splits[path.stem])
+            try:
+                self._label_one(path, room, camera, splits[path.stem])
+            except ImageError as exc:            # a corrupt frame: the others are still a dataset
+                self.skipped.append(str(exc) if str(path.name) in str(exc) else f"{path}: {exc}")
+        if not self.items:
+            raise ConfigError("no image could be read: " + "; ".join(self.skipped))
         _put(self.out / "coco.json", json.dumps(coco_document(self.items, self.names), indent=1).encode())
-        _put(self.out / "data.yaml", data_yaml(str(self.out), self.names).encode())
+        _put(self.out / "data.yaml", data_yaml(str(self.final), self.names).encode())
         _put(self.out / "classes.txt", ("\n".join(self.names) + "\n").encode())
-        return {"sources": len(self.sources), "images": len(self.items),
+        return {"sources": len(self.sources) - len(self.skipped), "skipped": self.skipped, "images": len(self.items),
                 "boxes": sum(len(i.boxes) for i in self.items),
                 "train": sum(i.split == "train" for i in self.items),
                 "val": sum(i.split == "val" for i in self.items)}
