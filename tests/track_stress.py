@@ -4,7 +4,7 @@
 
 - kills: `vlp-rig track --sim --record` killed with SIGKILL at that many random points of its
   stream; each time the file is read back with the mcap library's non-seeking reader, and the
-  poses printed but missing from it are measured in seconds of sensor time;
+  poses printed but missing from it are counted and the stream time they cover measured;
 - stall: `track --sim --socket --record` with a stdout nobody reads (a one-page pipe): the poses a subscriber got
   and the record holds against the frames located, the lines stdout lost, the run's length;
   then `ctl stop` on a stalled stream: how long until the process has exited;
@@ -31,7 +31,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-SIM = ["--sim", "--binning", "4", "--fps", "10"]       # 820x616 frames: quick to render, located
+FPS = 10
+SIM = ["--sim", "--binning", "4", "--fps", str(FPS)]   # 820x616 frames: quick to render, located
 
 
 def vlp(*args: str, **popen) -> subprocess.Popen:
@@ -79,7 +80,7 @@ def recorded_pose_stamps(path: Path) -> list[int]:
 
 def kill_cycles(root: Path, kills: int, duration_s: float = 4.0) -> dict:
     rng = random.Random(1)
-    lost_s, readable, poses_read = [], 0, 0
+    lost, lost_s, readable, poses_read = [], [], 0, 0
     for n in range(kills):
         out = root / f"kill{n}.mcap"
         proc = vlp("track", *SIM, "--duration", str(duration_s), "--record", str(out),
@@ -97,8 +98,11 @@ def kill_cycles(root: Path, kills: int, duration_s: float = 4.0) -> dict:
         printed = [p["sensor_timestamp_ns"] for p in lines.lines if p["ok"]]
         last = max(stamps, default=0)
         missing = [t for t in printed if t > last]
-        lost_s.append((max(missing) - (last or min(missing))) * 1e-9 if missing else 0.0)
+        lost.append(len(missing))
+        # the stream time the lost poses cover: from the first to the last of them, plus a frame
+        lost_s.append((max(missing) - min(missing)) * 1e-9 + 1 / FPS if missing else 0.0)
     return {"kills": kills, "files_readable": readable, "poses_read": poses_read,
+            "poses_lost_max": max(lost), "poses_lost_total": sum(lost),
             "lost_s_max": round(max(lost_s), 3), "lost_s_mean": round(sum(lost_s) / len(lost_s), 3)}
 
 
@@ -217,16 +221,25 @@ def killed_workers(folder: Path, kills: int) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=("kills", "stall", "scheduler", "workers"), help="one part only")
     parser.add_argument("--kills", type=int, default=20)
     parser.add_argument("--workers-killed", type=int, default=3)
     parser.add_argument("--frames", type=int, default=24, help="frames in the batch the workers locate")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        folder = simulated_folder(root, args.frames)
-        figures = {"killed_recordings": kill_cycles(root, args.kills), "stalled_stdout": stalled_reader(root),
-                   "stop_while_stalled": stop_while_stalled(root), "scheduler": scheduler_faults(folder),
-                   "killed_workers": killed_workers(folder, args.workers_killed)}
+        figures = {}
+        if args.only in (None, "kills"):
+            figures["killed_recordings"] = kill_cycles(root, args.kills)
+        if args.only in (None, "stall"):
+            figures["stalled_stdout"] = stalled_reader(root)
+            figures["stop_while_stalled"] = stop_while_stalled(root)
+        if args.only in (None, "scheduler", "workers"):
+            folder = simulated_folder(root, args.frames)
+            if args.only != "workers":
+                figures["scheduler"] = scheduler_faults(folder)
+            if args.only != "scheduler":
+                figures["killed_workers"] = killed_workers(folder, args.workers_killed)
     print(json.dumps(figures, indent=2))
     return 0
 

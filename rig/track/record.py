@@ -8,8 +8,9 @@ ROS 2 tools (rosbag2's mcap storage) open without vlp-rig:
 Message times are the frames' sensor timestamps. An optional extra: pip install 'vlp-rig[record]'.
 
 A recording survives the process that writes it. The poses go out in small chunks: the chunk in
-progress is finished and handed to the kernel every FLUSH_EVERY_S seconds or FLUSH_EVERY
-messages, so a `kill -9` (or a crash) loses at most the chunk in progress. Such a file has no
+progress is finished and handed to the kernel every FLUSH_EVERY_S seconds (a timer thread, so
+also when poses come seldom) or every FLUSH_EVERY messages, so a `kill -9` (or a crash) loses
+at most the last half second. Such a file has no
 summary or footer, which seeking readers (Foxglove, `make_reader`) want; `read_recording` reads
 it with the mcap library's non-seeking reader up to its last whole chunk, and `recover` writes
 what it holds to a finished file (`vlp-rig track --recover FILE`). A write that fails (a full
@@ -20,6 +21,7 @@ the file keeps what was written before.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -87,16 +89,33 @@ class McapRecorder:
         except OSError as exc:                # a full disk before the first pose: nothing lost yet
             _close_quietly(self._file)
             raise ConfigError(f"--record {path}: {exc.strerror or exc}") from None
+        self._lock = threading.Lock()       # the stream's thread writes, a timer flushes
+        self._closing = threading.Event()
+        threading.Thread(target=self._flush_on_time, name="record-flush", daemon=True).start()
 
     def __call__(self, message: dict) -> None:
-        if self.error is not None:
-            return
-        try:
-            self._write(message)
-            if self._pending >= self.flush_every or time.monotonic() - self._flushed_at >= self.flush_every_s:
-                self._flush()
-        except OSError as exc:
-            self._stop(exc)
+        with self._lock:
+            if self.error is not None or self._file.closed:
+                return
+            try:
+                self._write(message)
+                if self._pending >= self.flush_every:
+                    self._flush()
+            except OSError as exc:
+                self._stop(exc)
+
+    def _flush_on_time(self) -> None:
+        """Every flush_every_s, the chunk in progress goes out, however seldom poses come (a
+        locator that stalls must not hold the last ones back)."""
+        while not self._closing.wait(self.flush_every_s):
+            with self._lock:
+                if self.error is not None or self._file.closed:
+                    return
+                if self._pending:
+                    try:
+                        self._flush()
+                    except OSError as exc:
+                        self._stop(exc)
 
     def _write(self, message: dict) -> None:
         stamp = int(message["sensor_timestamp_ns"])
@@ -130,16 +149,18 @@ class McapRecorder:
                   self.path, self.error, self.written, self.path)
 
     def close(self) -> None:
-        if self._file.closed:
-            return
-        try:
-            if self.error is None:
-                self._writer.finish()
-            self._file.close()
-        except OSError as exc:
-            if self.error is None:
-                self._stop(exc)
-            _close_quietly(self._file)
+        self._closing.set()
+        with self._lock:
+            if self._file.closed:
+                return
+            try:
+                if self.error is None:
+                    self._writer.finish()
+                self._file.close()
+            except OSError as exc:
+                if self.error is None:
+                    self._stop(exc)
+                _close_quietly(self._file)
 
 
 def _mcap_writer():
