@@ -136,3 +136,20 @@ def test_eval_with_no_fixes_exits_non_zero(tmp_path, capsys):
     assert main(["eval", str(tmp_path / "none.jsonl"), "--truth", str(tmp_path / "truth.jsonl"),
                  "--out", str(tmp_path / "x"), "--no-plots"]) == 1
     assert "frames without a fix: 1 black" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_eval_names_a_session_left_unfinished(sessions, tmp_path, capsys, caplog):
+    import shutil
+
+    (finished,) = sessions.glob("point_6_*")
+    cut = tmp_path / finished.name
+    shutil.copytree(finished, cut)
+    info = json.loads((cut / "session.json").read_text())
+    (cut / "session.json").write_text(json.dumps({**info, "state": "stopped", "reason": "interrupted (SIGTERM)"}))
+    with caplog.at_level("WARNING", logger="rig.learn"):
+        assert main(["eval", str(cut), str(finished), "--out", str(tmp_path / "e"), "--no-plots"]) == 0
+    said = [m for m in caplog.messages if "unfinished session" in m]
+    assert said == [f"{cut}: an unfinished session (state stopped: interrupted (SIGTERM)); its 3 images of "
+                    f"{len(info['angles_deg'])} planned are a part turn"]
+    assert json.loads((tmp_path / "e" / "summary.json").read_text())["unfinished_sessions"] == said

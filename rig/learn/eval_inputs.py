@@ -97,6 +97,28 @@ def frames_of_folder(folder: Path) -> list[Path]:
     return frames
 
 
+def unfinished_session(folder: Path) -> str | None:
+    """What to say of a capture session folder whose session.json (docs/formats.md) is not in
+    state `done`; None for a finished session or a folder that is not one."""
+    try:
+        info = json.loads((folder / "session.json").read_text())
+    except (OSError, ValueError):
+        return None
+    state = info.get("state", "running") if isinstance(info, dict) else "done"
+    if state == "done":
+        return None
+    planned = len(info.get("angles_deg", []) or [])
+    reason = f": {info['reason']}" if info.get("reason") else ""
+    of = f" of {planned} planned" if planned else ""
+    return (f"{folder}: an unfinished session (state {state}{reason}); its {len(frames_in(folder))} images{of} "
+            "are a part turn")
+
+
+def frames_in(folder: Path) -> list[Path]:
+    from rig.vision.frames import list_images
+    return list_images([folder])
+
+
 # --- truth --------------------------------------------------------------------------------------
 
 def session_truth(sidecar: dict, points: dict, height_m: float, where: str) -> FrameTruth:

@@ -11,12 +11,15 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path, PurePath
 from typing import Callable
 
 from rig.errors import ConfigError
+
+log = logging.getLogger("rig.learn")
 
 
 @dataclass
@@ -55,6 +58,9 @@ def evaluate(inputs: list[Path], truth, make_locator: Callable, *, relocate: boo
         raise ConfigError(f"the truth does not describe these frames: {why} (frames of another session or "
                           "dataset?); --force evaluates anyway")
     summary = ev.summarise(matched)
+    unfinished = _unfinished_sessions(frames)
+    if unfinished:
+        summary["unfinished_sessions"] = unfinished
     summary["per_point"] = ev.per_point(matched)
     summary["failures"] = ev.failure_reasons(matched)
     exact = ev.match_exact(frames)
@@ -143,6 +149,18 @@ def _session_frames(folder: Path, truth, make_locator: Callable, relocate: bool,
         result["path"] = str(image)
         located.append(EvalFrame(image.name, result, found, exact))
     return located
+
+
+def _unfinished_sessions(frames) -> list[str]:
+    """Each capture session among the frames' folders that did not end `done` (stopped, in
+    error, interrupted by a kill or a power cut): said once each, as its frames are a part turn."""
+    from rig.learn.eval_inputs import unfinished_session
+
+    folders = {Path(f.result["path"]).parent for f in frames if f.result.get("path")}
+    said = [why for why in map(unfinished_session, sorted(folders)) if why]
+    for why in said:
+        log.warning("%s", why)
+    return said
 
 
 def _sidecar_pose(image: Path) -> dict | None:
