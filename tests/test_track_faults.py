@@ -240,3 +240,26 @@ def test_ctl_subscribe_waits_as_long_as_it_is_told(tmp_path, capsys):
         assert "--wait -1: give seconds" in capsys.readouterr().err
     finally:
         server.close()
+
+
+def test_a_command_run_by_hand_serves_in_a_folder_of_its_own_not_the_services(tmp_path, monkeypatch, caplog):
+    from rig.service import runtime
+
+    service = tmp_path / "run" / "vlp-rig" / "ctl.sock"
+    monkeypatch.setattr(runtime, "SERVICE_SOCKET", service)
+    (tmp_path / "user").mkdir()
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "user"))
+    with caplog.at_level("WARNING", logger="rig.service"):
+        chosen = runtime.serving_socket(service)
+    assert chosen == tmp_path / "user" / "vlp-rig" / "ctl.sock"
+    assert [m for m in caplog.messages if "serving the control socket on" in m] == [
+        f"{service.parent} does not exist (the vlp-rig service creates it); serving the control socket on "
+        f"{chosen} instead (`vlp-rig ctl` finds it there)"]
+    assert not (tmp_path / "run").exists()
+    assert runtime.client_socket(service) == service          # nothing serves on the fallback yet
+    chosen.parent.mkdir()
+    chosen.touch()
+    assert runtime.client_socket(service) == chosen
+    service.parent.mkdir(parents=True)                         # the service's folder: used as it is
+    assert runtime.serving_socket(service) == service
+    assert runtime.serving_socket(tmp_path / "mine.sock") == tmp_path / "mine.sock"

@@ -60,8 +60,9 @@ def register(sub) -> None:
 
 def run_ctl(args) -> int:
     from rig.config import load
+    from rig.service.runtime import client_socket
 
-    path = args.socket or load(args.config).daemon.socket
+    path = args.socket or client_socket(load(args.config).daemon.socket)
     if args.action == "subscribe":
         if args.wait < 0:
             raise ConfigError(f"--wait {args.wait:g}: give seconds, or 0 to wait for ever")

@@ -55,6 +55,7 @@ def register(sub) -> None:
 
 def run_track(args) -> int:
     from rig.service.poses import PoseHub
+    from rig.service.runtime import serving_socket
     from rig.service.server import CtlServer
     from rig.track.outlet import QueuedLines
     from rig.track.sources import binned_mode
@@ -76,7 +77,7 @@ def run_track(args) -> int:
     stdout = QueuedLines(sys.stdout)
     sinks = [stdout, hub.publish] + ([recorder] if recorder else [])
     tracker = Tracker(stream_locator(cfg, room, stream_camera), sinks, frame_period_s=1 / fps)
-    socket_path = args.socket or (None if args.sim else cfg.daemon.socket)
+    socket_path = args.socket or (None if args.sim else serving_socket(cfg.daemon.socket))
     server = None
     try:
         if socket_path:                      # first, so subscribers can be there for the first pose
