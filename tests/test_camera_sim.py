@@ -76,8 +76,6 @@ def test_a_still_rig_streams_every_frame_at_the_rate_asked_in_the_binned_mode(ro
     """Rendering is slower than a frame, so a rig standing still plays a loop of frames rendered
     at its pose: a reader that keeps up gets every frame of the sensor clock, in the binned
     mode's size and row time (the IMX219's binned rows take a full line time)."""
-    import time
-
     from rig.devices.camera.sim import SimCamera
 
     sim = SimCamera(room, camera, [1.623, 1.010, 0.256], binning=4)

@@ -75,7 +75,7 @@ def run_track(args) -> int:
     recorder = _recorder(args.record)
     hub = PoseHub()
     stdout = QueuedLines(sys.stdout)
-    sinks = [stdout, hub.publish] + ([recorder] if recorder else [])
+    sinks: list = [stdout, hub.publish] + ([recorder] if recorder else [])
     tracker = Tracker(stream_locator(cfg, room, stream_camera), sinks, frame_period_s=1 / fps)
     socket_path = args.socket or (None if args.sim else serving_socket(cfg.daemon.socket))
     server = None

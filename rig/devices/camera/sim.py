@@ -114,13 +114,13 @@ class SimCamera(Camera):
             if self._closed:
                 raise CameraError("the simulated camera is closed")
             angle, position = pose if pose is not None else (float(self._angle()), self.position_m)
-            pose = Pose.upward(list(position), angle)
+            rig_pose = Pose.upward(list(position), angle)
             seed = self.seed * 1_000_003 + self._count
             self._count += 1
         started_ns = sensor_clock_ns()
         if self.board is not None:
             return self._board_frame(seed, started_ns, with_dng)
-        frame = simulator.render(pose, seed=seed)
+        frame = simulator.render(rig_pose, seed=seed)
         sim_meta = frame.metadata
         colour_gains = tuple(float(g) for g in sim_meta["ColourGains"])
         black = self.sensor.black_level
@@ -135,7 +135,7 @@ class SimCamera(Camera):
             "FrameDuration": FRAME_DURATION_US,
             "RowTime": simulator.camera.row_time_us,
             "SimServoAngle": angle,
-            "SimPose": pose.to_json(),
+            "SimPose": rig_pose.to_json(),
             "SimLeds": [led.to_json() for led in frame.leds],
         }
         dng = dng_bytes(frame.bayer, self.sensor.pattern, black, self.sensor.white_level, colour_gains) \
