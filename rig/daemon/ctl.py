@@ -1,6 +1,6 @@
 """`vlp-rig ctl`: the control socket's command line (the client is `rig.service.client`).
 
-    vlp-rig ctl status | start --point P --step S [--wait S] | stop | subscribe [--count N]
+    vlp-rig ctl status | start --point P --step S [--wait S] | stop | subscribe [--count N] [--wait SECONDS]
 
 `start` waits (at most `--wait` seconds) while the rig is still opening its devices, then asks
 again; `subscribe` to a daemon that does not locate its frames says so at once, and how to turn
@@ -14,6 +14,7 @@ import json
 import sys
 import time
 
+from rig.errors import ConfigError
 from rig.service.client import request
 from rig.service.poses import subscribe
 
@@ -63,15 +64,21 @@ def register(sub) -> None:
                             help="print the daemon's JSON answer")
     sub_p = actions.add_parser("subscribe", help="print each pose as a JSON line as it is published")
     sub_p.add_argument("--count", type=int, help="stop after this many poses")
+    sub_p.add_argument("--wait", type=float, default=60.0, metavar="SECONDS",
+                       help="how long to wait for a pose before giving up (default 60; 0: for ever), "
+                            "e.g. beside `track --sim`, which renders its frames first")
     p.set_defaults(func=run_ctl)
 
 
 def run_ctl(args) -> int:
     from rig.config import load
+    from rig.service.runtime import client_socket
 
-    path = args.socket or load(args.config).daemon.socket
+    path = args.socket or client_socket(load(args.config).daemon.socket)
     if args.action == "subscribe":
-        return _print_poses(path, args.count)
+        if args.wait < 0:
+            raise ConfigError(f"--wait {args.wait:g}: give seconds, or 0 to wait for ever")
+        return _print_poses(path, args.count, args.wait or None)
     message = {"cmd": args.action}
     if args.action == "start":
         message.update(point=args.point, step=args.step)
@@ -109,13 +116,13 @@ def _opening(answer: dict) -> bool:
     return not answer.get("ok") and status.get("state") == "standby" and status.get("reason") == OPENING
 
 
-def _print_poses(path, count: int | None) -> int:
+def _print_poses(path, count: int | None, wait_s: float | None) -> int:
     status = request(path, {"cmd": "status"}).get("status") or {}
     if status.get("positioning") is False:      # `vlp-rig track` and older daemons do not say: they may
         line = status.get("positioning_line") or "positioning off ([positioning] enabled = false)"
         print(f"vlp-rig ctl subscribe: no pose will come: {line}, and restart the daemon", file=sys.stderr)
         return 1
-    for n, pose in enumerate(subscribe(path), start=1):
+    for n, pose in enumerate(subscribe(path, timeout_s=wait_s), start=1):
         try:
             print(json.dumps(pose), flush=True)
         except BrokenPipeError:
