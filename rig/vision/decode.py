@@ -31,6 +31,16 @@ import numpy as np
 
 from rig.model.room import Room
 
+# A blinking LED's spectral peak stands this many times above its disc's noise floor at least
+# (peak_to_floor). Measured (docs/benchmarks.md, "Evidence of modulation"): the real LEDs of the
+# thesis and Lumia frames 29-1600x, simulated phone LEDs 44x and more, the shortest phone-like
+# profiles (tests/test_decode_phone.py) 7.6x; unmodulated windows, lamps and glints up to 24x in
+# a JPEG, and a smooth raw disc's slope into the band's edge far more. So the ratio does not tell
+# a window from an LED: the depth (min_contrast) does; the ratio is a second test, at half the
+# lowest LED reading, that a flat or noise-only profile fails.
+MIN_PEAK_RATIO = 4.0
+FLOOR_BINS = 10          # how far around the peak its noise floor is taken (peak_to_floor)
+
 
 @dataclass(frozen=True)
 class RowProfile:
@@ -67,6 +77,8 @@ class FrequencyEstimate:
     amplitude: float        # stripe contrast: amplitude of the fundamental in q(r) (square wave ~1.27)
     explained: float        # fraction of q's variance the sinusoid explains, 0..1
     rows: int               # how many rows carried the estimate
+    peak_ratio: float = math.inf    # the peak's power over the profile's median periodogram power
+                                    # away from it (its noise floor); inf: not measured
 
 
 def frequency_band(room: Room, margin: float = 0.25) -> tuple[float, float]:
@@ -122,7 +134,30 @@ def estimate_frequency(profile: RowProfile, f_lo: float, f_hi: float,
     sigma_omega = math.sqrt(12 * residual_var / (max(amplitude, 1e-6) ** 2 * n * (n * n - 1)))
     # Residuals are square-wave harmonics and envelope error, not white noise: inflate.
     sigma_hz = 2.5 * sigma_omega / (2 * math.pi * profile.row_time_s) + 0.05 * step * oversample
-    return FrequencyEstimate(float(f_peak), float(sigma_hz), amplitude, explained, n)
+    return FrequencyEstimate(float(f_peak), float(sigma_hz), amplitude, explained, n,
+                             peak_to_floor(q, w, profile.row_time_s, float(f_peak)))
+
+
+def peak_to_floor(q: np.ndarray, w: np.ndarray, row_time_s: float, f_peak: float) -> float:
+    """How far the spectral peak at f_peak stands above the profile's own noise floor: the
+    Hann-windowed, weighted profile's periodogram at the peak over its median around the peak
+    (within FLOOR_BINS resolution bins of it, not under a quarter of it, more than 2.5 bins off it
+    and 2 off its second harmonic). Local, and windowed, so that neither the spectrum's far tail
+    nor the peak's own sidelobes set the floor. inf where too little spectrum is left to tell
+    (under two bins)."""
+    n = len(q)
+    nfft = 1 << int(np.ceil(np.log2(4 * n)))
+    window = _hann_window(n)[0]
+    power = np.abs(np.fft.rfft(window * w * (q - np.dot(w, q)), nfft)) ** 2
+    freqs = np.arange(power.size) / (nfft * row_time_s)
+    bin_hz = 1.0 / (n * row_time_s)
+    offset = np.abs(freqs - f_peak)
+    near = offset <= bin_hz
+    away = ((offset > 2.5 * bin_hz) & (offset <= FLOOR_BINS * bin_hz) & (freqs >= 0.25 * f_peak)
+            & (np.abs(freqs - 2 * f_peak) > 2 * bin_hz))
+    if not near.any() or np.count_nonzero(away) < 2 * nfft // n:
+        return math.inf
+    return float(power[near].max() / max(float(np.median(power[away])), 1e-300))
 
 
 def hann_frequency(profile: RowProfile, f_lo: float, f_hi: float) -> FrequencyEstimate | None:
@@ -153,7 +188,8 @@ def hann_frequency(profile: RowProfile, f_lo: float, f_hi: float) -> FrequencyEs
     variance = max(float(centred @ centred) / n, 1e-12)        # np.var(v), without its machinery
     duration = n * profile.row_time_s
     return FrequencyEstimate(float(f), 0.1 / duration, amplitude,
-                             min(max(0.5 * amplitude ** 2 / variance, 0.0), 1.0), n)
+                             min(max(0.5 * amplitude ** 2 / variance, 0.0), 1.0), n,
+                             peak_to_floor(centred, np.full(n, 1.0 / n), profile.row_time_s, float(f)))
 
 
 @lru_cache(maxsize=256)
@@ -267,32 +303,53 @@ class FrequencyDecoder:
     """Matches a luminaire's blink frequency against the room's table.
 
     rel_tolerance: how far a real LED may drift from its nominal frequency (relative), added in
-    quadrature to the estimate's own uncertainty. min_contrast / min_explained: below these the
-    light is taken as unmodulated (a lamp, a reflection). min_score: the decision threshold.
+    quadrature to the estimate's own uncertainty and to the uncertainty of the frame's row time
+    (`scale_sigma`): the tolerance's floor, and with a single disc the band the camera file's
+    row time leaves. Evidence of modulation, all needed (below them the light is a lamp, a
+    window, a reflection): min_contrast, the stripes' depth (the fundamental's amplitude over the
+    envelope); min_explained, the share of the profile the sinusoid explains; min_peak_ratio, how
+    far the spectral peak stands above the disc's own noise floor (`peak_to_floor`). min_score:
+    the decision threshold.
     """
 
     replaces_physics = False
 
     def __init__(self, room: Room, rel_tolerance: float = 0.01, min_contrast: float = 0.12,
-                 min_explained: float = 0.2, min_score: float = 0.6, none_sigmas: float = 3.0):
+                 min_explained: float = 0.2, min_score: float = 0.6, none_sigmas: float = 3.0,
+                 min_peak_ratio: float = MIN_PEAK_RATIO):
         self.room = room
         self.freqs = room.frequencies
         self.band = frequency_band(room)
         self.rel_tolerance = rel_tolerance
         self.min_contrast = min_contrast
         self.min_explained = min_explained
+        self.min_peak_ratio = min_peak_ratio
         self.min_score = min_score
         self.none_likelihood = math.exp(-0.5 * none_sigmas ** 2)
+        # an isolated LED's score, like / (like + none), reaches min_score out to this many sigmas
+        self.max_sigmas = math.sqrt(max(none_sigmas ** 2 - 2 * math.log(min_score / (1 - min_score)), 0.0))
 
     def estimate(self, profile: RowProfile, candidates: int = 3) -> FrequencyEstimate | None:
         """The blink frequency with the profile's (the camera file's) row time (`candidates`:
         see estimate_frequency)."""
         return estimate_frequency(profile, *self.band, candidates=candidates)
 
+    def modulated(self, est: FrequencyEstimate) -> bool:
+        """Evidence that the light blinks: deep stripes, a sinusoid that explains them, and a
+        spectral peak well above the disc's own noise floor."""
+        return (est.amplitude >= self.min_contrast and est.explained >= self.min_explained
+                and est.peak_ratio >= self.min_peak_ratio)
+
+    def unmodulated_reason(self, est: FrequencyEstimate) -> str:
+        return (f"not modulated: peak {est.peak_ratio:.0f}× its noise floor (needs {self.min_peak_ratio:g}×), "
+                f"depth {100 * est.amplitude:.0f} % (needs {100 * self.min_contrast:.0f} %), "
+                f"fit {est.explained:.2f} (needs {self.min_explained:.2f})")
+
     def decode(self, profile: RowProfile, scale: float = 1.0,
-               estimate: FrequencyEstimate | None = None) -> Decoded:
-        """ID of one luminaire; `scale` is the frame's row time over the file's (common_scale),
-        `estimate` the profile's frequency when already measured."""
+               estimate: FrequencyEstimate | None = None, scale_sigma: float = 0.0) -> Decoded:
+        """ID of one luminaire; `scale` is the frame's row time over the file's (common_scale)
+        and `scale_sigma` its relative uncertainty (`scale_sigma`), `estimate` the profile's
+        frequency when already measured."""
         est = estimate if estimate is not None else self.estimate(profile)
         if est is not None and scale != 1.0:
             est = replace(est, frequency_hz=est.frequency_hz / scale, sigma_hz=est.sigma_hz / scale)
@@ -302,29 +359,44 @@ class FrequencyDecoder:
             # that a voting classifier decides alone, while the decoder by itself still rejects.
             uniform = np.full(len(self.freqs), 1.0 / len(self.freqs))
             return Decoded(None, uniform, -1, "too few rows to measure stripes")
-        if est.amplitude < self.min_contrast or est.explained < self.min_explained:
-            return Decoded(est, empty, -1, f"not modulated (stripe contrast {est.amplitude:.2f}, "
-                                           f"fit {est.explained:.2f})")
-        scores = self.match(est)
+        if not self.modulated(est):
+            return Decoded(est, empty, -1, self.unmodulated_reason(est))
+        scores = self.match(est, scale_sigma)
         best = int(np.argmax(scores))
         if scores[best] < self.min_score:
             # The sinusoid fit can be pulled off by an envelope it models badly (a blooming core,
             # few stripes); a plain Hann-windowed spectrum is a second, independent reading.
             second = hann_frequency(profile, *self.band)
-            if second is not None:
+            if second is not None and second.peak_ratio >= self.min_peak_ratio:
                 second = replace(second, frequency_hz=second.frequency_hz / scale, sigma_hz=second.sigma_hz / scale)
-                alt = self.match(second)
+                alt = self.match(second, scale_sigma)
                 if alt.max() >= self.min_score:
                     return Decoded(second, alt, int(np.argmax(alt)))
-            return Decoded(est, scores, -1, f"{est.frequency_hz:.0f} Hz (±{est.sigma_hz:.0f}) matches "
-                                            f"no LED of the room (best score {scores[best]:.2f})")
+            return Decoded(est, scores, -1, self.off_reason(est, scale_sigma, scores[best]))
         return Decoded(est, scores, best)
 
-    def match(self, est: FrequencyEstimate) -> np.ndarray:
+    def tolerance_hz(self, est: FrequencyEstimate, scale_sigma: float = 0.0) -> np.ndarray:
+        """Per room LED, the 1-sigma band its frequency may be read within: the estimate's own
+        sigma, the frame's row-time uncertainty and the LED's drift, in quadrature."""
+        return np.sqrt(est.sigma_hz ** 2 + ((self.rel_tolerance ** 2 + scale_sigma ** 2) * self.freqs ** 2))
+
+    def match(self, est: FrequencyEstimate, scale_sigma: float = 0.0) -> np.ndarray:
         """Posterior-like score per room LED, with a "none of them" hypothesis at `none_sigmas`."""
-        sigma = np.hypot(est.sigma_hz, self.rel_tolerance * self.freqs)
+        sigma = self.tolerance_hz(est, scale_sigma)
         like = np.exp(-0.5 * ((est.frequency_hz - self.freqs) / sigma) ** 2)
         return like / (like.sum() + self.none_likelihood)
+
+    def off_reason(self, est: FrequencyEstimate, scale_sigma: float, best_score: float) -> str:
+        """Why a modulated light is none of the room's LEDs: how far it is off the nearest, in
+        per cent and in sigmas, against the limit."""
+        sigma = self.tolerance_hz(est, scale_sigma)
+        z = np.abs(est.frequency_hz - self.freqs) / sigma
+        k = int(np.argmin(z))
+        off = 100 * (est.frequency_hz - self.freqs[k]) / self.freqs[k]
+        return (f"{est.frequency_hz:.0f} Hz matches no LED of the room: {off:+.1f} % off {self.room.leds[k].id} "
+                f"({self.freqs[k]:.0f} Hz), {z[k]:.1f} sigma of {sigma[k]:.0f} Hz (its own ±{est.sigma_hz:.0f} Hz, "
+                f"the frame's row time ±{100 * scale_sigma:.1f} %, drift {100 * self.rel_tolerance:.0f} %; "
+                f"the limit {self.max_sigmas:.1f} sigma, best score {best_score:.2f})")
 
     def scores(self, crop: np.ndarray, profile: RowProfile,
                crop_row_time_s: float | None = None) -> np.ndarray:
@@ -341,8 +413,7 @@ class FrequencyDecoder:
         over its matches. Fewer than two modulated luminaires, or rivals within `tie_nats` of the
         best, keep the file's row time (1, or the rival nearest 1). Returns the factor.
         """
-        usable = [e for e in estimates if e is not None and e.amplitude >= self.min_contrast
-                  and e.explained >= self.min_explained]
+        usable = [e for e in estimates if e is not None and self.modulated(e)]
         if len(usable) < 2:
             return 1.0
         f = np.array([e.frequency_hz for e in usable])
@@ -363,6 +434,23 @@ class FrequencyDecoder:
         if len({tuple(row) for row in named[near]}) > 1:   # two namings fit about as well
             return float(k[near][np.argmin(np.abs(k[near] - 1))])
         return float(k[np.argmax(loglik)])
+
+    def scale_sigma(self, estimates: list[FrequencyEstimate | None], scale: float) -> float:
+        """The relative uncertainty of the frame's row time `scale` (common_scale): the weighted
+        least-squares sigma of the factor over the luminaires it names. 0 where fewer than two name
+        it: the file's row time stands, within rel_tolerance."""
+        usable = [e for e in estimates if e is not None and self.modulated(e)]
+        if len(usable) < 2:
+            return 0.0
+        f = np.array([e.frequency_hz for e in usable])
+        sig = np.array([e.sigma_hz for e in usable])
+        named = self._scale_loglik(np.array([scale]), f, sig)[1][0]
+        sel = named >= 0
+        if np.count_nonzero(sel) < 2:
+            return 0.0
+        target = self.freqs[named[sel]]
+        weights = (target / np.hypot(sig[sel], self.rel_tolerance * f[sel])) ** 2
+        return float(1.0 / math.sqrt(weights.sum()))
 
     def _scale_loglik(self, k: np.ndarray, f: np.ndarray, sig: np.ndarray):
         """Per candidate factor (K,): joint log-likelihood, and the ID index (or -1) per luminaire.

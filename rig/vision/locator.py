@@ -32,6 +32,7 @@ from rig.errors import RigError
 from rig.model.camera import CameraModel
 from rig.model.room import Room
 from rig.vision import centre as ctr
+from rig.vision.assign import ASSIGN_TIE_NATS, assign_ids
 from rig.vision.boxes import frame_background, measure_box
 from rig.vision.centre_stage import OutlinedLed, outline_leds
 from rig.vision.decode import Decoded, FrequencyDecoder, IdClassifier, vote
@@ -210,7 +211,7 @@ class Locator:
         frame's row time over the camera file's."""
         measured, rejected = self.measure(view, regions, settings, background, camera)
         readings, scale = self.decode(measured)
-        found = []
+        found: list[tuple[IdentifiedRegion, np.ndarray, str]] = []
         for region, decoded in zip(measured, readings):
             m = region.measurement
             scores = decoded.scores
@@ -227,8 +228,8 @@ class Locator:
                 rejected.append(f"{region.where}: {self._unidentified_reason(decoded, scores)}")
                 continue
             freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
-            found.append(IdentifiedRegion(m, best, float(scores[best]), freq))
-        return self._at_most_two_each(found, rejected), rejected, scale
+            found.append((IdentifiedRegion(m, best, float(scores[best]), freq), scores, region.where))
+        return self.assign(found, rejected), rejected, scale
 
     def measure(self, view: FrameView, regions: list[Region], settings: DetectorSettings, background: float,
                 camera: CameraModel) -> tuple[list[MeasuredRegion], list[str]]:
@@ -249,8 +250,10 @@ class Locator:
         """Every measured region's ID as the frequency decoder reads it, with one row time for the
         whole frame, fitted with the IDs over all its luminaires; and that row time over the
         camera file's."""
-        scale = self.decoder.common_scale([region.estimate for region in measured])
-        return [self.decoder.decode(region.profile, scale, region.estimate) for region in measured], scale
+        estimates = [region.estimate for region in measured]
+        scale = self.decoder.common_scale(estimates)
+        sigma = self.decoder.scale_sigma(estimates, scale)
+        return [self.decoder.decode(region.profile, scale, region.estimate, sigma) for region in measured], scale
 
     def outline(self, view: FrameView, identified: list[IdentifiedRegion], camera: CameraModel,
                 rejected: list[str]) -> list[OutlinedLed]:
@@ -330,19 +333,20 @@ class Locator:
         result.rejected = rejected
         return result
 
-    def _at_most_two_each(self, found: list[IdentifiedRegion], rejected: list[str]) -> list[IdentifiedRegion]:
-        """A room LED is seen once; a second region with its ID is a reflection or an error.
-        Keep the two most confident of each ID: the pose's consistency test picks between them."""
-        found.sort(key=lambda f: -f.score)
-        count: dict[int, int] = {}
-        kept = []
-        for item in found:
-            count[item.index] = count.get(item.index, 0) + 1
-            if count[item.index] > 2:
-                rejected.append(f"a third region decoded as {self.room.leds[item.index].id}; dropped")
-                continue
-            kept.append(item)
-        return kept
+    def assign(self, found: list[tuple[IdentifiedRegion, np.ndarray, str]],
+               rejected: list[str]) -> list[IdentifiedRegion]:
+        """One disc per ID over the whole frame (rig.vision.assign): the named regions that keep
+        their ID, each region's scores beside it; a second disc at an ID's frequency is a reflection or a glint, in `rejected`
+        with its figures, unless its likelihood ties the first's, when the pose decides."""
+        kept, losers = assign_ids([scores for _, scores, _ in found], ASSIGN_TIE_NATS, self.decoder.min_score)
+        for i, (holder, nats) in losers.items():
+            item, _, where = found[i]
+            led = self.room.leds[item.index].id
+            rejected.append(f"{where}: a second disc at {led}'s frequency ({item.frequency_hz:.0f} Hz, score "
+                            f"{item.score:.2f} against {found[holder][0].score:.2f}, {nats:.1f} nats less likely "
+                            f"than the disc at {found[holder][0].frequency_hz:.0f} Hz): a reflection or a glint, "
+                            f"unassigned")
+        return [found[i][0] for i in kept]
 
     def _unidentified_reason(self, decoded, scores) -> str:
         if self.classifier is None:
