@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from rig.model.pose import Pose
 from rig.model.room import Led, Room
