@@ -81,3 +81,30 @@ def test_a_glint_at_an_leds_frequency_and_a_window_are_rejected_and_the_led_name
     assert any("a second disc at LED8's frequency" in why and "unassigned" in why for why in res.rejected)
     assert any(why.split(": ", 1)[1].startswith("not modulated: peak") for why in res.rejected if ": " in why)
     assert np.linalg.norm(np.array(res.position_m) - EASY_POSE.position) < 0.01
+
+
+class _UnsureOf:
+    """A classifier stand-in (replacing the physics) that calls LED7's disc LED8, unsure (0.7)."""
+    replaces_physics = True
+
+    def __init__(self, room):
+        self.decoder = FrequencyDecoder(room)
+        self.ids = [led.id for led in room.leds]
+
+    def scores(self, crop, profile, crop_row_time_s=None):
+        s = self.decoder.scores(crop, profile)
+        if np.argmax(s) == self.ids.index("LED7"):
+            s = np.zeros_like(s)
+            s[self.ids.index("LED8")] = 0.7
+        return s
+
+
+def test_a_second_disc_less_likely_at_an_id_is_rejected_before_the_pose_with_its_scores(room, camera):
+    frame = Simulator(room, camera).render(EASY_POSE, seed=3)
+    assert {"LED7", "LED8"} <= {led.id for led in frame.leds}
+    res = Locator(room, camera, classifier=_UnsureOf(room)).locate_bayer(frame.bayer)
+    assert res.ok, res.reason
+    assert [led.id for led in res.leds + res.dropped].count("LED8") == 1
+    why = next(w for w in res.rejected if "a second disc at LED8's frequency" in w)
+    assert "score 0.70 against" in why and "nats less likely" in why and "unassigned" in why
+    assert np.linalg.norm(np.array(res.position_m) - EASY_POSE.position) < 0.01
