@@ -27,7 +27,6 @@ import time
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from enum import Enum
 from pathlib import Path
 from typing import Callable
 
@@ -35,6 +34,7 @@ from rig import __version__
 from rig.capture.files import build_sidecar, encode_frame, json_safe, write_frame
 from rig.capture.layout import FolderInUse, FolderLock, SessionFolder, find_unfinished, frame_stem
 from rig.capture.request import MAX_IMAGES, MIN_STEP_DEG, validate_request
+from rig.capture.state import SessionState
 from rig.devices.base import Camera, RawFrame, Servo, ServoFault, ServoTimeout
 from rig.errors import DeviceError, RigError
 from rig.health import BusyWorkers
@@ -45,16 +45,6 @@ log = logging.getLogger("rig.capture")
 MAX_CLAMP_DEG = 2.0      # how far a full turn may overrun the servo's upper limit
 CAPTURE_DEADLINE_S = 60.0   # one capture (after the move): past this the rig thread counts as stuck
 SAVE_DEADLINE_S = 180.0     # one frame's demosaic, locate and writes: past this a saver is stuck
-
-
-class SessionState(str, Enum):
-    STANDBY = "standby"
-    RUNNING = "running"
-    DONE = "done"
-    ERROR = "error"
-
-    def __str__(self) -> str:
-        return self.value
 
 
 class SessionError(RigError):

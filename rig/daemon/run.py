@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Callable, NamedTuple
 
 from rig import __version__
 from rig.capture.layout import FolderLock
+from rig.capture.state import SessionState
 from rig.config import Config, load, positioning_summary
 from rig.daemon.notify import Notifier
 from rig.devices.display import Display, DisplayCommand, ScreenView
@@ -60,15 +61,9 @@ OPENING_ON_SCREEN = "opening devices..."   # the screen's status while the devic
 DEADLINES = {"devices": 120.0, "capture": 60.0, "save": 180.0, "control socket": 15.0}
 
 
-class DaemonState(str, Enum):
-    """What the daemon is doing, as the status answer and the screen name it."""
-    STANDBY = "standby"
-    RUNNING = "running"
-    DONE = "done"
-    ERROR = "error"
-
-    def __str__(self) -> str:
-        return self.value
+# What the daemon is doing, as the status answer and the screen name it: its session's state, or
+# ERROR while a Trouble holds.
+DaemonState = SessionState
 
 
 class Trouble(Enum):
@@ -223,7 +218,6 @@ class Daemon:
         return True
 
     def _idle(self) -> bool:
-        from rig.capture.session import SessionState
         running = self.runner is not None and (self.runner.state == SessionState.RUNNING or not self.runner.wait(0))
         return not running and not self._devices_busy
 
@@ -257,7 +251,7 @@ class Daemon:
         With `wait_for_devices` (the screen's Start), a Start while the devices open is kept and
         begins as soon as they are open (`_on_devices`), or is answered with why not."""
         from rig.capture.request import validate_request
-        from rig.capture.session import SessionError, SessionState
+        from rig.capture.session import SessionError
 
         try:
             point, step = validate_request(point_text, step_text)
@@ -291,14 +285,12 @@ class Daemon:
         return True, verb
 
     def _stop(self) -> str:
-        from rig.capture.session import SessionState
         if self.runner is not None and self.runner.state == SessionState.RUNNING:
             self.runner.stop()
             return "stopping after this image"
         return "nothing to stop"
 
     def _on_session(self, update) -> None:
-        from rig.capture.session import SessionState
         self.update = update
         shot = f"{update.folder}/{update.last_file}"
         if update.pose and update.last_file and shot != self._published:
@@ -320,7 +312,6 @@ class Daemon:
             self.message = f"stopped after image {update.iteration}"
 
     def _on_signal(self, signum: int) -> None:
-        from rig.capture.session import SessionState
         name = signal.Signals(signum).name
         if self.stopping:
             return
