@@ -27,6 +27,13 @@ def test_room_round_trip(tmp_path, room):
     assert again.leds == room.leds
 
 
+def test_a_height_band_survives_a_round_trip(tmp_path, room):
+    banded = Room(room.leds, room.source, camera_height_m=(0.2, 0.35))
+    banded.save(tmp_path / "room.toml")
+    assert Room.load(tmp_path / "room.toml").camera_height_m == (0.2, 0.35)
+    assert Room.load(None).camera_height_m is None
+
+
 @pytest.mark.parametrize("text, message", [
     ("", r"no \[\[led\]\] entries"),
     ("[[led]]\nid='A'\nfrequency_hz=1000\nposition_m=[0,0,2]\n", r"led\[0\].diameter_m: missing"),
@@ -42,6 +49,10 @@ def test_room_round_trip(tmp_path, room):
     ("[[led]]\nid='A'\nfrequency_hz=1000\ndiameter_m=0.1\nposition_m=" + "[" * 9 + "0" + "]" * 9,
      "nested more than 8 deep"),
     ("[[led]\n", "not valid TOML"),
+    ("camera_height_m = [0.5, 0.2]\n[[led]]\nid='A'\nfrequency_hz=1000\nposition_m=[0,0,2]\ndiameter_m=0.1\n",
+     r"camera_height_m: expected \[lo, hi\]"),
+    ("camera_height_m = 0.3\n[[led]]\nid='A'\nfrequency_hz=1000\nposition_m=[0,0,2]\ndiameter_m=0.1\n",
+     r"camera_height_m: expected \[lo, hi\]"),
 ])
 def test_bad_room_files(tmp_path, text, message):
     path = tmp_path / "bad.toml"

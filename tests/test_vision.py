@@ -368,3 +368,41 @@ def test_planar_twin_is_decided_by_the_mounting_tilt_or_the_outlines():
     assert chosen.ok and np.linalg.norm(chosen.pose.position - truth.position) < 0.01
     undecided = solve_pose(obj, img, matrix, max_residual_px=27.0, verify=lambda pose: 0.03, max_cost=0.05)
     assert not undecided.ok and "ambiguous" in undecided.reason and "outline costs" in undecided.reason
+
+
+def _three_led_view(room, camera):
+    """LED7, LED8 and LED14 seen from a camera 0.256 m up, tilted 5°: P3P gives four poses that
+    place those three centres alike, the others 0.7-1.8 m up."""
+    obj = np.array([room.by_id(name).position for name in ("LED7", "LED8", "LED14")])
+    truth = Pose.upward([1.05, 1.35, 0.256], 20.0, 5.0, 0.0)
+    return obj, reprojection(truth, obj, camera.matrix), truth
+
+
+def test_the_rooms_height_band_chooses_among_p3p_candidates_the_outlines_cannot_tell_apart(room, camera):
+    obj, img, truth = _three_led_view(room, camera)
+    undecided = solve_pose(obj, img, camera.matrix, max_residual_px=3.0, verify=lambda pose: 0.03, max_cost=0.05)
+    assert not undecided.ok and "plausible poses" in undecided.reason
+    banded = solve_pose(obj, img, camera.matrix, max_residual_px=3.0, verify=lambda pose: 0.03, max_cost=0.05,
+                        height_band=(0.1, 0.5))
+    assert banded.ok and np.linalg.norm(banded.pose.position - truth.position) < 1e-3
+    outside = solve_pose(obj, img, camera.matrix, max_residual_px=3.0, height_band=(2.0, 2.5))
+    assert not outside.ok and "outside the room's camera_height_m [2, 2.5] m" in outside.reason
+    assert "0.26" in outside.reason
+
+
+def test_a_coplanar_twin_outside_the_height_band_loses():
+    obj, img, matrix, truth = _planar_narrow_view()     # the twin 3 cm below the floor
+    sol = solve_pose(obj, img, matrix, max_residual_px=27.0, height_band=(-0.01, 0.5))
+    assert sol.ok and np.linalg.norm(sol.pose.position - truth.position) < 0.01
+
+
+def test_a_room_files_height_band_keeps_the_fix_inside_it_and_refuses_one_outside(tmp_path, room, full_frame, camera):
+    def located(band: str):
+        path = tmp_path / "room.toml"
+        path.write_text(band + "\n" + room.dumps())
+        return Locator(Room.load(path), camera).locate_bayer(full_frame.bayer, "BGGR", 64)
+    inside = located("camera_height_m = [0.2, 0.3]")
+    assert inside.ok and np.linalg.norm(np.array(inside.position_m) - EASY_POSE.position) < 0.01
+    outside = located("camera_height_m = [1.0, 1.5]")
+    assert not outside.ok
+    assert "outside the room's camera_height_m [1, 1.5] m" in outside.reason and "0.26" in outside.reason

@@ -22,6 +22,9 @@ positions in the file's own coordinates.
 Optional, as `vlp-rig survey solve` writes them: `sigma_m = [sx, sy, sz]` on a luminaire (its
 position's 1-sigma uncertainty per axis) and a top-level `[survey]` table saying how the positions
 were found (the frame's definition, the scale, the captures); both are kept as read.
+
+Optional, top-level: `camera_height_m = [lo, hi]`, the band of heights above the floor the camera
+is mounted within; the pose stage prefers the candidate poses inside it and refuses when none is.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ MIRROR_X = np.diag([-1.0, 1.0, 1.0])     # file coordinates <-> the right-handed
 _LED_KEYS: dict[str, type | tuple[type, ...]] = {"id": str, "frequency_hz": (int, float), "position_m": list, "diameter_m": (int, float)}
 SIGMA_KEY = "sigma_m"        # optional per luminaire: [sx, sy, sz], 1-sigma of its position
 SURVEY_KEY = "survey"        # optional top-level table: how the positions were found
+HEIGHT_KEY = "camera_height_m"   # optional top-level [lo, hi]: the camera's mounting heights
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,7 @@ class Room:
     source: str = "<embedded thesis room>"
     surveyed_from_below: bool = False      # x mirrored: the plan was drawn looking up
     survey: dict | None = field(default=None, compare=False)   # [survey]: how the positions were found
+    camera_height_m: tuple[float, float] | None = None   # the band the camera is mounted within
 
     def right_handed(self) -> "Room":
         """The room in a right-handed frame (x negated when the file was surveyed from below)."""
@@ -72,13 +77,13 @@ class Room:
 
     def other_handedness(self) -> "Room":
         """The same file read with the other declaration (the mirror-image room)."""
-        return Room(self.leds, self.source, not self.surveyed_from_below)
+        return Room(self.leds, self.source, not self.surveyed_from_below, camera_height_m=self.camera_height_m)
 
     def mirrored(self) -> "Room":
         """The mirror image (x -> -x), declared the other way: what the file would be if its
         handedness were the other one."""
         leds = [replace(led, position_m=(-led.position_m[0], *led.position_m[1:])) for led in self.leds]
-        return Room(tuple(leds), self.source, not self.surveyed_from_below)
+        return Room(tuple(leds), self.source, not self.surveyed_from_below, camera_height_m=self.camera_height_m)
 
     def builtin_twin(self) -> str | None:
         """The `builtin:NAME` room that holds these very LEDs declared with the other handedness,
@@ -104,7 +109,7 @@ class Room:
         return np.array([led.position_m for led in self.leds], dtype=np.float64)
 
     def with_leds(self, leds) -> "Room":
-        return Room(tuple(leds), self.source, self.surveyed_from_below, self.survey)
+        return Room(tuple(leds), self.source, self.surveyed_from_below, self.survey, self.camera_height_m)
 
     # --- files -------------------------------------------------------------------------------
 
@@ -128,10 +133,10 @@ class Room:
     @classmethod
     def parse(cls, text: str, source: str = "<room>") -> "Room":
         doc = parse_toml(text, source)
-        unknown = set(doc) - {"led", MIRROR_KEY, SURVEY_KEY}
+        unknown = set(doc) - {"led", MIRROR_KEY, SURVEY_KEY, HEIGHT_KEY}
         if unknown:
             raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; a room file holds [[led]] tables "
-                              f"and optionally {MIRROR_KEY} = true and a [{SURVEY_KEY}] table")
+                              f"and optionally {MIRROR_KEY} = true, {HEIGHT_KEY} = [lo, hi] and a [{SURVEY_KEY}] table")
         survey = doc.get(SURVEY_KEY)
         if survey is not None and not isinstance(survey, dict):
             raise ConfigError(f"{source}: {SURVEY_KEY}: expected a table, got {survey!r}")
@@ -143,10 +148,12 @@ class Room:
             raise ConfigError(f"{source}: no [[led]] entries")
         leds = [_parse_led(entry, f"{source}: led[{i}]") for i, entry in enumerate(entries)]
         _check_unique(leds, source)
-        return cls(tuple(leds), source, below, survey)
+        return cls(tuple(leds), source, below, survey, _parse_height_band(doc.get(HEIGHT_KEY), source))
 
     def dumps(self) -> str:
         head: dict[str, object] = {MIRROR_KEY: True} if self.surveyed_from_below else {}
+        if self.camera_height_m is not None:
+            head[HEIGHT_KEY] = list(self.camera_height_m)
         if self.survey:
             head[SURVEY_KEY] = self.survey
         return tomli_w.dumps({**head, "led": [_led_doc(led) for led in self.leds]})
@@ -161,6 +168,17 @@ def _led_doc(led: Led) -> dict:
     if led.sigma_m is not None:
         doc[SIGMA_KEY] = [round(float(v), 6) for v in led.sigma_m]
     return doc
+
+
+def _parse_height_band(value, source: str) -> tuple[float, float] | None:
+    """The camera's mounting band [lo, hi] in metres above the floor, or None where not stated."""
+    if value is None:
+        return None
+    numbers = isinstance(value, list) and len(value) == 2 and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+    if not numbers or not 0 <= value[0] <= value[1]:
+        raise ConfigError(f"{source}: {HEIGHT_KEY}: expected [lo, hi] in metres with 0 <= lo <= hi, got {value!r}")
+    return float(value[0]), float(value[1])
 
 
 def _parse_sigma(value, where: str) -> tuple[float, float, float] | None:

@@ -67,10 +67,12 @@ def reprojection(pose: Pose, object_points: np.ndarray, matrix: np.ndarray) -> n
 
 def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, *,
                max_residual_px: float | Sequence[float], max_tilt_deg: float = 60.0, agree_m: float = 0.02,
-               verify=None, max_cost: float = 0.05) -> PoseSolution:
+               verify=None, max_cost: float = 0.05, height_band: tuple[float, float] | None = None) -> PoseSolution:
     """Camera pose from 2-D/3-D correspondences (ideal pixels), robust to one bad LED in five.
 
     max_residual_px: the consistency limit, one for all points or one per point.
+    height_band: the heights (lo, hi) the camera is mounted within (the room file's): a candidate
+    outside loses to one inside, and a pose with none inside is refused.
     """
     obj = np.asarray(object_points, np.float64).reshape(-1, 3)
     img = np.asarray(image_points, np.float64).reshape(-1, 2)
@@ -86,7 +88,7 @@ def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.n
     if n == 3:
         if _repeats(obj):
             return PoseSolution(None, none, nan, float("nan"), "3 regions but only 2 different LEDs")
-        return _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost)
+        return _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost, height_band)
     for size in range(n, 3, -1):
         found = []
         for subset in itertools.combinations(range(n), size):
@@ -117,10 +119,15 @@ def solve_pose(object_points: np.ndarray, image_points: np.ndarray, matrix: np.n
             else:
                 pose = _sqpnp(obj[inliers], img[inliers], matrix, max_tilt_deg) or best_pose
             twin = _planar_twin(pose, obj[inliers], img[inliers], matrix, limit[inliers], max_tilt_deg, agree_m)
+            if twin is not None and in_band(pose, height_band) != in_band(twin, height_band):
+                pose, twin = (pose if in_band(pose, height_band) else twin), None
             if twin is not None:
                 pose, why = _choose_by_outlines(pose, twin, verify, max_cost)
                 if pose is None:
                     return PoseSolution(None, none, nan, float("nan"), f"ambiguous: {why}", (found[0][2], twin))
+            if not in_band(pose, height_band):
+                return PoseSolution(None, none, nan, float("nan"), _band_refusal([pose] + [twin] * (twin is not None),
+                                                                                height_band), (pose,))
             res = np.linalg.norm(reprojection(pose, obj, matrix) - img, axis=1)
             inliers = res <= limit
             return PoseSolution(pose, inliers, res, float(np.sqrt(np.mean(res[inliers] ** 2))))
@@ -180,10 +187,11 @@ def _decisive(best_cost: float, other_cost: float, best: Pose, other: Pose) -> b
 
 
 def refine_from(start: Pose, object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, *,
-                max_residual_px: float, max_tilt_deg: float = 60.0) -> PoseSolution | None:
+                max_residual_px: float, max_tilt_deg: float = 60.0,
+                height_band: tuple[float, float] | None = None) -> PoseSolution | None:
     """Levenberg-Marquardt from `start` on every point (ideal pixels), in place of the search over
     subsets and solvers: the solution, or None unless each point fits within `max_residual_px`
-    and the pose is physically plausible (a stream's fast path, rig.vision.pose_stage)."""
+    and the pose is physically plausible and within `height_band` (a stream's fast path, rig.vision.pose_stage)."""
     obj = np.asarray(object_points, np.float64).reshape(-1, 3)
     img = np.asarray(image_points, np.float64).reshape(-1, 2)
     try:
@@ -193,7 +201,7 @@ def refine_from(start: Pose, object_points: np.ndarray, image_points: np.ndarray
         return None
     pose = Pose.from_opencv(rvec, tvec)
     res = np.linalg.norm(reprojection(pose, obj, matrix) - img, axis=1)
-    if not np.all(res <= max_residual_px) or not _plausible(pose, obj, max_tilt_deg):
+    if not np.all(res <= max_residual_px) or not _plausible(pose, obj, max_tilt_deg) or not in_band(pose, height_band):
         return None
     return PoseSolution(pose, np.ones(len(obj), bool), res, float(np.sqrt(np.mean(res ** 2))))
 
@@ -282,7 +290,20 @@ def _level_candidates(obj, img, matrix):
     return [(pose.rvec.reshape(3, 1), pose.tvec.reshape(3, 1))]
 
 
-def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost) -> PoseSolution:
+def in_band(pose: Pose, band: tuple[float, float] | None) -> bool:
+    """Whether the camera is within the mounting heights `band` (always, where none is stated)."""
+    return band is None or band[0] <= float(pose.position[2]) <= band[1]
+
+
+def _band_refusal(poses: list[Pose], band: tuple[float, float] | None) -> str:
+    """Why candidate poses all outside the mounting band are no fix: the band and their heights."""
+    assert band is not None
+    heights = ", ".join(f"{float(p.position[2]):.2f}" for p in poses)
+    return (f"the camera would be at {heights} m, outside the room's camera_height_m "
+            f"[{band[0]:g}, {band[1]:g}] m")
+
+
+def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost, height_band=None) -> PoseSolution:
     n = len(obj)
     try:
         count, rvecs, tvecs = cv2.solveP3P(obj, img, matrix, None, flags=cv2.SOLVEPNP_P3P)
@@ -294,6 +315,10 @@ def _three_points(obj, img, matrix, max_tilt_deg, verify, max_cost) -> PoseSolut
         if _plausible(pose, obj, max_tilt_deg):
             if all(np.linalg.norm(pose.position - p.position) > 0.02 for p in poses):
                 poses.append(pose)
+    if poses and not any(in_band(p, height_band) for p in poses):
+        return PoseSolution(None, np.zeros(n, bool), np.full(n, np.nan), float("nan"),
+                            f"3 identified LEDs: {_band_refusal(poses, height_band)}", tuple(poses))
+    poses = [p for p in poses if in_band(p, height_band)]
     if len(poses) > 1 and verify is not None:
         ranked = sorted((verify(p), k) for k, p in enumerate(poses))
         passing = [k for cost, k in ranked if cost <= max_cost]

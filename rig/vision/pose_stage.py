@@ -177,7 +177,8 @@ class PoseStage:
         return solve_pose(obj, img, camera.matrix, max_residual_px=self.residual_limits(outlined, camera, loose),
                           max_tilt_deg=self.max_tilt_deg,
                           verify=lambda pose: pose_outline_cost(outlined, pose, camera),
-                          max_cost=outline_limit(outlined, self.max_outline_cost))
+                          max_cost=outline_limit(outlined, self.max_outline_cost),
+                          height_band=self.room.camera_height_m)
 
     # --- a stream's fast path ----------------------------------------------------------------
 
@@ -198,9 +199,9 @@ class PoseStage:
         cost, detail = self.refine_centres(outlined, start, camera)
         sol = refine_from(predicted, obj, np.array([f.centre for f in outlined]), camera.matrix,
                           max_residual_px=residual_limit_px(self.consistency_rad, camera.fx),
-                          max_tilt_deg=self.max_tilt_deg)
+                          max_tilt_deg=self.max_tilt_deg, height_band=self.room.camera_height_m)
         if sol is None:
-            return "a luminaire is off the pose predicted"
+            return "a luminaire is off the pose predicted, or the pose is outside the mounting band"
         if cost > outline_limit(outlined, self.max_outline_cost):
             return f"outline check failed ({detail})"
         if np.linalg.norm(sol.found_pose().position - predicted.position) > max_jump_m:
