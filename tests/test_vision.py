@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -406,3 +408,25 @@ def test_a_room_files_height_band_keeps_the_fix_inside_it_and_refuses_one_outsid
     outside = located("camera_height_m = [1.0, 1.5]")
     assert not outside.ok
     assert "outside the room's camera_height_m [1, 1.5] m" in outside.reason and "0.26" in outside.reason
+
+
+@pytest.fixture(scope="module")
+def small_led_frame(camera):
+    """The thesis layout of 40 mm LEDs, blooming (the small-leds scenario's look): discs whose
+    edge noise alone is about 2 % of their radius."""
+    from rig.sim.scenarios import small_led_room
+    room = small_led_room()
+    return room, Simulator(room, camera, scene=SceneOptions(peak_level=1.6, blur_sigma_px=2.5)).render(EASY_POSE, seed=3)
+
+
+def test_the_outline_limit_grows_with_a_small_discs_edge_noise(small_led_frame, camera):
+    room, frame = small_led_frame
+    # a limit of 0.02 is below the 3 % these discs' edges alone put on the right pose's outlines
+    res = Locator(room, camera, max_outline_cost=0.02).locate_bayer(frame.bayer, "BGGR", 64)
+    assert res.ok, res.reason
+    assert np.linalg.norm(np.array(res.position_m) - EASY_POSE.position) < 0.01
+    # a diameter 20 % wrong in the room file is still refused, the noise named beside the limit
+    wrong = room.with_leds([replace(led, diameter_m=0.048) if led.id == "LED13" else led for led in room.leds])
+    res = Locator(wrong, camera).locate_bayer(frame.bayer, "BGGR", 64)
+    assert not res.ok and "outlines do not fit the pose" in res.reason
+    assert "3x their edge noise of 2." in res.reason

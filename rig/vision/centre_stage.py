@@ -19,7 +19,7 @@ from rig.model.room import Led, Room
 from rig.vision import centre as ctr
 from rig.vision.frames import FrameView
 from rig.vision.results import IdentifiedRegion, LedFix
-from rig.vision.uncertainty import centre_sigma_px
+from rig.vision.uncertainty import centre_sigma_px, outline_residual_parts
 
 
 # A disc is cut when its circle reaches out of the frame this far (share of its area inside). Not
@@ -47,6 +47,7 @@ class OutlinedLed:
     sigma_px: float = float("inf")   # standard deviation of each centre coordinate (ideal pixels)
     bbox: tuple = ()           # the box the result reports (the region's, or the detector's)
     glow: bool = False         # no rim to fit (centre.is_glow): the centre is its centre of light
+    edge_noise_px: float = 0.0   # the outline's scatter about its ellipse (outline_residual_parts), 0 if cut
 
     def to_led_fix(self, centre_px) -> LedFix:
         """The LedFix of this luminaire, its centre already in image pixels (see led_fixes)."""
@@ -78,8 +79,10 @@ def outline_leds(view: FrameView, identified: list[IdentifiedRegion], camera: Ca
         glow = not cut and ctr.is_glow(m, rms, r)
         if glow:                               # its row edges follow the stripes, its light does not
             centre = ctr.undistort_px(ctr.centre_of_light(m, view)[None], camera.matrix, camera.distortion)[0]
+        # the edge's own scatter, a perspective ellipse's shape taken out: what noise alone costs
+        noise_px = 0.0 if cut else outline_residual_parts(ideal, (cx, cy), r)[0]
         outlined.append(OutlinedLed(led, named.index, named.score, named.frequency_hz, m, ideal,
-                                    centre, r, fraction, cut, sigma, named.bbox or m.region.bbox, glow))
+                                    centre, r, fraction, cut, sigma, named.bbox or m.region.bbox, glow, noise_px))
     return outlined
 
 

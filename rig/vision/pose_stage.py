@@ -41,6 +41,10 @@ MAX_OUTLINE_COST = 0.05
 # a glow has been measured, so the limit stays above every right pose seen, and the outlines
 # still choose between candidates (pnp: 3x, or 1.5x with the mount's prior).
 GLOW_OUTLINE_LIMIT = 0.35
+# A right pose's outline cost is at least its discs' edge noise over their radius (each back-projected
+# outline's rms about its circle): a small disc's ~2 % (40 mm LEDs at 2.5 m, small-leds) against
+# 0.1 % on the thesis's 150 mm ones. The limit stays this many times above that noise floor.
+NOISE_OUTLINE_FACTOR = 3.0
 RESOLVE_JUMP_M = 0.02         # a re-solve moving the pose farther than this has jumped
 OUTLINE_MAX_SIGMA_M = 0.05     # an outline pose (two luminaires, a line) less certain than this is no pose
 MIN_RESIDUAL_LIMIT_PX = 1.5    # the consistency limit's floor, for short focal lengths
@@ -75,9 +79,19 @@ def sizes_count(outlined: list[OutlinedLed]) -> bool:
 
 
 def outline_limit(outlined: list[OutlinedLed], limit: float) -> float:
-    """The outline check's limit for these luminaires: `limit`, or GLOW_OUTLINE_LIMIT where one
-    is a glow."""
-    return max(limit, GLOW_OUTLINE_LIMIT) if any(f.glow for f in outlined) else limit
+    """The outline check's limit for these luminaires: GLOW_OUTLINE_LIMIT where one is a glow;
+    else `limit`, raised to NOISE_OUTLINE_FACTOR times what the discs' edge noise alone costs
+    (edge_noise_over_radius: a small disc carries little shape), at most GLOW_OUTLINE_LIMIT."""
+    if any(f.glow for f in outlined):
+        return max(limit, GLOW_OUTLINE_LIMIT)
+    return max(limit, min(GLOW_OUTLINE_LIMIT, NOISE_OUTLINE_FACTOR * edge_noise_over_radius(outlined)))
+
+
+def edge_noise_over_radius(outlined: list[OutlinedLed]) -> float:
+    """The outline cost that a right pose shows from edge noise alone: the whole discs' mean
+    edge scatter relative to their radius (0 with none whole)."""
+    whole = [f.edge_noise_px / f.radius_px for f in outlined if not f.cut and f.radius_px > 0]
+    return float(np.mean(whole)) if whole else 0.0
 
 
 def pose_outline_cost(outlined: list[OutlinedLed], pose: Pose, camera: CameraModel) -> float:
@@ -247,10 +261,14 @@ class PoseStage:
                                      for p in sol.candidates)
                 reason = f"{reason}; candidates {where}"
             return LocateResult(False, reason, leds=leds_out)
-        limit = outline_limit([f for f, ok in zip(outlined, sol.inliers) if ok], self.max_outline_cost)
+        used = [f for f, ok in zip(outlined, sol.inliers) if ok]
+        limit = outline_limit(used, self.max_outline_cost)
         if cost > limit:
+            noise = edge_noise_over_radius(used)
+            why = f", {NOISE_OUTLINE_FACTOR:g}x their edge noise of {100 * noise:.1f} % of the radius" * (
+                limit > self.max_outline_cost and not any(f.glow for f in used))
             return LocateResult(False, f"the luminaires' outlines do not fit the pose (cost {cost:.3f} > "
-                                       f"{limit:g}): {detail}", leds=leds_out)
+                                       f"{limit:.3g}{why}): {detail}", leds=leds_out)
         return self.pose_result(outlined, sol, camera, leds_out)
 
     def pose_result(self, outlined: list[OutlinedLed], sol: PoseSolution, camera: CameraModel,
