@@ -143,3 +143,28 @@ def test_the_fast_path_reads_every_luminaires_id_within_a_few_frames(room, strea
     newcomer = _ids_to_read(predicted + [Seen(1)], Prior(pose, 1.0, 0.0, known=known, turn=0))
     assert 1 in newcomer
     assert _ids_to_read(predicted, Prior(pose, 1.0, 0.0, moving=False, known=known)) == set(known)
+
+
+def test_the_fast_path_reads_ids_within_the_row_times_sigma_as_the_full_pipeline_does(room):
+    """A luminaire 5 % off its table frequency: beyond the 1 % drift and its own reading, within the
+    tolerance that a frame's row time known to ±3 % gives (the full pipeline's scale_sigma)."""
+    from test_vision import _profile
+    from rig.vision.decode import FrequencyDecoder
+    from rig.vision.tracking import _decode_expecting
+    decoder = FrequencyDecoder(room)
+    led = room.leds.index(room.by_id("LED12"))                # 3.5 kHz
+    profile = _profile(1.05 * room.leds[led].frequency_hz)
+    assert _decode_expecting(decoder, profile, 1.0, 0.0, led).best == -1
+    assert _decode_expecting(decoder, profile, 1.0, 0.03, led).best == led
+    full = decoder.decode(profile, 1.0, decoder.estimate(profile), 0.03)
+    assert full.best == led                                   # the full pipeline's reading agrees
+
+
+def test_a_fast_path_frame_keeps_the_row_time_and_its_sigma_its_full_locate_fitted(room, stream):
+    binned, frames, _ = stream
+    tracked = StreamLocator(Locator(room, binned))
+    results = [tracked.locate_bayer(b, p, bl, timestamp_s=n / FPS) for n, (b, p, bl, _) in enumerate(frames[:3])]
+    assert all(r.ok for r in results) and [r.tracked for r in results] == [False, True, True]
+    assert results[0].row_time_sigma > 0                    # fitted over the frame's luminaires
+    assert all(r.row_time_sigma == results[0].row_time_sigma and r.row_time_us == results[0].row_time_us
+               for r in results[1:])

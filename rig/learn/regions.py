@@ -62,7 +62,7 @@ def find_leds(view: FrameView, room: Room, camera: CameraModel, min_visible: flo
     camera, settings = locator.for_size(view.width, view.height)
     regions, background = detect_regions(view, settings)
     measured, _ = locator.measure(view, regions, settings, background, camera)
-    readings, _ = locator.decode(measured)
+    readings, *_ = locator.decode(measured)
     found: list[FoundLed] = []
     for region, decoded in zip(measured, readings):
         led = _disc_of(view, region.measurement, decoded, camera)

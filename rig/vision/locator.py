@@ -205,12 +205,12 @@ class Locator:
         return self._scaled[key]
 
     def identify(self, view: FrameView, regions: list[Region], settings: DetectorSettings, background: float,
-                 camera: CameraModel) -> tuple[list[IdentifiedRegion], list[str], float]:
+                 camera: CameraModel) -> tuple[list[IdentifiedRegion], list[str], float, float]:
         """The decode stage: each region measured and named (`measure`, `decode`, then the
-        classifier's vote). Returns the named regions, why the others were rejected, and the
-        frame's row time over the camera file's."""
+        classifier's vote). Returns the named regions, why the others were rejected, the
+        frame's row time over the camera file's and that ratio's relative sigma."""
         measured, rejected = self.measure(view, regions, settings, background, camera)
-        readings, scale = self.decode(measured)
+        readings, scale, sigma = self.decode(measured)
         found: list[tuple[IdentifiedRegion, np.ndarray, str]] = []
         for region, decoded in zip(measured, readings):
             m = region.measurement
@@ -229,7 +229,7 @@ class Locator:
                 continue
             freq = decoded.estimate.frequency_hz if decoded.estimate else float("nan")
             found.append((IdentifiedRegion(m, best, float(scores[best]), freq), scores, region.where))
-        return self.assign(found, rejected), rejected, scale
+        return self.assign(found, rejected), rejected, scale, sigma
 
     def measure(self, view: FrameView, regions: list[Region], settings: DetectorSettings, background: float,
                 camera: CameraModel) -> tuple[list[MeasuredRegion], list[str]]:
@@ -246,14 +246,14 @@ class Locator:
             measured.append(MeasuredRegion(where, m, self.decoder.estimate(m.profile)))
         return measured, rejected
 
-    def decode(self, measured: list[MeasuredRegion]) -> tuple[list[Decoded], float]:
+    def decode(self, measured: list[MeasuredRegion]) -> tuple[list[Decoded], float, float]:
         """Every measured region's ID as the frequency decoder reads it, with one row time for the
-        whole frame, fitted with the IDs over all its luminaires; and that row time over the
-        camera file's."""
+        whole frame, fitted with the IDs over all its luminaires; that row time over the camera
+        file's, and its relative sigma (scale_sigma)."""
         estimates = [region.estimate for region in measured]
         scale = self.decoder.common_scale(estimates)
         sigma = self.decoder.scale_sigma(estimates, scale)
-        return [self.decoder.decode(region.profile, scale, region.estimate, sigma) for region in measured], scale
+        return [self.decoder.decode(region.profile, scale, region.estimate, sigma) for region in measured], scale, sigma
 
     def outline(self, view: FrameView, identified: list[IdentifiedRegion], camera: CameraModel,
                 rejected: list[str]) -> list[OutlinedLed]:
@@ -316,12 +316,12 @@ class Locator:
             return failed(f"camera file {camera.source} has no row_time_us; LED IDs cannot be decoded", started)
         regions, background = detect_regions(view, settings)
         lap("detect")
-        candidates, rejected, scale = self.identify(view, regions, settings, background, camera)
+        candidates, rejected, scale, sigma = self.identify(view, regions, settings, background, camera)
         lap("decode")
         result = self._centres_and_pose(view, candidates, camera, rejected, lap)
         result.timings = lap.timings
         result.background_level = background
-        describe_frame(result, camera, scale)
+        describe_frame(result, camera, scale, sigma)
         return result
 
     def _centres_and_pose(self, view, identified, camera, rejected, lap) -> LocateResult:

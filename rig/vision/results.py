@@ -97,6 +97,7 @@ class LocateResult:
     dropped: list[LedFix] = field(default_factory=list)  # identified, but left out of the pose
     rejected: list[str] = field(default_factory=list)   # why candidate regions were dropped
     row_time_us: float | None = None        # the row time the frame's stripes show (this image)
+    row_time_sigma: float = 0.0             # its relative 1-sigma (decode's scale_sigma; 0: the file's stands)
     border_px: tuple[float, float] | None = None   # centred border against the camera file, if any
     notes: list[str] = field(default_factory=list)  # what the user should know (row time, border)
     covariance: np.ndarray | None = None    # 6x6: position (room m), rotation about room axes (rad)
@@ -154,10 +155,11 @@ def failed(reason: str, started: float) -> LocateResult:
     return LocateResult(False, reason, elapsed_ms=(time.perf_counter() - started) * 1e3)
 
 
-def describe_frame(result: LocateResult, camera: CameraModel, scale: float) -> None:
-    """The frame's row time (`scale` times the camera file's), border and the notes they call
-    for, on its result."""
+def describe_frame(result: LocateResult, camera: CameraModel, scale: float, scale_sigma: float = 0.0) -> None:
+    """The frame's row time (`scale` times the camera file's, `scale_sigma` its relative
+    sigma), border and the notes they call for, on its result."""
     result.row_time_us = camera.decoding_row_time_us() * scale
+    result.row_time_sigma = scale_sigma
     if abs(scale - 1) > ROW_TIME_WARN:
         result.notes.append(f"the stripes show {result.row_time_us:.3f} µs rows, the camera file "
                             f"{camera.source} says {camera.row_time_us:.3f} µs ({(scale - 1) * 100:+.1f} %)")

@@ -10,7 +10,8 @@ and the frame is located with what that prediction spares, in place of the full 
   place of detecting luminaires over the whole frame;
 - IDs: each region's blink frequency read by the decoder's own Hann reading (its sinusoid fit
   where that does not settle it) with the stream's row time (the factor the last full locate
-  fitted, in place of fitting it again), and required to name the luminaire predicted there;
+  fitted, in place of fitting it again, within that fit's sigma as the full pipeline's tolerance
+  has it), and required to name the luminaire predicted there;
   ID_READS luminaires a frame in turn (every one within a few frames, each new one at once, all
   of them when the motion is not known): the pose cannot leave the last fix by more than
   max_jump_m, so a wrong name can only come from a prediction shifted as a whole, which any one
@@ -69,6 +70,7 @@ class Prior:
     moving: bool = True        # extrapolated from two fixes; False: the last fix held (one fix, or a jump)
     known: dict = field(default_factory=dict)   # LED index -> (frequency Hz, score) last read in the stream
     turn: int = 0              # which of the predicted luminaires have their IDs read this frame
+    scale_sigma: float = 0.0   # its relative sigma, as the full locate that fitted it found
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,7 @@ class StreamLocator:
         self.fallbacks: Counter = Counter()
         self._history: list[tuple[float, Pose]] = []     # the last two fixes (time, right-handed pose)
         self._scale = 1.0
+        self._scale_sigma = 0.0
         self._background: float | None = None
         self._since_full = 0
         self._frames = 0
@@ -140,6 +143,7 @@ class StreamLocator:
         if result.row_time_us is not None and result.ok:
             camera = self.locator.for_size(view.width, view.height)[0]
             self._scale = result.row_time_us / camera.decoding_row_time_us()
+            self._scale_sigma = result.row_time_sigma
         if result.background_level is not None:
             self._background = result.background_level
         self._remember(t, result)
@@ -160,20 +164,22 @@ class StreamLocator:
         t1, last = self._history[-1]
         if not 0 <= t - t1 <= self.max_gap_s:
             return None
+        held = Prior(last, self._scale, self._background, moving=False, known=self._known, turn=self._frames,
+                     scale_sigma=self._scale_sigma)
         if len(self._history) < 2:
-            return Prior(last, self._scale, self._background, moving=False, known=self._known, turn=self._frames)
+            return held
         t0, before = self._history[0]
         if t1 <= t0:
-            return Prior(last, self._scale, self._background, moving=False, known=self._known, turn=self._frames)
+            return held
         ahead = (t - t1) / (t1 - t0)
         velocity = (last.position - before.position) / (t1 - t0)
         # the turn from the fix before to the last, in room axes (camera-to-room C1 = D C0)
         turn, _ = cv2.Rodrigues(last.rotation.T @ before.rotation)
         if np.linalg.norm(velocity) > MAX_SPEED_M_S or np.linalg.norm(turn) > MAX_TURN_RAD:
-            return Prior(last, self._scale, self._background, moving=False, known=self._known, turn=self._frames)     # a jump: no rate to go on
+            return held                        # a jump: no rate to go on
         ahead_turn, _ = cv2.Rodrigues(turn * ahead)
         pose = Pose((ahead_turn @ last.rotation.T).T, last.position + velocity * (t - t1))
-        return Prior(pose, self._scale, self._background, known=self._known, turn=self._frames)
+        return replace(held, pose=pose, moving=True)
 
 
 def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_fraction: float = 0.04,
@@ -212,7 +218,7 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
         if p.index not in read:
             candidates.append(_as_last_read(m, p.index, prior, len(locator.room.leds)))
             continue
-        decoded = _decode_expecting(locator.decoder, m.profile, prior.scale, p.index)
+        decoded = _decode_expecting(locator.decoder, m.profile, prior.scale, prior.scale_sigma, p.index)
         if decoded.best >= 0 and decoded.best != p.index:
             return f"{led.id} predicted, {locator.room.leds[decoded.best].id} decoded"
         if decoded.best < 0:
@@ -236,7 +242,7 @@ def locate_predicted(locator: Locator, view: FrameView, prior: Prior, *, margin_
     result.rejected = rejected
     result.tracked = True
     result.background_level = prior.background
-    describe_frame(result, camera, prior.scale)
+    describe_frame(result, camera, prior.scale, prior.scale_sigma)
     return result
 
 
@@ -261,18 +267,19 @@ def _as_last_read(m, index: int, prior: Prior, leds: int) -> IdentifiedRegion:
     return IdentifiedRegion(m, index, float(score), float(frequency_hz))
 
 
-def _decode_expecting(decoder, profile, scale: float, expected: int):
+def _decode_expecting(decoder, profile, scale: float, scale_sigma: float, expected: int):
     """The region's ID as the frequency decoder reads it, the cheap way first: the plain Hann
     spectrum's peak (hann_frequency, the decoder's own second reading), which settles it when it
     names the LED predicted there. Otherwise the sinusoid fit on the spectrum's highest peak
     decides, as the full pipeline's would: a luminaire whose strongest stripes are not the
-    predicted LED's is refused by the caller, whatever its weaker peaks say."""
+    predicted LED's is refused by the caller, whatever its weaker peaks say. The tolerance is the
+    full pipeline's: the row time `scale` within its `scale_sigma`."""
     quick = hann_frequency(profile, *decoder.band)
     if quick is not None:
-        decoded = decoder.decode(profile, scale, quick)
+        decoded = decoder.decode(profile, scale, quick, scale_sigma)
         if decoded.best == expected:
             return decoded
-    return decoder.decode(profile, scale, decoder.estimate(profile, candidates=1))
+    return decoder.decode(profile, scale, decoder.estimate(profile, candidates=1), scale_sigma)
 
 
 def predict_regions(locator: Locator, camera, pose: Pose, width: int, height: int, factor: int,
