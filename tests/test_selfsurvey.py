@@ -21,7 +21,8 @@ from rig.calib.selfsurvey import (HeightReference, SelfSurveyError, SolveOptions
 from rig.calib.survey import Sighting
 from rig.cli import main
 from rig.imaging.raw import tiff_bytes
-from rig.model.room import Room
+from rig.model.pose import Pose
+from rig.model.room import Led, Room
 from rig.sim import survey_walk as sw
 from rig.sim.render import Simulator
 
@@ -217,3 +218,71 @@ def test_walk_guidance_pins_luminaires_as_frames_come_in(room, half_camera, rng)
     assert early.why and not early.pinned and early.next_led in [led.id for led in room.leds]
     done = walk_progress(rough, half_camera, frames, options)
     assert not done.why and sorted(done.pinned) == sorted(led.id for led in room.leds) and done.next_led is None
+
+
+def _frames_at(room, camera, rng, spots):
+    """Frames taken where a person put the rig for each (x, y, heading): a few cm and degrees off."""
+    frames = []
+    for n, (x, y, heading) in enumerate(spots):
+        where = [x + rng.normal(0, 0.03), y + rng.normal(0, 0.03), HEIGHT + rng.normal(0, sw.HEIGHT_SIGMA_M)]
+        pose = Pose.upward(where, heading + rng.normal(0, 3), *rng.normal(0, sw.TILT_SIGMA_DEG, 2))
+        frames.append(WalkFrame(f"VLP_G_{n + 1}", [Sighting(i, c) for i, c in sw.projected_sightings(room, camera, pose, rng)],
+                                camera.size))
+    return frames
+
+
+def _grid_room() -> Room:
+    """12 luminaires 1.2 m apart over 4.8 x 3.6 m: more than one frame sees."""
+    return Room(tuple(Led(f"L{n + 1:02d}", 1000.0 + 500 * n, (0.6 + 1.2 * (n % 4), 0.6 + 1.2 * (n // 4), 2.70), 0.15)
+                      for n in range(12)), "<grid>")
+
+
+def _pinned_all(progress) -> bool:
+    return not progress.why and not progress.loose
+
+
+@pytest.mark.slow
+def test_following_the_walk_guidance_pins_every_luminaire_in_fewer_frames_than_random_positions(half_camera):
+    from rig.calib.selfsurvey import walk_progress
+
+    room, rng = _grid_room(), np.random.default_rng(3)
+    rough, options = sw.rough_room(room, rng), _options(room, rng)
+    xr, yr = sw.footprint(room, 0.2)
+    frames = _frames_at(room, half_camera, rng, [(rng.uniform(*xr), rng.uniform(*yr), 0.0)])
+    while not _pinned_all(progress := walk_progress(rough, half_camera, frames, options)) and len(frames) < 30:
+        assert progress.spot.target == progress.next_led or progress.why
+        frames += _frames_at(room, half_camera, rng, [(progress.spot.x_m, progress.spot.y_m, progress.spot.heading_deg)])
+    guided = len(frames)
+    assert guided < 15
+    for seed in (1, 2, 3):
+        rng = np.random.default_rng(seed)
+        spots = [(rng.uniform(*xr), rng.uniform(*yr), rng.uniform(0, 360)) for _ in range(guided)]
+        progress = walk_progress(rough, half_camera, _frames_at(room, half_camera, rng, spots), options)
+        assert not _pinned_all(progress), f"{guided} frames at random positions pinned them all too"
+
+
+def test_the_next_spot_frames_the_loosest_luminaire_with_a_pinned_neighbour(half_camera):
+    from rig.calib.walk_guide import next_spot
+
+    room = _grid_room()
+    ids = [led.id for led in room.leds]
+    sigmas = np.full(len(ids), 0.003)
+    sigmas[ids.index("L12")] = 0.04
+    spot = next_spot(ids, room.positions, sigmas, np.empty((0, 2)), half_camera, HEIGHT, 0.01)
+    assert spot.target == "L12" and spot.partner in ("L08", "L11") and {"L12", spot.partner} <= set(spot.in_view)
+    pose = Pose.upward([spot.x_m, spot.y_m, HEIGHT], spot.heading_deg)
+    seen = {i for i, _ in sw.projected_sightings(room, half_camera, pose, np.random.default_rng(0), 0.0)}
+    assert set(spot.in_view) <= seen
+    assert next_spot(ids, room.positions, np.full(len(ids), 0.003), np.empty((0, 2)), half_camera, HEIGHT, 0.01) is None
+
+
+def test_the_next_spot_moves_away_from_where_frames_were_taken(half_camera):
+    from rig.calib.walk_guide import next_spot
+
+    room = _grid_room()
+    ids = [led.id for led in room.leds]
+    sigmas = np.full(len(ids), 0.003)
+    sigmas[ids.index("L06")] = 0.02
+    first = next_spot(ids, room.positions, sigmas, np.empty((0, 2)), half_camera, HEIGHT, 0.01)
+    second = next_spot(ids, room.positions, sigmas, np.array([[first.x_m, first.y_m]]), half_camera, HEIGHT, 0.01)
+    assert np.hypot(second.x_m - first.x_m, second.y_m - first.y_m) > 0.3 and "L06" in second.in_view

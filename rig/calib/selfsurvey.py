@@ -35,6 +35,7 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial.transform import Rotation
 
 from rig.calib.survey import OUTLIER_PX, PIXEL_SIGMA, ROBUST_SCALE, Sighting
+from rig.calib.walk_guide import NextSpot, next_spot
 from rig.errors import RigError
 from rig.model.camera import CameraModel
 from rig.model.pose import Pose
@@ -868,6 +869,7 @@ class WalkProgress:
     unseen: list[str]
     why: str = ""                       # why nothing can be solved yet
     next_led: str | None = None          # the luminaire to stand under (or beside) next
+    spot: NextSpot | None = None         # where to stand for it: floor position and heading
 
 
 def walk_progress(rough: Room, camera: CameraModel, frames: list[WalkFrame], options: SolveOptions,
@@ -877,14 +879,28 @@ def walk_progress(rough: Room, camera: CameraModel, frames: list[WalkFrame], opt
     then the loosest)."""
     seen = {s.led_id for f in frames for s in f.sightings}
     unseen = [led.id for led in rough.leds if led.id not in seen]
+    ids = [led.id for led in rough.leds]
     try:
         result = solve_self_survey(rough, camera, frames, options)
     except SelfSurveyError as exc:
         counts = {led.id: sum(any(s.led_id == led.id for s in f.sightings) for f in frames) for led in rough.leds}
         target = unseen[0] if unseen else min(counts, key=lambda led_id: counts[led_id])
-        return WalkProgress(len(frames), [], [], unseen, str(exc), target)
+        sigmas = [np.inf if i in unseen else UNSOLVED_SIGMA_M / (1 + counts[i]) for i in ids]
+        spot = next_spot(ids, rough.positions, np.array(sigmas), np.empty((0, 2)), camera,
+                         options.camera_height_m, pinned_m, _diameter(rough))
+        return WalkProgress(len(frames), [], [], unseen, str(exc), target, spot)
     worst = {led.id: float(np.sqrt(np.linalg.eigvalsh(result.covariance[3 * i:3 * i + 3, 3 * i:3 * i + 3]).max()))
              for i, led in enumerate(result.leds)}
     pinned = [i for i, s in worst.items() if s <= pinned_m]
     loose = sorted(((i, s) for i, s in worst.items() if s > pinned_m), key=lambda item: -item[1])
-    return WalkProgress(len(frames), pinned, loose, unseen, "", loose[0][0] if loose else None)
+    floor = np.array([f.position_m[:2] for f in result.used_frames]).reshape(-1, 2)
+    spot = next_spot([led.id for led in result.leds], result.positions, np.array(list(worst.values())), floor,
+                     camera, options.camera_height_m, pinned_m, _diameter(rough))
+    return WalkProgress(len(frames), pinned, loose, unseen, "", loose[0][0] if loose else None, spot)
+
+
+UNSOLVED_SIGMA_M = 1.0     # a luminaire seen but not solved yet: loose, the fewer its frames the looser
+
+
+def _diameter(room: Room) -> float:
+    return float(max(led.diameter_m for led in room.leds))

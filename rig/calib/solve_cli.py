@@ -160,7 +160,8 @@ def register_walk(action) -> None:
     p = action.add_parser("walk", help="while walking: which luminaires are pinned yet, where to go next",
                           description="Survey the frames so far after each new one (in the order given; with "
                                       "--watch, also each new frame that appears in the folders) and say which "
-                                      "luminaires are pinned to ±1 cm and which to take frames of next.")
+                                      "luminaires are pinned to ±1 cm, which to take frames of next, and where "
+                                      "to stand for it (floor position and heading, room frame).")
     p.add_argument("captures", nargs="+", metavar="CAPTURE", help="frames or folders, in the order taken")
     p.add_argument("--like", required=True, metavar="ROUGH.toml", help="room file naming the luminaires")
     p.add_argument("--camera-height", type=float, required=True, metavar="M")
@@ -209,10 +210,11 @@ def _walk_line(name: str, progress, skipped) -> str:
     if skipped:
         return f"{name}: skipped ({skipped[0].reason})"
     head = f"{name}: {progress.frames} frame(s)"
+    go = f"; {progress.spot.describe()}" if progress.spot else ""
     if progress.why:
-        return f"{head}: not solved yet: {progress.why}; next: frames that see {progress.next_led}"
+        return f"{head}: not solved yet: {progress.why}; next: frames that see {progress.next_led}{go}"
     loose = ", ".join(f"{i} ±{100 * s:.1f} cm" for i, s in progress.loose)
     pinned = f"{len(progress.pinned)} of {len(progress.pinned) + len(progress.loose)} pinned"
     if not progress.loose:
         return f"{head}: all {len(progress.pinned)} luminaires pinned; run `survey solve` on these frames"
-    return f"{head}: {pinned}; loose: {loose}; next: frames around {progress.next_led}, from further to each side"
+    return f"{head}: {pinned}; loose: {loose}; next: frames of {progress.next_led}{go}"
