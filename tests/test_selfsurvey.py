@@ -286,3 +286,47 @@ def test_the_next_spot_moves_away_from_where_frames_were_taken(half_camera):
     first = next_spot(ids, room.positions, sigmas, np.empty((0, 2)), half_camera, HEIGHT, 0.01)
     second = next_spot(ids, room.positions, sigmas, np.array([[first.x_m, first.y_m]]), half_camera, HEIGHT, 0.01)
     assert np.hypot(second.x_m - first.x_m, second.y_m - first.y_m) > 0.3 and "L06" in second.in_view
+
+
+def test_the_touchscreen_survey_page_shows_the_walk_guidance(room, half_camera, rng):
+    from rig.calib.selfsurvey import walk_progress
+    from rig.calib.solve_cli import survey_view
+    from rig.devices.display.base import ScreenView
+    from rig.devices.display.sim import SimDisplay
+    from rig.protocols.nextion_spec import GUI
+
+    frames, _ = _walk(room, half_camera, rng, 30)
+    rough, options = sw.rough_room(room, rng), _options(room, rng)
+    progress = walk_progress(rough, half_camera, frames[:12], options)
+    display = SimDisplay()
+    try:
+        display.start(lambda command: None)
+        display.show(ScreenView(survey=survey_view("VLP_W_12.tiff", progress, [], len(room.leds))))
+        assert display.flush(10.0)
+        emu = display.emulator
+        assert emu.page == "survey"
+        pinned = display.shows("survey.t_pinned")
+        assert pinned == f"{len(progress.pinned)}/8 pinned +-1 cm"
+        if progress.spot is not None:
+            x, y = re.search(r"go to x (-?[\d.]+) y (-?[\d.]+) m, heading (\d+) deg", display.shows("survey.t_next")).groups()[:2]
+            assert (float(x), float(y)) == (round(progress.spot.x_m, 2), round(progress.spot.y_m, 2))
+        else:
+            assert display.shows("survey.t_next") == "all pinned: run survey solve"
+        assert display.shows("survey.t_sframe") == "VLP_W_12.tiff: 12 frame(s)"
+        assert [e for e in emu.errors if e[0]] == [] and all(GUI.check_instruction(c) is None for c in emu.commands if c)
+    finally:
+        display.close()
+
+
+@pytest.mark.slow
+def test_survey_walk_with_a_display_prints_the_next_floor_position(tmp_path, room, half_camera, rng, capsys):
+    walk = tmp_path / "walk"
+    _rendered_walk(walk, room, half_camera, rng, 3)
+    rough = tmp_path / "rough.toml"
+    rough.write_text(sw.rough_room(room, rng).dumps())
+    assert main(["survey", "walk", str(walk), "--like", str(rough), "--camera-height", "0.256",
+                 "--ceiling-height", "2.71", "--display", "sim"]) == 0
+    out = capsys.readouterr()
+    lines = out.out.strip().splitlines()
+    assert len(lines) == 3 and all(re.search(r"go to x -?[\d.]+ y -?[\d.]+ m, heading \d+°", line) for line in lines[1:]), lines
+    assert "did not take" not in out.err

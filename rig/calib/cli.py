@@ -101,7 +101,16 @@ def _register_survey(sub) -> None:
     chk.set_defaults(func=run_survey)
     from rig.calib import solve_cli
     solve_cli.register(action)
-    solve_cli.register_walk(action)
+    solve_cli.register_walk(action, _walk_display)
+
+
+def _walk_display(cfg, backend: str):
+    """The touchscreen `survey walk --display` shows its guidance on, started."""
+    from rig.wiring import open_display
+
+    display = open_display(cfg.with_overrides({"display": {"backend": backend}}))
+    display.start(lambda command: None)          # the survey page has no buttons
+    return display
 
 
 def _camera(args, beside: Path | None = None):

@@ -893,7 +893,7 @@ def walk_progress(rough: Room, camera: CameraModel, frames: list[WalkFrame], opt
              for i, led in enumerate(result.leds)}
     pinned = [i for i, s in worst.items() if s <= pinned_m]
     loose = sorted(((i, s) for i, s in worst.items() if s > pinned_m), key=lambda item: -item[1])
-    floor = np.array([f.position_m[:2] for f in result.used_frames]).reshape(-1, 2)
+    floor = np.array([f.position_m[:2] for f in result.used_frames if f.position_m is not None]).reshape(-1, 2)
     spot = next_spot([led.id for led in result.leds], result.positions, np.array(list(worst.values())), floor,
                      camera, options.camera_height_m, pinned_m, _diameter(rough))
     return WalkProgress(len(frames), pinned, loose, unseen, "", loose[0][0] if loose else None, spot)

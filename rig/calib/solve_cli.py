@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 from rig import config as rigconfig
+from rig.devices.display.base import SurveyView
 from rig.errors import ConfigError
 
 
@@ -156,7 +157,8 @@ def _print(result, skipped, args) -> None:
     print(f"wrote {args.out}" + (f" and {args.map}" if args.map else ""))
 
 
-def register_walk(action) -> None:
+def register_walk(action, open_display) -> None:
+    """`open_display(cfg, backend)`: the touchscreen for --display, started (the commands' layer opens devices)."""
     p = action.add_parser("walk", help="while walking: which luminaires are pinned yet, where to go next",
                           description="Survey the frames so far after each new one (in the order given; with "
                                       "--watch, also each new frame that appears in the folders) and say which "
@@ -172,16 +174,21 @@ def register_walk(action) -> None:
     p.add_argument("--tilt-sigma-deg", type=float, default=1.0)
     p.add_argument("--pinned-mm", type=float, default=10.0, help="a luminaire known to this (1 σ) is pinned, mm")
     p.add_argument("--watch", action="store_true", help="keep going: survey each new frame as it appears (Ctrl-C ends)")
+    p.add_argument("--display", choices=("sim", "nextion"),
+                   help="also show the guidance on the touchscreen's survey page ([display] port of the config)")
     p.add_argument("--camera", help="camera file")
     p.add_argument("--config", help="rig.toml")
-    p.set_defaults(func=run_walk, origin=None, x_axis=None)
+    p.set_defaults(func=run_walk, origin=None, x_axis=None, open_display=open_display)
 
 
 WATCH_POLL_S = 1.0     # how often --watch looks for new frames
 
 
 def run_walk(args) -> int:
+    import sys
     import time
+
+    from rig.devices.display.base import ScreenView
 
     from rig.calib.selfsurvey import walk_progress
     from rig.calib.walk_frames import capture_files, captures_folder, walk_frames
@@ -192,18 +199,40 @@ def run_walk(args) -> int:
     images, _ = capture_files(args.captures)
     cfg = rigconfig.load(args.config)
     camera = rigconfig.resolve_room_and_camera(cfg, camera_path=args.camera, beside=captures_folder(images))[1]
+    display = args.open_display(cfg, args.display) if args.display else None
     frames, done = [], set()
-    while True:
-        for path in (p for p in images if p not in done):
-            done.add(path)
-            new, skipped = walk_frames([path], rough, camera, None, args.camera_height)
-            frames += new
-            progress = walk_progress(rough, camera, frames, options, args.pinned_mm / 1000)
-            print(_walk_line(path.name, progress, skipped), flush=True)
-        if not args.watch:
-            return 0
-        time.sleep(WATCH_POLL_S)             # a person walks: a second between looks is plenty
-        images = capture_files(args.captures)[0]
+    try:
+        while True:
+            for path in (p for p in images if p not in done):
+                done.add(path)
+                new, skipped = walk_frames([path], rough, camera, None, args.camera_height)
+                frames += new
+                progress = walk_progress(rough, camera, frames, options, args.pinned_mm / 1000)
+                print(_walk_line(path.name, progress, skipped), flush=True)
+                if display is not None:
+                    display.show(ScreenView(survey=survey_view(path.name, progress, skipped, len(rough.leds),
+                                                               args.pinned_mm)))
+            if not args.watch:
+                if display is not None and not display.flush():
+                    print("survey walk: the touchscreen did not take the survey page", file=sys.stderr)
+                return 0
+            time.sleep(WATCH_POLL_S)             # a person walks: a second between looks is plenty
+            images = capture_files(args.captures)[0]
+    finally:
+        if display is not None:
+            display.close()
+
+
+def survey_view(name: str, progress, skipped, total: int, pinned_mm: float = 10.0) -> SurveyView:
+    """The touchscreen's survey page for the walk so far (`total` luminaires in the room)."""
+    pinned = f"{len(progress.pinned)}/{total} pinned ±{pinned_mm / 10:g} cm"
+    go = progress.spot.describe() if progress.spot else "all pinned: run survey solve"
+    if progress.why:
+        loose = f"not solved yet: {progress.why}"
+    else:
+        loose = "loose: " + ", ".join(f"{i} ±{100 * s:.1f} cm" for i, s in progress.loose) if progress.loose else ""
+    frame = f"{name}: skipped ({skipped[0].reason})" if skipped else f"{name}: {progress.frames} frame(s)"
+    return SurveyView(pinned, go, loose, frame)
 
 
 def _walk_line(name: str, progress, skipped) -> str:

@@ -67,7 +67,7 @@ def next_spot(ids: list[str], positions_m: np.ndarray, sigmas_m: np.ndarray, fra
     if not must.any():
         must = seen[:, :, target]
     score = np.where(must, score, -np.inf)
-    s, h = np.unravel_index(int(np.argmax(score)), score.shape)
+    s, h = (int(i) for i in np.unravel_index(int(np.argmax(score)), score.shape))
     if not np.isfinite(score[s, h]):       # nothing frames the target whole: stand right under it
         s, h = int(np.argmin(np.linalg.norm(spots - positions_m[target, :2], axis=1))), 0
     return NextSpot(float(spots[s, 0]), float(spots[s, 1]), float(headings[h]), ids[target],

@@ -11,7 +11,7 @@ import contextlib
 from typing import Iterator
 
 from rig.devices import registry
-from rig.devices.display.base import Display, DisplayCommand, NoDisplay, ScreenView
+from rig.devices.display.base import Display, DisplayCommand, NoDisplay, ScreenView, SurveyView
 
 DEFAULT_PORT = registry.DISPLAY["nextion"].default_port
 
@@ -73,4 +73,4 @@ def nextion_rig() -> Iterator[tuple]:
         emulator.close()
 
 
-__all__ = ["Display", "DisplayCommand", "NoDisplay", "ScreenView", "open_display"]
+__all__ = ["Display", "DisplayCommand", "NoDisplay", "ScreenView", "SurveyView", "open_display"]

@@ -15,6 +15,15 @@ from typing import Callable
 
 
 @dataclass(frozen=True)
+class SurveyView:
+    """The self-survey's walk guidance, as lines a person reads at the rig."""
+    pinned: str = ""                  # "7/12 pinned ±1 cm"
+    next: str = ""                    # "go to x 1.20 y 0.80 m, heading 90°"
+    loose: str = ""                   # the luminaires still loose, or why nothing is solved yet
+    frame: str = ""                   # the latest frame
+
+
+@dataclass(frozen=True)
 class ScreenView:
     """What the screen should show. The display decides how (pages, components)."""
     state: str = "standby"            # standby / running / done / error
@@ -25,6 +34,7 @@ class ScreenView:
     message: str = ""                 # a one-line answer to what was just entered
     fault: str | None = None          # a fault to show on its own page until acknowledged
     entries: tuple[str, str] | None = None   # (point, step) to show in the entry fields
+    survey: SurveyView | None = None  # walk guidance: shown on its own page while set
 
     @property
     def status_line(self) -> str:
@@ -50,6 +60,10 @@ class Display(ABC):
     @abstractmethod
     def show(self, view: ScreenView) -> None:
         """Make the screen show `view`; returns at once (the display's own thread writes)."""
+
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait until the screen holds the last view shown (or `timeout_s` passes): True if it does."""
+        return True
 
     def status(self) -> dict:
         """A short account for `vlp-rig ctl status`: connected, model, rejected instructions."""

@@ -92,6 +92,18 @@ class NextionDisplay(Display):
         return {"backend": "nextion", "port": self.port_url, "connected": self.connected,
                 "model": self.model, "rejected": self._rejected_total, "last_error": self.last_error}
 
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not self._holds_view() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return self._holds_view()
+
+    def _holds_view(self) -> bool:
+        with self._lock:
+            view = self._view
+        return (self.connected and self._page == _page_for(view)
+                and all(self._shown.get(key) == value for key, value in self._values_for(view).items()))
+
     def wait_connected(self, timeout_s: float = 5.0) -> bool:
         deadline = time.monotonic() + timeout_s
         while not self.connected and time.monotonic() < deadline:
@@ -183,7 +195,7 @@ class NextionDisplay(Display):
                 # A rejected value is not sent again until it changes: the HMI lacks that name.
                 if self._expect_success(text) is not None:
                     self._shown[key] = value
-        page = "fault" if view.fault else "main"
+        page = _page_for(view)
         if self._page != page and self._expect_success(nx.page(page)) is not None:
             self._page = page
 
@@ -199,6 +211,8 @@ class NextionDisplay(Display):
             main.component("t_msg").attr("txt"): view.message,
             self.spec.component("fault.t_reason").attr("txt"): view.fault or "",
         }
+        if view.survey is not None:
+            values.update(self._survey_values(view.survey))
         if view.entries is not None:
             point, step = view.entries
             for name, text in (("n_point", point), ("n_step", step)):
@@ -207,6 +221,12 @@ class NextionDisplay(Display):
                 except ValueError:
                     pass
         return values
+
+    def _survey_values(self, survey) -> dict[str, object]:
+        page = self.spec.page("survey")
+        return {page.component(name).attr("txt"): text for name, text in
+                (("t_pinned", survey.pinned), ("t_next", survey.next), ("t_loose", survey.loose),
+                 ("t_sframe", survey.frame))}
 
     def _expect_success(self, instruction: str) -> bool | None:
         """True when carried out, False when refused, None when unanswered (tried again later)."""
@@ -330,9 +350,13 @@ class NextionDisplay(Display):
         log.info("display: %s", what)
 
 
+def _page_for(view: ScreenView) -> str:
+    return "fault" if view.fault else "survey" if view.survey else "main"
+
+
 def _for_font(text: str) -> str:
-    """The GUI's fonts are ASCII: spell out the one non-ASCII sign the rig's messages use."""
-    return text.replace("°", " deg")
+    """The GUI's fonts are ASCII: spell out the non-ASCII signs the rig's messages use."""
+    return text.replace("°", " deg").replace("±", "+-")
 
 
 def _percent(done: int, total: int) -> int:
