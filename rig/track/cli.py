@@ -185,8 +185,9 @@ def _sim_frames(args, room, stream_camera, tracker):
 def _sim_memory(frames: int, camera) -> str:
     """The rendered frames are held in memory until streamed: say how much, refuse beyond what is free."""
     from rig import costs
+    from rig.track.sources import frame_bytes
 
-    need = frames * camera.width * camera.height * costs.MOSAIC_BYTES_PER_PIXEL
+    need = frames * frame_bytes(camera)
     return costs.memory_cost(need, f"--duration and --fps: {count(frames, 'frame')} of "
                                    f"{camera.width}x{camera.height}", "a shorter --duration, a lower --fps or --binning 4")
 

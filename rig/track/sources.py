@@ -17,13 +17,12 @@ robot (`SimTrajectory.stream`) come through the same stream path.
 from __future__ import annotations
 
 import logging
-import os
 import time
 from typing import Callable, Iterator, NamedTuple
 
 import numpy as np
 
-from rig import text
+from rig import costs, text
 from rig.errors import ConfigError
 from rig.model.camera import CameraModel
 from rig.model.clock import sensor_clock_ns
@@ -84,25 +83,19 @@ PROGRESS_EVERY_S = 5.0
 
 def frame_bytes(camera: CameraModel) -> int:
     """The memory of one rendered frame: a 16-bit mosaic of the camera's size."""
-    return camera.width * camera.height * 2
+    return camera.width * camera.height * costs.MOSAIC_BYTES_PER_PIXEL
 
 
-def render_budget_bytes() -> int:
-    """Half the memory this machine has available now (MemAvailable where the kernel says it,
-    else the free pages): what a stream rendered ahead may take."""
-    try:
-        with open("/proc/meminfo") as meminfo:
-            for line in meminfo:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024 // 2
-    except OSError:
-        pass
-    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+def render_budget_bytes() -> int | None:
+    """Half the memory this machine has available now (rig.costs.available_memory): what a
+    stream rendered ahead may take; None where the system does not say."""
+    available = costs.available_memory()
+    return None if available is None else available // 2
 
 
-def _check_memory(count: int, camera: CameraModel, budget: int) -> None:
+def _check_memory(count: int, camera: CameraModel, budget: int | None) -> None:
     needed = count * frame_bytes(camera)
-    if needed > budget:
+    if budget is not None and needed > budget:
         most = max(0, budget // frame_bytes(camera))
         raise ConfigError(f"--sim: {text.count(count, 'frame')} of {camera.width}x{camera.height} need "
                           f"{text.size(needed)} to render first, more than the {text.size(budget)} this machine "
